@@ -1,0 +1,427 @@
+//! The env's config: every number of the MDP, with legged_gym's (and the paper's) defaults.
+//!
+//! All structs deny unknown keys, so a typo in a TOML file is an error that names the key.
+
+use dppo_perception::{ScanGridConfig, ScanNoiseConfig};
+use serde::{Deserialize, Serialize};
+
+/// A closed interval `[lo, hi]` to draw from uniformly.
+pub type Range = [f64; 2];
+
+/// Everything about the locomotion env except the robot and the terrain.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct EnvConfig {
+    /// Envs stepped together.
+    pub num_envs: usize,
+    /// Physics time step (s).
+    pub sim_dt: f64,
+    /// Physics steps per policy step (policy period = `sim_dt · decimation`).
+    pub decimation: usize,
+    /// Episode time limit (s); reaching it is a time-out, not a failure.
+    pub episode_length_s: f64,
+    /// Arena memory per env's `MjData` (bytes).
+    pub mujoco_memory_bytes: usize,
+    /// Velocity commands.
+    pub commands: CommandConfig,
+    /// Periodic gait.
+    pub gait: GaitConfig,
+    /// Reward terms.
+    pub rewards: RewardConfig,
+    /// When an episode fails.
+    pub termination: TerminationConfig,
+    /// Domain randomisation.
+    pub domain_rand: DomainRandConfig,
+    /// Observation scales, clipping and noise.
+    pub observations: ObservationConfig,
+    /// Scan-dot layout.
+    pub scan: ScanGridConfig,
+    /// How the student's `scan` differs from `scan_clean`.
+    pub scan_noise: ScanNoiseConfig,
+}
+
+impl Default for EnvConfig {
+    fn default() -> Self {
+        Self {
+            num_envs: 1024,
+            sim_dt: 0.005,
+            decimation: 4,
+            episode_length_s: 20.0,
+            mujoco_memory_bytes: 1 << 20,
+            commands: CommandConfig::default(),
+            gait: GaitConfig::default(),
+            rewards: RewardConfig::default(),
+            termination: TerminationConfig::default(),
+            domain_rand: DomainRandConfig::default(),
+            observations: ObservationConfig::default(),
+            scan: ScanGridConfig::default(),
+            scan_noise: ScanNoiseConfig::default(),
+        }
+    }
+}
+
+impl EnvConfig {
+    /// Policy period (s).
+    pub fn step_dt(&self) -> f64 {
+        self.sim_dt * self.decimation as f64
+    }
+
+    /// Env steps per episode.
+    pub fn max_episode_steps(&self) -> usize {
+        (self.episode_length_s / self.step_dt()).round() as usize
+    }
+
+    /// Checks values that parse but make no sense; the message names the field.
+    pub fn validate(&self) -> Result<(), String> {
+        let positive = [
+            ("env.sim_dt", self.sim_dt),
+            ("env.episode_length_s", self.episode_length_s),
+            ("env.commands.resample_time_s", self.commands.resample_time_s),
+            ("env.gait.kappa", self.gait.kappa),
+            ("env.scan.spacing", self.scan.spacing),
+        ];
+        for (name, v) in positive {
+            if !(v > 0.0 && v.is_finite()) {
+                return Err(format!("{name} must be > 0 (got {v})"));
+            }
+        }
+        if self.num_envs == 0 {
+            return Err("env.num_envs must be ≥ 1".into());
+        }
+        if self.decimation == 0 {
+            return Err("env.decimation must be ≥ 1".into());
+        }
+        if self.mujoco_memory_bytes < 64 * 1024 {
+            return Err("env.mujoco_memory_bytes must be ≥ 65536".into());
+        }
+        let ranges = [
+            ("env.commands.lin_vel_x", self.commands.lin_vel_x),
+            ("env.commands.lin_vel_y", self.commands.lin_vel_y),
+            ("env.commands.ang_vel_yaw", self.commands.ang_vel_yaw),
+            ("env.gait.cycle_time", self.gait.cycle_time),
+            ("env.gait.swing_ratio", self.gait.swing_ratio),
+            ("env.domain_rand.friction", self.domain_rand.friction),
+            ("env.domain_rand.added_mass", self.domain_rand.added_mass),
+            ("env.domain_rand.motor_strength", self.domain_rand.motor_strength),
+            ("env.domain_rand.push_interval_s", self.domain_rand.push_interval_s),
+        ];
+        for (name, [lo, hi]) in ranges {
+            if !(lo <= hi && lo.is_finite() && hi.is_finite()) {
+                return Err(format!("{name} must be [lo, hi] with lo ≤ hi (got [{lo}, {hi}])"));
+            }
+        }
+        let [lo, hi] = self.gait.swing_ratio;
+        if !(lo > 0.0 && hi < 1.0) {
+            return Err("env.gait.swing_ratio must lie in (0, 1)".into());
+        }
+        if self.gait.cycle_time[0] <= 0.0 {
+            return Err("env.gait.cycle_time must be > 0".into());
+        }
+        if self.domain_rand.friction[0] < 0.0 || self.domain_rand.motor_strength[0] < 0.0 {
+            return Err("env.domain_rand.friction and motor_strength must be ≥ 0".into());
+        }
+        if self.domain_rand.num_variants == 0 {
+            return Err("env.domain_rand.num_variants must be ≥ 1".into());
+        }
+        if self.domain_rand.push_interval_s[0] <= 0.0 {
+            return Err("env.domain_rand.push_interval_s must be > 0".into());
+        }
+        if self.scan.num_x == 0 || self.scan.num_y == 0 {
+            return Err("env.scan.num_x and num_y must be ≥ 1".into());
+        }
+        Ok(())
+    }
+}
+
+/// Velocity commands `(vx, vy, ωz)` in the base's yaw frame, resampled during episodes.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct CommandConfig {
+    /// Seconds between resamples.
+    pub resample_time_s: f64,
+    /// Forward velocity range (m/s).
+    pub lin_vel_x: Range,
+    /// Lateral velocity range (m/s).
+    pub lin_vel_y: Range,
+    /// Yaw rate range (rad/s).
+    pub ang_vel_yaw: Range,
+    /// Fraction of draws that command standing still.
+    pub standing_fraction: f64,
+    /// Commands with a planar speed below this are zeroed (legged_gym: 0.2 m/s).
+    pub deadband: f64,
+}
+
+impl Default for CommandConfig {
+    fn default() -> Self {
+        Self {
+            resample_time_s: 10.0,
+            lin_vel_x: [-0.6, 1.0],
+            lin_vel_y: [-0.5, 0.5],
+            ang_vel_yaw: [-1.0, 1.0],
+            standing_fraction: 0.1,
+            deadband: 0.2,
+        }
+    }
+}
+
+/// The periodic gait; cycle time and swing ratio are drawn per episode and observed.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct GaitConfig {
+    /// Cycle time range (s).
+    pub cycle_time: Range,
+    /// Swing-ratio range ρ.
+    pub swing_ratio: Range,
+    /// Phase offset of each leg (cycles), in foot order.
+    pub leg_offsets: Vec<f64>,
+    /// Von Mises concentration of the phase boundaries.
+    pub kappa: f64,
+}
+
+impl Default for GaitConfig {
+    fn default() -> Self {
+        Self { cycle_time: [0.7, 0.9], swing_ratio: [0.35, 0.45], leg_offsets: vec![0.0, 0.5], kappa: 50.0 }
+    }
+}
+
+/// One regularisation term: `weight · exp(−k · x)` when `k > 0` (bounded, the paper's form),
+/// or `weight · x` when `k = 0` (a plain penalty; give it a negative weight).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Term {
+    /// Weight (per second of simulated time; multiplied by the policy period).
+    pub weight: f64,
+    /// Exponential rate; 0 selects the linear penalty.
+    #[serde(default)]
+    pub k: f64,
+}
+
+impl Term {
+    /// Weighted value of the term for the raw quantity `x`.
+    pub fn eval(&self, x: f64) -> f64 {
+        if self.k > 0.0 { self.weight * (-self.k * x).exp() } else { self.weight * x }
+    }
+}
+
+const fn term(weight: f64, k: f64) -> Term {
+    Term { weight, k }
+}
+
+/// Reward weights and shapes. Each term's docs say what its `x` is.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RewardConfig {
+    /// Command tracking weights λ for x, y, yaw: `Σ λ_i exp(−ω_i |v_des,i − v_i|)`.
+    pub tracking_weights: [f64; 3],
+    /// Command tracking sharpness ω for x, y, yaw.
+    pub tracking_sharpness: [f64; 3],
+    /// Periodic reward weight of the swing term `E[I_swing] · exp(−λ₁ F²)`.
+    pub swing_force_weight: f64,
+    /// λ₁; F is the foot's contact force in units of body weight.
+    pub swing_force_lambda: f64,
+    /// Periodic reward weight of the stance term `E[I_stance] · exp(−λ₂ v²)`.
+    pub stance_speed_weight: f64,
+    /// λ₂; v is the foot's speed (m/s).
+    pub stance_speed_lambda: f64,
+    /// x = ‖a_t − a_{t−1}‖₂.
+    pub action_rate: Term,
+    /// x = Σ over joints of how far q is outside the soft limits (rad).
+    pub dof_limits: Term,
+    /// Soft limits are this fraction of the joint range, around its middle.
+    pub soft_dof_limit: f64,
+    /// x = ‖q̇‖².
+    pub dof_vel: Term,
+    /// x = ‖q̈‖² (finite difference over the policy period).
+    pub dof_acc: Term,
+    /// x = ‖q_arm − q_arm,default‖₁.
+    pub arm_dof: Term,
+    /// x = roll² + pitch² of the base.
+    pub orientation: Term,
+    /// x = |torso yaw|: the torso-yaw joint if the robot has one, else the base's yaw relative
+    /// to the mean heading of the feet.
+    pub torso_yaw: Term,
+    /// x = ‖τ‖₂ (N·m).
+    pub torques: Term,
+    /// x = v_z² of the base.
+    pub lin_vel_z: Term,
+    /// x = ω_x² + ω_y² of the base.
+    pub ang_vel_xy: Term,
+    /// x = (base height above the terrain under it − `base_height_target`)².
+    pub base_height: Term,
+    /// Target for `base_height` (m).
+    pub base_height_target: f64,
+    /// x = number of penalised bodies touching the terrain.
+    pub collision: Term,
+    /// Reward per step on the step that fails (not scaled by dt).
+    pub termination: f64,
+    /// Clip the per-step sum at zero before the termination term (legged_gym).
+    pub only_positive: bool,
+}
+
+impl Default for RewardConfig {
+    fn default() -> Self {
+        Self {
+            tracking_weights: [1.0, 0.5, 0.5],
+            tracking_sharpness: [4.0, 4.0, 4.0],
+            swing_force_weight: 0.5,
+            swing_force_lambda: 5.0,
+            stance_speed_weight: 0.5,
+            stance_speed_lambda: 20.0,
+            action_rate: term(0.1, 1.0),
+            dof_limits: term(-5.0, 0.0),
+            soft_dof_limit: 0.9,
+            dof_vel: term(0.05, 0.01),
+            dof_acc: term(0.05, 1e-5),
+            arm_dof: term(0.1, 2.0),
+            orientation: term(0.2, 20.0),
+            torso_yaw: term(0.1, 5.0),
+            torques: term(0.05, 0.005),
+            lin_vel_z: term(-1.0, 0.0),
+            ang_vel_xy: term(-0.05, 0.0),
+            base_height: term(-10.0, 0.0),
+            base_height_target: 0.89,
+            collision: term(-1.0, 0.0),
+            termination: -2.0,
+            only_positive: true,
+        }
+    }
+}
+
+/// Failure conditions.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TerminationConfig {
+    /// Fails when |roll| or |pitch| exceeds this (rad).
+    pub max_tilt: f64,
+    /// Fails when the base is lower than this above the terrain under it (m).
+    pub min_base_height: f64,
+    /// Contact force (N) on a termination body that counts as touching.
+    pub contact_force: f64,
+}
+
+impl Default for TerminationConfig {
+    fn default() -> Self {
+        Self { max_tilt: 1.0, min_base_height: 0.45, contact_force: 1.0 }
+    }
+}
+
+/// Domain randomisation; legged_gym's ranges by default.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct DomainRandConfig {
+    /// Master switch.
+    pub enabled: bool,
+    /// Ground friction coefficient range.
+    pub friction: Range,
+    /// Mass added to the base (kg).
+    pub added_mass: Range,
+    /// Friction and added mass live in the MuJoCo model, which the envs share; we build this many
+    /// model variants (legged_gym's friction buckets) and each env draws one at reset.
+    pub num_variants: usize,
+    /// Scale of every PD torque (motor strength; also scales the gains).
+    pub motor_strength: Range,
+    /// Seconds between pushes.
+    pub push_interval_s: Range,
+    /// Largest planar velocity change of a push (m/s).
+    pub push_vel_xy: f64,
+    /// Action latency, in physics steps, drawn per episode (inclusive).
+    pub action_latency_steps: [usize; 2],
+}
+
+impl Default for DomainRandConfig {
+    fn default() -> Self {
+        Self {
+            enabled: true,
+            friction: [0.5, 1.25],
+            added_mass: [-1.0, 1.0],
+            num_variants: 8,
+            motor_strength: [0.9, 1.1],
+            push_interval_s: [10.0, 15.0],
+            push_vel_xy: 1.0,
+            action_latency_steps: [0, 2],
+        }
+    }
+}
+
+/// Scales (legged_gym's `obs_scales`), clipping and additive uniform noise of observations.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ObservationConfig {
+    /// Scale of the base linear velocity (privileged).
+    pub lin_vel_scale: f64,
+    /// Scale of the base angular velocity.
+    pub ang_vel_scale: f64,
+    /// Scale of joint positions.
+    pub dof_pos_scale: f64,
+    /// Scale of joint velocities.
+    pub dof_vel_scale: f64,
+    /// Scale of scan heights.
+    pub height_scale: f64,
+    /// Every observation is clipped to ±this after scaling.
+    pub clip: f64,
+    /// Scan readings are clipped to `[lo, hi]` metres before scaling.
+    pub height_clip: Range,
+    /// Multiplies every noise amplitude below; 0 turns proprioceptive noise off.
+    pub noise_level: f64,
+    /// Uniform noise amplitude on the angular velocity (rad/s).
+    pub noise_ang_vel: f64,
+    /// … on projected gravity.
+    pub noise_gravity: f64,
+    /// … on joint positions (rad).
+    pub noise_dof_pos: f64,
+    /// … on joint velocities (rad/s).
+    pub noise_dof_vel: f64,
+}
+
+impl Default for ObservationConfig {
+    fn default() -> Self {
+        Self {
+            lin_vel_scale: 2.0,
+            ang_vel_scale: 0.25,
+            dof_pos_scale: 1.0,
+            dof_vel_scale: 0.05,
+            height_scale: 1.0,
+            clip: 100.0,
+            height_clip: [-1.0, 2.0],
+            noise_level: 1.0,
+            noise_ang_vel: 0.2,
+            noise_gravity: 0.05,
+            noise_dof_pos: 0.01,
+            noise_dof_vel: 1.5,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn defaults_round_trip_through_toml() {
+        let cfg = EnvConfig::default();
+        let text = toml::to_string(&cfg).unwrap();
+        let back: EnvConfig = toml::from_str(&text).unwrap();
+        assert_eq!(cfg, back);
+        cfg.validate().unwrap();
+    }
+
+    #[test]
+    fn unknown_key_is_rejected_by_name() {
+        let err = toml::from_str::<EnvConfig>("[rewards]\nactoin_rate = { weight = 1.0 }\n").unwrap_err();
+        assert!(err.to_string().contains("actoin_rate"), "{err}");
+    }
+
+    #[test]
+    fn reversed_range_is_named() {
+        let mut cfg = EnvConfig::default();
+        cfg.commands.lin_vel_x = [1.0, -1.0];
+        assert!(cfg.validate().unwrap_err().contains("env.commands.lin_vel_x"));
+    }
+
+    #[test]
+    fn terms_are_bounded_or_linear() {
+        assert_eq!(term(2.0, 0.0).eval(3.0), 6.0);
+        let t = term(1.0, 2.0);
+        assert!((t.eval(0.0) - 1.0).abs() < 1e-12 && t.eval(1.0) < t.eval(0.5));
+    }
+}

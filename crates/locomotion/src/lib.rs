@@ -1,0 +1,14 @@
+//! The humanoid locomotion environment on MuJoCo.
+//!
+//! One shared [`MjModel`](mujoco_rs::prelude::MjModel) (robot + terrain heightfield) and one
+//! `MjData` per env, stepped in parallel under rayon — MuJoCo's own pattern for RL. The learners
+//! see it only through [`dppo_vecenv::VecEnv`].
+#![warn(missing_docs)]
+
+pub mod error;
+pub mod robot;
+
+pub use error::{Error, Result};
+pub mod config;
+pub mod gait;
+pub mod rewards;

@@ -1,0 +1,284 @@
+//! Reward terms: pure functions of a [`RewardState`], so each can be tested on constructed
+//! states without a simulator.
+//!
+//! The total is `Σ terms · dt` (legged_gym's convention: weights are per second), optionally
+//! clipped at zero, plus the termination reward on a failing step.
+//! Periodic reward: the paper's text pairs the force term with stance and the speed term with
+//! swing; the physically meaningful pairing, used here, is the opposite — a swinging foot should
+//! carry no force, a standing foot should not move (Siekmann et al.).
+
+use crate::config::RewardConfig;
+use crate::gait::{GaitClock, VonMisesCdf};
+
+/// Names of the reward terms, in the order of [`RewardTerms::values`].
+pub const TERM_NAMES: [&str; 17] = [
+    "tracking_x",
+    "tracking_y",
+    "tracking_yaw",
+    "periodic_swing_force",
+    "periodic_stance_speed",
+    "action_rate",
+    "dof_limits",
+    "dof_vel",
+    "dof_acc",
+    "arm_dof",
+    "orientation",
+    "torso_yaw",
+    "torques",
+    "lin_vel_z",
+    "ang_vel_xy",
+    "base_height",
+    "collision",
+];
+
+/// Number of reward terms.
+pub const NUM_TERMS: usize = TERM_NAMES.len();
+
+/// What the reward needs to know about one env after a step. Slices are in policy joint order
+/// or foot order.
+#[derive(Clone, Debug)]
+pub struct RewardState<'a> {
+    /// Commanded `(vx, vy, ωz)` in the yaw frame.
+    pub command: [f64; 3],
+    /// Measured `(vx, vy, ωz)` in the yaw frame.
+    pub velocity: [f64; 3],
+    /// Base linear velocity z (world, m/s).
+    pub lin_vel_z: f64,
+    /// Base angular velocity x, y (body frame, rad/s).
+    pub ang_vel_xy: [f64; 2],
+    /// Base roll and pitch (rad).
+    pub roll_pitch: [f64; 2],
+    /// Torso yaw relative to the legs (rad).
+    pub torso_yaw: f64,
+    /// Base height above the terrain under it (m).
+    pub base_height: f64,
+    /// Action now and one step before.
+    pub action: &'a [f64],
+    /// Previous action.
+    pub last_action: &'a [f64],
+    /// Joint positions.
+    pub q: &'a [f64],
+    /// Joint velocities.
+    pub qd: &'a [f64],
+    /// Joint velocities one policy step before.
+    pub last_qd: &'a [f64],
+    /// Default pose.
+    pub q_default: &'a [f64],
+    /// Soft joint limits `[lo, hi]`.
+    pub soft_limits: &'a [[f64; 2]],
+    /// Joint torques (N·m).
+    pub torques: &'a [f64],
+    /// Policy indices of the arm joints.
+    pub arm_joints: &'a [usize],
+    /// Contact force magnitude of each foot, in body weights.
+    pub foot_force: &'a [f64],
+    /// Speed of each foot (m/s).
+    pub foot_speed: &'a [f64],
+    /// Penalised bodies in contact.
+    pub collisions: usize,
+    /// The gait clock.
+    pub gait: &'a GaitClock,
+    /// Phase offset of each foot.
+    pub leg_offsets: &'a [f64],
+    /// Policy period (s).
+    pub dt: f64,
+}
+
+/// Weighted value of each term for one step (before the `dt` factor).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct RewardTerms {
+    /// Values in [`TERM_NAMES`] order.
+    pub values: [f64; NUM_TERMS],
+}
+
+impl RewardTerms {
+    /// Sum of all terms times `dt`, clipped at zero if `only_positive`.
+    pub fn total(&self, cfg: &RewardConfig, dt: f64) -> f64 {
+        let sum: f64 = self.values.iter().sum::<f64>() * dt;
+        if cfg.only_positive { sum.max(0.0) } else { sum }
+    }
+}
+
+/// Computes every term for one env.
+pub fn compute(cfg: &RewardConfig, vm: &VonMisesCdf, s: &RewardState<'_>) -> RewardTerms {
+    let mut v = [0.0; NUM_TERMS];
+    for i in 0..3 {
+        v[i] = tracking(cfg.tracking_weights[i], cfg.tracking_sharpness[i], s.command[i], s.velocity[i]);
+    }
+    let (swing, stance) = periodic(cfg, vm, s);
+    v[3] = swing;
+    v[4] = stance;
+    v[5] = cfg.action_rate.eval(norm_diff(s.action, s.last_action));
+    v[6] = cfg.dof_limits.eval(limit_violation(s.q, s.soft_limits));
+    v[7] = cfg.dof_vel.eval(sq_norm(s.qd));
+    v[8] = cfg.dof_acc.eval(dof_acc_sq(s.qd, s.last_qd, s.dt));
+    v[9] = cfg.arm_dof.eval(s.arm_joints.iter().map(|&j| (s.q[j] - s.q_default[j]).abs()).sum());
+    v[10] = cfg.orientation.eval(s.roll_pitch[0].powi(2) + s.roll_pitch[1].powi(2));
+    v[11] = cfg.torso_yaw.eval(s.torso_yaw.abs());
+    v[12] = cfg.torques.eval(sq_norm(s.torques).sqrt());
+    v[13] = cfg.lin_vel_z.eval(s.lin_vel_z.powi(2));
+    v[14] = cfg.ang_vel_xy.eval(s.ang_vel_xy[0].powi(2) + s.ang_vel_xy[1].powi(2));
+    v[15] = cfg.base_height.eval((s.base_height - cfg.base_height_target).powi(2));
+    v[16] = cfg.collision.eval(s.collisions as f64);
+    RewardTerms { values: v }
+}
+
+/// `λ · exp(−ω |v_des − v|)`.
+pub fn tracking(weight: f64, sharpness: f64, desired: f64, actual: f64) -> f64 {
+    weight * (-sharpness * (desired - actual).abs()).exp()
+}
+
+/// Periodic reward summed over feet: `(swing term, stance term)`.
+pub fn periodic(cfg: &RewardConfig, vm: &VonMisesCdf, s: &RewardState<'_>) -> (f64, f64) {
+    let (mut swing, mut stance) = (0.0, 0.0);
+    for (f, &offset) in s.leg_offsets.iter().enumerate() {
+        let (e_swing, e_stance) = s.gait.expected_indicators(vm, offset);
+        swing += cfg.swing_force_weight * e_swing * (-cfg.swing_force_lambda * s.foot_force[f].powi(2)).exp();
+        stance += cfg.stance_speed_weight * e_stance * (-cfg.stance_speed_lambda * s.foot_speed[f].powi(2)).exp();
+    }
+    (swing, stance)
+}
+
+/// Total distance of joint positions outside their soft limits (rad).
+pub fn limit_violation(q: &[f64], soft: &[[f64; 2]]) -> f64 {
+    q.iter().zip(soft).map(|(&q, &[lo, hi])| (lo - q).max(0.0) + (q - hi).max(0.0)).sum()
+}
+
+/// `‖q̈‖²` from two velocity samples one policy step apart.
+pub fn dof_acc_sq(qd: &[f64], last_qd: &[f64], dt: f64) -> f64 {
+    qd.iter().zip(last_qd).map(|(a, b)| ((a - b) / dt).powi(2)).sum()
+}
+
+fn sq_norm(x: &[f64]) -> f64 {
+    x.iter().map(|v| v * v).sum()
+}
+
+fn norm_diff(a: &[f64], b: &[f64]) -> f64 {
+    a.iter().zip(b).map(|(x, y)| (x - y).powi(2)).sum::<f64>().sqrt()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::gait::GaitParams;
+
+    struct Fixture {
+        q: Vec<f64>,
+        zeros: Vec<f64>,
+        limits: Vec<[f64; 2]>,
+        gait: GaitClock,
+        force: Vec<f64>,
+        speed: Vec<f64>,
+        action: Vec<f64>,
+    }
+
+    impl Fixture {
+        fn new() -> Self {
+            Self {
+                q: vec![0.0; 4],
+                zeros: vec![0.0; 4],
+                limits: vec![[-1.0, 1.0]; 4],
+                gait: GaitClock { params: GaitParams { cycle_time: 0.8, swing_ratio: 0.4 }, phase: 0.2 },
+                force: vec![0.0, 1.0],
+                speed: vec![0.0, 0.0],
+                action: vec![0.0; 4],
+            }
+        }
+        fn state(&self) -> RewardState<'_> {
+            RewardState {
+                command: [0.5, 0.0, 0.0],
+                velocity: [0.5, 0.0, 0.0],
+                lin_vel_z: 0.0,
+                ang_vel_xy: [0.0, 0.0],
+                roll_pitch: [0.0, 0.0],
+                torso_yaw: 0.0,
+                base_height: 0.89,
+                action: &self.action,
+                last_action: &self.zeros,
+                q: &self.q,
+                qd: &self.zeros,
+                last_qd: &self.zeros,
+                q_default: &self.zeros,
+                soft_limits: &self.limits,
+                torques: &self.zeros,
+                arm_joints: &[2, 3],
+                foot_force: &self.force,
+                foot_speed: &self.speed,
+                collisions: 0,
+                gait: &self.gait,
+                leg_offsets: &[0.0, 0.5],
+                dt: 0.02,
+            }
+        }
+    }
+
+    fn terms(f: &Fixture) -> RewardTerms {
+        compute(&RewardConfig::default(), &VonMisesCdf::new(50.0), &f.state())
+    }
+
+    fn idx(name: &str) -> usize {
+        TERM_NAMES.iter().position(|n| *n == name).unwrap()
+    }
+
+    #[test]
+    fn tracking_peaks_at_the_command() {
+        assert_eq!(tracking(1.0, 4.0, 0.5, 0.5), 1.0);
+        assert!(tracking(1.0, 4.0, 0.5, 0.3) < tracking(1.0, 4.0, 0.5, 0.4));
+        assert!((tracking(2.0, 1.0, 1.0, 0.0) - 2.0 * (-1.0f64).exp()).abs() < 1e-12);
+    }
+
+    #[test]
+    fn a_swinging_foot_that_pushes_scores_lower() {
+        // Phase 0.2: left foot (offset 0) swings, right (offset 0.5) stands.
+        let mut f = Fixture::new();
+        let clean = terms(&f).values[idx("periodic_swing_force")];
+        f.force[0] = 1.0; // the swinging left foot now carries body weight
+        let pushing = terms(&f).values[idx("periodic_swing_force")];
+        assert!(pushing < 0.5 * clean, "{pushing} vs {clean}");
+    }
+
+    #[test]
+    fn a_standing_foot_that_slides_scores_lower() {
+        let mut f = Fixture::new();
+        let still = terms(&f).values[idx("periodic_stance_speed")];
+        f.speed[1] = 0.5; // the standing right foot slides
+        let sliding = terms(&f).values[idx("periodic_stance_speed")];
+        assert!(sliding < 0.5 * still, "{sliding} vs {still}");
+        // The swinging foot's speed does not matter to the stance term.
+        let mut g = Fixture::new();
+        g.speed[0] = 2.0;
+        assert!((terms(&g).values[idx("periodic_stance_speed")] - still).abs() < 1e-6);
+    }
+
+    #[test]
+    fn regularisers_prefer_calm_states() {
+        let f = Fixture::new();
+        let base = terms(&f);
+        let mut g = Fixture::new();
+        g.action = vec![0.5; 4];
+        assert!(terms(&g).values[idx("action_rate")] < base.values[idx("action_rate")]);
+        let mut h = Fixture::new();
+        h.q = vec![0.0, 0.0, 0.8, 0.0]; // an arm joint away from its default
+        assert!(terms(&h).values[idx("arm_dof")] < base.values[idx("arm_dof")]);
+        h.q = vec![1.5, 0.0, 0.0, 0.0]; // past the soft limit
+        assert!(terms(&h).values[idx("dof_limits")] < 0.0);
+        assert_eq!(base.values[idx("dof_limits")], 0.0);
+    }
+
+    #[test]
+    fn limit_violation_counts_both_sides() {
+        let v = limit_violation(&[1.2, -1.5, 0.0], &[[-1.0, 1.0]; 3]);
+        assert!((v - 0.7).abs() < 1e-12);
+    }
+
+    #[test]
+    fn total_is_scaled_by_dt_and_clipped() {
+        let mut t = RewardTerms::default();
+        t.values[0] = 1.0;
+        t.values[1] = -3.0;
+        let cfg = RewardConfig::default();
+        assert_eq!(t.total(&cfg, 0.02), 0.0);
+        let cfg = RewardConfig { only_positive: false, ..cfg };
+        assert!((t.total(&cfg, 0.02) + 0.04).abs() < 1e-12);
+    }
+}

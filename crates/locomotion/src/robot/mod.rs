@@ -1,0 +1,7 @@
+//! The robot: its config (TOML) and the compiled MuJoCo model with resolved indices.
+
+pub mod config;
+pub mod model;
+
+pub use config::{FootConfig, JointConfig, MjcfSource, RobotConfig, RobotDescription};
+pub use model::{build_model, Drive, FootIndex, HeightfieldInput, JointIndex, RobotIndex, SimSettings};
