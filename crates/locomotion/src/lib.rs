@@ -12,3 +12,12 @@ pub use error::{Error, Result};
 pub mod config;
 pub mod gait;
 pub mod rewards;
+pub mod commands;
+pub mod domain_rand;
+pub mod env;
+pub mod math;
+pub mod observations;
+
+pub use config::EnvConfig;
+pub use env::LocomotionEnv;
+pub use robot::RobotDescription;

@@ -30,7 +30,7 @@
       <geom contype="0" conaffinity="0" group="1"/>
     </default>
     <default class="foot">
-      <geom type="capsule" size="0.015" friction="1.0 0.005 0.0001" rgba="0.2 0.2 0.2 1"/>
+      <geom type="sphere" size="0.015" friction="1.0 0.005 0.0001" rgba="0.2 0.2 0.2 1"/>
     </default>
   </default>
 
@@ -64,8 +64,10 @@
                 <body name="ankle_roll_l_link">
                   <joint name="ankle_roll_l_joint" class="ankle" axis="1 0 0" range="-0.4363 0.4363" actuatorfrcrange="-30 30"/>
                   <inertial pos="0.021 0 -0.033" mass="1.0174" diaginertia="0.0010 0.0061 0.0062"/>
-                  <geom name="foot_l_1" class="foot" fromto="-0.065 0.025 -0.042 0.135 0.025 -0.042"/>
-                  <geom name="foot_l_2" class="foot" fromto="-0.065 -0.025 -0.042 0.135 -0.025 -0.042"/>
+                  <geom name="foot_l_heel_l" class="foot" pos="-0.065 0.025 -0.042"/>
+                  <geom name="foot_l_heel_r" class="foot" pos="-0.065 -0.025 -0.042"/>
+                  <geom name="foot_l_toe_l" class="foot" pos="0.135 0.025 -0.042"/>
+                  <geom name="foot_l_toe_r" class="foot" pos="0.135 -0.025 -0.042"/>
                   <geom class="visual" type="box" size="0.14 0.056 0.02" pos="0.041 0 -0.025"/>
                 </body>
               </body>
@@ -94,8 +96,10 @@
                 <body name="ankle_roll_r_link">
                   <joint name="ankle_roll_r_joint" class="ankle" axis="1 0 0" range="-0.4363 0.4363" actuatorfrcrange="-30 30"/>
                   <inertial pos="0.021 0 -0.033" mass="1.0174" diaginertia="0.0010 0.0061 0.0062"/>
-                  <geom name="foot_r_1" class="foot" fromto="-0.065 0.025 -0.042 0.135 0.025 -0.042"/>
-                  <geom name="foot_r_2" class="foot" fromto="-0.065 -0.025 -0.042 0.135 -0.025 -0.042"/>
+                  <geom name="foot_r_heel_l" class="foot" pos="-0.065 0.025 -0.042"/>
+                  <geom name="foot_r_heel_r" class="foot" pos="-0.065 -0.025 -0.042"/>
+                  <geom name="foot_r_toe_l" class="foot" pos="0.135 0.025 -0.042"/>
+                  <geom name="foot_r_toe_r" class="foot" pos="0.135 -0.025 -0.042"/>
                   <geom class="visual" type="box" size="0.14 0.056 0.02" pos="0.041 0 -0.025"/>
                 </body>
               </body>
@@ -141,13 +145,13 @@
     <position name="hip_pitch_l" joint="hip_pitch_l_joint" kp="700" kv="10" forcerange="-300 300"/>
     <position name="hip_yaw_l" joint="hip_yaw_l_joint" kp="500" kv="5" forcerange="-180 180"/>
     <position name="knee_pitch_l" joint="knee_pitch_l_joint" kp="700" kv="10" forcerange="-300 300"/>
-    <position name="ankle_pitch_l" joint="ankle_pitch_l_joint" kp="30" kv="2.5" forcerange="-60 60"/>
+    <position name="ankle_pitch_l" joint="ankle_pitch_l_joint" kp="300" kv="5" forcerange="-60 60"/>
     <position name="ankle_roll_l" joint="ankle_roll_l_joint" kp="16.8" kv="1.4" forcerange="-30 30"/>
     <position name="hip_roll_r" joint="hip_roll_r_joint" kp="700" kv="10" forcerange="-180 180"/>
     <position name="hip_pitch_r" joint="hip_pitch_r_joint" kp="700" kv="10" forcerange="-300 300"/>
     <position name="hip_yaw_r" joint="hip_yaw_r_joint" kp="500" kv="5" forcerange="-180 180"/>
     <position name="knee_pitch_r" joint="knee_pitch_r_joint" kp="700" kv="10" forcerange="-300 300"/>
-    <position name="ankle_pitch_r" joint="ankle_pitch_r_joint" kp="30" kv="2.5" forcerange="-60 60"/>
+    <position name="ankle_pitch_r" joint="ankle_pitch_r_joint" kp="300" kv="5" forcerange="-60 60"/>
     <position name="ankle_roll_r" joint="ankle_roll_r_joint" kp="16.8" kv="1.4" forcerange="-30 30"/>
     <position name="shoulder_pitch_l" joint="shoulder_pitch_l_joint" kp="60" kv="3" forcerange="-52.5 52.5"/>
     <position name="shoulder_roll_l" joint="shoulder_roll_l_joint" kp="20" kv="1.5" forcerange="-52.5 52.5"/>

@@ -1,0 +1,251 @@
+//! The batched locomotion env: one MuJoCo model (with variants for domain randomisation), one
+//! `MjData` per env, stepped in parallel on rayon's pool; envs that finish are reset in place.
+//!
+//! A step runs in three phases: (1) every env steps in parallel and writes its own rows of the
+//! shared observation buffers; (2) serially, finished episodes are collected, time-out rows are
+//! copied to `final_obs`, and the curriculum moves robots between levels (its random stream is
+//! shared, so this must be serial to stay reproducible); (3) finished envs reset in parallel.
+//! Each env has its own random stream, so results do not depend on the thread count.
+
+mod sensing;
+mod state;
+mod world;
+
+use dppo_perception::ScanGrid;
+use dppo_terrain::{Curriculum, CurriculumConfig, Terrain, TerrainConfig};
+use dppo_vecenv::{EnvSpec, EpisodeInfo, Observations, StepOut, VecEnv};
+use rayon::prelude::*;
+
+pub use sensing::BodyRole;
+pub use state::{EnvState, Rows, StepFlags};
+pub use world::World;
+
+use crate::config::EnvConfig;
+use crate::domain_rand::build_variants;
+use crate::error::{Error, Result};
+use crate::gait::VonMisesCdf;
+use crate::observations::ObsLayout;
+use crate::robot::{build_model, HeightfieldInput, RobotDescription, SimSettings};
+
+/// Counters of unusual events since construction.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct EnvCounters {
+    /// Envs reset because their simulation became unstable.
+    pub unstable_resets: u64,
+    /// Episodes that ended in failure.
+    pub terminations: u64,
+    /// Episodes that timed out.
+    pub time_outs: u64,
+}
+
+/// The humanoid locomotion env.
+pub struct LocomotionEnv {
+    world: World,
+    envs: Vec<EnvState>,
+    curriculum: Curriculum,
+    spec: EnvSpec,
+    obs: Observations,
+    final_obs: Observations,
+    rewards: Vec<f32>,
+    terminated: Vec<bool>,
+    truncated: Vec<bool>,
+    invalid: Vec<bool>,
+    done: Vec<bool>,
+    episodes: Vec<EpisodeInfo>,
+    counters: EnvCounters,
+}
+
+impl LocomotionEnv {
+    /// Builds the terrain, compiles robot + terrain into a model, and creates `cfg.num_envs` envs.
+    pub fn new(
+        cfg: EnvConfig,
+        terrain_cfg: &TerrainConfig,
+        curriculum_cfg: &CurriculumConfig,
+        robot: &RobotDescription,
+        seed: u64,
+    ) -> Result<Self> {
+        cfg.validate().map_err(Error::Config)?;
+        if cfg.gait.leg_offsets.len() != robot.config.feet.len() {
+            return Err(Error::Config(format!(
+                "env.gait.leg_offsets has {} entries but the robot has {} feet",
+                cfg.gait.leg_offsets.len(),
+                robot.config.feet.len()
+            )));
+        }
+        let terrain = Terrain::generate(terrain_cfg, seed).map_err(|e| Error::Terrain(e.to_string()))?;
+        let curriculum = Curriculum::new(curriculum_cfg, terrain_cfg, cfg.num_envs, seed)
+            .map_err(|e| Error::Terrain(e.to_string()))?;
+        let field = terrain.field();
+        let hf = HeightfieldInput { heights: field.heights(), nx: field.nx(), ny: field.ny(), scale: field.horizontal_scale() };
+        let sim = SimSettings { dt: cfg.sim_dt, memory_bytes: cfg.mujoco_memory_bytes };
+        let (model, index) = build_model(robot, &hf, sim)?;
+        let roles = sensing::body_roles(&model, &index);
+        let variants = build_variants(model, index.base_body, &cfg.domain_rand, seed)?;
+        let layout = ObsLayout { joints: index.joints.len(), feet: index.feet.len(), dots: cfg.scan.num_x * cfg.scan.num_y };
+        let dt = cfg.step_dt();
+        let world = World {
+            grid: ScanGrid::new(&cfg.scan),
+            vm: VonMisesCdf::new(cfg.gait.kappa),
+            layout,
+            soft_limits: World::soft_limits(&index, cfg.rewards.soft_dof_limit),
+            q_default: index.joints.iter().map(|j| j.default).collect(),
+            action_scale: robot.config.action_scale,
+            base_init_height: robot.config.base_init_height,
+            body_weight: index.total_mass * 9.81,
+            max_steps: cfg.max_episode_steps(),
+            dt,
+            max_cycle_steps: ((cfg.gait.cycle_time[1] / dt).round() as usize).max(1),
+            terrain,
+            variants,
+            index,
+            roles,
+            cfg,
+        };
+        let n = world.cfg.num_envs;
+        let spec = EnvSpec {
+            num_envs: n,
+            action_dim: world.index.joints.len(),
+            obs_groups: layout.groups(),
+            step_dt: dt,
+            max_episode_steps: world.max_steps,
+        };
+        let envs = (0..n).map(|i| EnvState::new(&world, i, seed)).collect();
+        let obs = Observations::zeros(&spec);
+        Ok(Self {
+            final_obs: obs.clone(),
+            obs,
+            world,
+            envs,
+            curriculum,
+            spec,
+            rewards: vec![0.0; n],
+            terminated: vec![false; n],
+            truncated: vec![false; n],
+            invalid: vec![false; n],
+            done: vec![false; n],
+            episodes: Vec::new(),
+            counters: EnvCounters::default(),
+        })
+    }
+
+    /// The shared read-only context.
+    pub fn world(&self) -> &World {
+        &self.world
+    }
+
+    /// The envs (read-only).
+    pub fn envs(&self) -> &[EnvState] {
+        &self.envs
+    }
+
+    /// The envs, mutably (tests and evaluation set commands or states).
+    pub fn envs_mut(&mut self) -> &mut [EnvState] {
+        &mut self.envs
+    }
+
+    /// The current observations.
+    pub fn observations(&self) -> &Observations {
+        &self.obs
+    }
+
+    /// The curriculum.
+    pub fn curriculum(&self) -> &Curriculum {
+        &self.curriculum
+    }
+
+    /// Event counters.
+    pub fn counters(&self) -> EnvCounters {
+        self.counters
+    }
+
+    /// Runs `f` on every env (or only those with `mask[i]`) in parallel, with its observation rows.
+    fn for_each_env<F>(&mut self, mask: Option<&[bool]>, f: F)
+    where
+        F: Fn(&World, usize, &mut EnvState, Rows<'_>) + Sync,
+    {
+        let world = &self.world;
+        let [p, h, sc, s, pr] = self.obs.buffers.as_mut_slice() else { unreachable!("five groups") };
+        let d = state::row_dims(&world.layout);
+        (
+            self.envs.par_iter_mut(),
+            p.par_chunks_mut(d[0]),
+            h.par_chunks_mut(d[1]),
+            sc.par_chunks_mut(d[2]),
+            s.par_chunks_mut(d[3]),
+            pr.par_chunks_mut(d[4]),
+        )
+            .into_par_iter()
+            .enumerate()
+            .filter(|(i, _)| mask.is_none_or(|m| m[*i]))
+            .for_each(|(i, (env, proprio, history, scan_clean, scan, privileged))| {
+                f(world, i, env, Rows { proprio, history, scan_clean, scan, privileged })
+            });
+    }
+}
+
+impl VecEnv for LocomotionEnv {
+    fn spec(&self) -> &EnvSpec {
+        &self.spec
+    }
+
+    fn reset(&mut self) -> &Observations {
+        let tiles: Vec<_> = (0..self.envs.len()).map(|i| self.curriculum.tile(i)).collect();
+        self.for_each_env(None, |world, i, env, rows| env.reset(world, tiles[i], rows));
+        &self.obs
+    }
+
+    fn step(&mut self, actions: &[f32]) -> StepOut<'_> {
+        let a = self.spec.action_dim;
+        assert_eq!(actions.len(), a * self.envs.len(), "actions must be [num_envs × action_dim]");
+        // Phase 1: step every env.
+        let mut flags = vec![StepFlags::default(); self.envs.len()];
+        {
+            let flag_slots: Vec<std::sync::Mutex<&mut StepFlags>> = flags.iter_mut().map(std::sync::Mutex::new).collect();
+            self.for_each_env(None, |world, i, env, rows| {
+                let out = env.step(world, &actions[i * a..(i + 1) * a], rows);
+                **flag_slots[i].lock().expect("not poisoned") = out;
+            });
+        }
+        // Phase 2: bookkeeping, in env order.
+        self.episodes.clear();
+        for (i, f) in flags.iter().enumerate() {
+            self.rewards[i] = f.reward;
+            self.terminated[i] = f.terminated;
+            self.truncated[i] = f.truncated;
+            self.invalid[i] = f.invalid;
+            self.done[i] = f.done();
+            if !f.done() {
+                continue;
+            }
+            self.counters.unstable_resets += f.invalid as u64;
+            self.counters.terminations += f.terminated as u64;
+            self.counters.time_outs += f.truncated as u64;
+            if f.truncated {
+                for (dst, (src, &d)) in self.final_obs.buffers.iter_mut().zip(self.obs.buffers.iter().zip(&self.obs.dims)) {
+                    dst[i * d..(i + 1) * d].copy_from_slice(&src[i * d..(i + 1) * d]);
+                }
+            }
+            let env = &mut self.envs[i];
+            if let Some(info) = env.finished.take() {
+                self.episodes.push(info);
+            }
+            if !f.invalid {
+                self.curriculum.update(i, env.distance_walked, env.commanded_distance);
+            }
+        }
+        // Phase 3: reset finished envs.
+        let tiles: Vec<_> = (0..self.envs.len()).map(|i| self.curriculum.tile(i)).collect();
+        let done = std::mem::take(&mut self.done);
+        self.for_each_env(Some(&done), |world, i, env, rows| env.reset(world, tiles[i], rows));
+        self.done = done;
+        StepOut {
+            obs: &self.obs,
+            rewards: &self.rewards,
+            terminated: &self.terminated,
+            truncated: &self.truncated,
+            invalid: &self.invalid,
+            final_obs: &self.final_obs,
+            episodes: &self.episodes,
+        }
+    }
+}

@@ -1,0 +1,164 @@
+//! Reads what the rewards and observations need out of an `MjData` after a step.
+//!
+//! Positions of the base come from `qpos` (after integration); body frames and contact forces
+//! come from the last step's forward pass (MuJoCo computes them before integrating), which lags
+//! by one physics step (5 ms) — the usual compromise, as a second forward pass would cost more
+//! than the rest of the env.
+
+use mujoco_rs::prelude::*;
+
+/// The `MjData` type of every env: data over a shared model.
+pub type Data = MjData<std::sync::Arc<MjModel>>;
+
+use crate::math::{planar_to_yaw_frame, quat_to_mat, roll_pitch_yaw, to_body, to_world};
+use crate::robot::{Drive, RobotIndex};
+
+/// What a body touching the terrain means to the env.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct BodyRole {
+    /// Index of the foot this body is, if any.
+    pub foot: Option<usize>,
+    /// Its contact ends the episode.
+    pub terminates: bool,
+    /// Its contact is penalised.
+    pub penalised: bool,
+}
+
+/// Per-body roles, indexed by body id.
+pub fn body_roles(model: &MjModel, index: &RobotIndex) -> Vec<BodyRole> {
+    let mut roles = vec![BodyRole::default(); model.ffi().nbody as usize];
+    for (f, foot) in index.feet.iter().enumerate() {
+        roles[foot.body].foot = Some(f);
+    }
+    for &b in &index.termination_bodies {
+        roles[b].terminates = true;
+    }
+    for &b in &index.penalised_bodies {
+        roles[b].penalised = true;
+    }
+    roles
+}
+
+/// The base's pose and motion.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct BaseState {
+    /// World position.
+    pub pos: [f64; 3],
+    /// Body-to-world rotation.
+    pub rot: [[f64; 3]; 3],
+    /// Roll, pitch, yaw.
+    pub rpy: [f64; 3],
+    /// Linear velocity, body frame.
+    pub lin_vel_body: [f64; 3],
+    /// Linear velocity, world frame.
+    pub lin_vel_world: [f64; 3],
+    /// Angular velocity, body frame.
+    pub ang_vel_body: [f64; 3],
+    /// Gravity direction in the body frame.
+    pub gravity: [f64; 3],
+    /// `(vx, vy, ωz)` in the yaw frame (what commands are tracked against).
+    pub yaw_frame_vel: [f64; 3],
+}
+
+/// Reads the base state.
+pub fn base_state(data: &Data, index: &RobotIndex) -> BaseState {
+    let qpos = data.qpos();
+    let qvel = data.qvel();
+    let a = index.base_qpos;
+    let pos = [qpos[a], qpos[a + 1], qpos[a + 2]];
+    let quat = [qpos[a + 3], qpos[a + 4], qpos[a + 5], qpos[a + 6]];
+    let rot = quat_to_mat(normalise(quat));
+    let rpy = roll_pitch_yaw(&rot);
+    let d = index.base_dof;
+    let lin_vel_world = [qvel[d], qvel[d + 1], qvel[d + 2]];
+    let ang_vel_body = [qvel[d + 3], qvel[d + 4], qvel[d + 5]];
+    let lin_vel_body = to_body(&rot, lin_vel_world);
+    let gravity = to_body(&rot, [0.0, 0.0, -1.0]);
+    let planar = planar_to_yaw_frame(rpy[2], [lin_vel_world[0], lin_vel_world[1]]);
+    let yaw_rate = to_world(&rot, ang_vel_body)[2];
+    BaseState {
+        pos,
+        rot,
+        rpy,
+        lin_vel_body,
+        lin_vel_world,
+        ang_vel_body,
+        gravity,
+        yaw_frame_vel: [planar[0], planar[1], yaw_rate],
+    }
+}
+
+fn normalise(q: [f64; 4]) -> [f64; 4] {
+    let n = (q.iter().map(|v| v * v).sum::<f64>()).sqrt().max(1e-12);
+    [q[0] / n, q[1] / n, q[2] / n, q[3] / n]
+}
+
+/// Joint positions, velocities and torques in policy order.
+pub fn joint_state(data: &Data, index: &RobotIndex, applied: &[f64], q: &mut [f64], qd: &mut [f64], tau: &mut [f64]) {
+    let (qpos, qvel, qfrc) = (data.qpos(), data.qvel(), data.qfrc_actuator());
+    for (i, j) in index.joints.iter().enumerate() {
+        q[i] = qpos[j.qpos];
+        qd[i] = qvel[j.dof];
+        tau[i] = match j.drive {
+            Drive::Applied => applied[i],
+            _ => qfrc[j.dof],
+        };
+    }
+}
+
+/// Contacts with the terrain, summarised.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct ContactSummary {
+    /// Force magnitude on each foot (N).
+    pub foot_force: Vec<f64>,
+    /// A termination body touches the terrain with more than the threshold force.
+    pub terminating: bool,
+    /// Number of penalised bodies in contact (counted per contact point).
+    pub penalised: usize,
+}
+
+/// Sums terrain contact forces per foot and checks forbidden contacts.
+pub fn contacts(data: &Data, index: &RobotIndex, roles: &[BodyRole], threshold: f64, out: &mut ContactSummary) {
+    out.foot_force.iter_mut().for_each(|f| *f = 0.0);
+    out.terminating = false;
+    out.penalised = 0;
+    let geom_body = data.model().geom_bodyid();
+    for (i, c) in data.contact().iter().enumerate() {
+        let other = if c.geom[0] as usize == index.terrain_geom {
+            c.geom[1]
+        } else if c.geom[1] as usize == index.terrain_geom {
+            c.geom[0]
+        } else {
+            continue;
+        };
+        if other < 0 {
+            continue;
+        }
+        let role = roles[geom_body[other as usize] as usize];
+        if role == BodyRole::default() {
+            continue;
+        }
+        let f = data.contact_force(i);
+        let mag = (f[0] * f[0] + f[1] * f[1] + f[2] * f[2]).sqrt();
+        if let Some(foot) = role.foot {
+            out.foot_force[foot] += mag;
+        }
+        if role.terminates && mag > threshold {
+            out.terminating = true;
+        }
+        if role.penalised && mag > threshold {
+            out.penalised += 1;
+        }
+    }
+}
+
+/// Speed (m/s) and heading (rad) of each foot.
+pub fn feet(data: &Data, index: &RobotIndex, speed: &mut [f64], yaw: &mut [f64]) {
+    let xmat = data.xmat();
+    for (f, foot) in index.feet.iter().enumerate() {
+        let v = data.object_velocity(MjtObjBase::mjOBJ_BODY, foot.body, false);
+        speed[f] = (v[3] * v[3] + v[4] * v[4] + v[5] * v[5]).sqrt();
+        let m = xmat[foot.body];
+        yaw[f] = m[3].atan2(m[0]);
+    }
+}

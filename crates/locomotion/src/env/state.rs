@@ -1,0 +1,528 @@
+//! One env: its `MjData`, its random stream and the episode's bookkeeping; stepping and
+//! resetting it. Everything here touches only this env, so envs step in parallel.
+
+use std::sync::Arc;
+
+use dppo_perception::ScanNoise;
+use dppo_vecenv::{EpisodeEnd, EpisodeInfo};
+use mujoco_rs::mujoco_c::mjtWarning;
+use mujoco_rs::prelude::*;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+use super::sensing::{self, BaseState, ContactSummary, Data};
+use super::world::World;
+use crate::commands::{self, uniform};
+use crate::domain_rand::{self, EpisodeDraw};
+use crate::gait::{GaitClock, GaitParams};
+use crate::math::{wrap_angle, yaw_quat};
+use crate::observations::{self, ObsLayout, PrivilegedInputs, ProprioInputs};
+use crate::rewards::{self, RewardState, NUM_TERMS, TERM_NAMES};
+use crate::robot::{Drive, JointIndex};
+
+/// The observation rows of one env, borrowed from the batch buffers.
+pub struct Rows<'a> {
+    /// `proprio` row.
+    pub proprio: &'a mut [f32],
+    /// `history` row.
+    pub history: &'a mut [f32],
+    /// `scan_clean` row.
+    pub scan_clean: &'a mut [f32],
+    /// `scan` row.
+    pub scan: &'a mut [f32],
+    /// `privileged` row.
+    pub privileged: &'a mut [f32],
+}
+
+/// What one env step produced.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct StepFlags {
+    /// Reward of the step.
+    pub reward: f32,
+    /// Failed.
+    pub terminated: bool,
+    /// Timed out.
+    pub truncated: bool,
+    /// Simulation became unstable; drop the transition.
+    pub invalid: bool,
+}
+
+impl StepFlags {
+    /// The episode ended (for any reason).
+    pub fn done(&self) -> bool {
+        self.terminated || self.truncated || self.invalid
+    }
+}
+
+/// One env.
+pub struct EnvState {
+    data: Data,
+    model_variant: usize,
+    rng: ChaCha8Rng,
+    draw: EpisodeDraw,
+    /// Curriculum tile `(level, column)` of this episode.
+    pub tile: (usize, usize),
+    spawn: [f64; 2],
+    step: usize,
+    ret: f64,
+    term_sums: [f64; NUM_TERMS],
+    command: [f64; 3],
+    steps_to_resample: usize,
+    gait: GaitClock,
+    action: Vec<f64>,
+    last_action: Vec<f64>,
+    target: Vec<f64>,
+    prev_target: Vec<f64>,
+    applied: Vec<f64>,
+    q: Vec<f64>,
+    qd: Vec<f64>,
+    last_qd: Vec<f64>,
+    dq: Vec<f64>,
+    tau: Vec<f64>,
+    qd_noisy: Vec<f64>,
+    vel_ring: Vec<[f64; 3]>,
+    ring_len: usize,
+    ring_pos: usize,
+    ring_sum: [f64; 3],
+    last_push: [f64; 2],
+    since_push: f64,
+    scan_noise: ScanNoise,
+    scan_points: Vec<[f64; 2]>,
+    scan_heights: Vec<f32>,
+    frame: Vec<f32>,
+    foot_speed: Vec<f64>,
+    foot_yaw: Vec<f64>,
+    foot_force_bw: Vec<f64>,
+    contacts: ContactSummary,
+    warnings: [i32; mjtWarning::mjNWARNING as usize],
+    /// The episode that ended on the last step, if any.
+    pub finished: Option<EpisodeInfo>,
+    /// Planar distance from the spawn point (for the curriculum).
+    pub distance_walked: f64,
+    /// Distance the commands asked for over the episode (for the curriculum).
+    pub commanded_distance: f64,
+    /// Index of this env in the batch.
+    pub env_id: usize,
+}
+
+impl EnvState {
+    /// A new env over variant 0; call [`reset`](Self::reset) before stepping.
+    pub fn new(world: &World, env_id: usize, seed: u64) -> Self {
+        let nj = world.index.joints.len();
+        let nf = world.index.feet.len();
+        let layout = world.layout;
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        rng.set_stream(env_id as u64 + 1);
+        let data = MjData::new(world.variants[0].model.clone());
+        Self {
+            data,
+            model_variant: 0,
+            rng,
+            draw: EpisodeDraw { variant: 0, motor_strength: vec![1.0; nj], latency_steps: 0, steps_to_push: usize::MAX },
+            tile: (0, 0),
+            spawn: [0.0; 2],
+            step: 0,
+            ret: 0.0,
+            term_sums: [0.0; NUM_TERMS],
+            command: [0.0; 3],
+            steps_to_resample: 0,
+            gait: GaitClock::new(GaitParams { cycle_time: 1.0, swing_ratio: 0.4 }),
+            action: vec![0.0; nj],
+            last_action: vec![0.0; nj],
+            target: world.q_default.clone(),
+            prev_target: world.q_default.clone(),
+            applied: vec![0.0; nj],
+            q: vec![0.0; nj],
+            qd: vec![0.0; nj],
+            last_qd: vec![0.0; nj],
+            dq: vec![0.0; nj],
+            tau: vec![0.0; nj],
+            qd_noisy: vec![0.0; nj],
+            vel_ring: vec![[0.0; 3]; world.max_cycle_steps],
+            ring_len: 1,
+            ring_pos: 0,
+            ring_sum: [0.0; 3],
+            last_push: [0.0; 2],
+            since_push: 1e3,
+            scan_noise: ScanNoise::default(),
+            scan_points: vec![[0.0; 2]; layout.dots],
+            scan_heights: vec![0.0; layout.dots],
+            frame: vec![0.0; layout.proprio()],
+            foot_speed: vec![0.0; nf],
+            foot_yaw: vec![0.0; nf],
+            foot_force_bw: vec![0.0; nf],
+            contacts: ContactSummary { foot_force: vec![0.0; nf], ..Default::default() },
+            warnings: [0; mjtWarning::mjNWARNING as usize],
+            finished: None,
+            distance_walked: 0.0,
+            commanded_distance: 0.0,
+            env_id,
+        }
+    }
+
+    /// The env's `MjData` (for viewers, tests and benchmarks).
+    pub fn data(&self) -> &MjData<Arc<MjModel>> {
+        &self.data
+    }
+
+    /// Mutable access to the `MjData` (tests place the robot by hand).
+    pub fn data_mut(&mut self) -> &mut MjData<Arc<MjModel>> {
+        &mut self.data
+    }
+
+    /// The current command.
+    pub fn command(&self) -> [f64; 3] {
+        self.command
+    }
+
+    /// Overrides the command (evaluation, play, tests); it stays until the next resample.
+    pub fn set_command(&mut self, c: [f64; 3]) {
+        self.command = c;
+    }
+
+    /// This episode's randomisation.
+    pub fn draw(&self) -> &EpisodeDraw {
+        &self.draw
+    }
+
+    /// The gait clock.
+    pub fn gait(&self) -> &GaitClock {
+        &self.gait
+    }
+
+    /// Starts a new episode on tile `tile` and writes its first observations.
+    pub fn reset(&mut self, world: &World, tile: (usize, usize), rows: Rows<'_>) {
+        let cfg = &world.cfg;
+        let nj = world.index.joints.len();
+        self.draw = domain_rand::draw(&cfg.domain_rand, world.variants.len(), nj, world.dt, &mut self.rng);
+        if self.draw.variant != self.model_variant {
+            self.data.swap_model(world.variants[self.draw.variant].model.clone());
+            self.model_variant = self.draw.variant;
+        }
+        self.data.reset();
+        self.tile = tile;
+
+        let center = world.terrain.tile_center(tile.0, tile.1);
+        self.spawn = [center[0] + uniform(&mut self.rng, [-0.5, 0.5]), center[1] + uniform(&mut self.rng, [-0.5, 0.5])];
+        let yaw = uniform(&mut self.rng, [-std::f64::consts::PI, std::f64::consts::PI]);
+        let ground = world.terrain.field().height_at(self.spawn[0], self.spawn[1]);
+        {
+            let idx = &world.index;
+            let qpos = self.data.qpos_mut();
+            let a = idx.base_qpos;
+            qpos[a..a + 3].copy_from_slice(&[self.spawn[0], self.spawn[1], ground + world.base_init_height]);
+            qpos[a + 3..a + 7].copy_from_slice(&yaw_quat(yaw));
+            for (i, j) in idx.joints.iter().enumerate() {
+                let q = world.q_default[i] * uniform(&mut self.rng, [0.9, 1.1]);
+                qpos[j.qpos] = q.clamp(j.range[0], j.range[1]);
+            }
+            for j in &idx.held {
+                qpos[j.qpos] = j.default;
+            }
+        }
+        self.data.qvel_mut().iter_mut().for_each(|v| *v = 0.0);
+        self.target.copy_from_slice(&world.q_default);
+        self.prev_target.copy_from_slice(&world.q_default);
+        self.apply_drives(world, 0);
+        self.data.forward();
+        self.warnings = warning_counts(&self.data);
+
+        let g = &cfg.gait;
+        self.gait = GaitClock::new(GaitParams {
+            cycle_time: uniform(&mut self.rng, g.cycle_time),
+            swing_ratio: uniform(&mut self.rng, g.swing_ratio),
+        });
+        self.gait.phase = self.rng.random::<f64>();
+        self.ring_len = ((self.gait.params.cycle_time / world.dt).round() as usize).clamp(1, self.vel_ring.len());
+        self.vel_ring.iter_mut().for_each(|v| *v = [0.0; 3]);
+        self.ring_pos = 0;
+        self.ring_sum = [0.0; 3];
+
+        self.command = commands::sample(&cfg.commands, &mut self.rng);
+        self.steps_to_resample = resample_steps(world);
+        self.action.iter_mut().for_each(|a| *a = 0.0);
+        self.last_action.iter_mut().for_each(|a| *a = 0.0);
+        self.last_qd.iter_mut().for_each(|a| *a = 0.0);
+        self.applied.iter_mut().for_each(|a| *a = 0.0);
+        self.last_push = [0.0; 2];
+        self.since_push = 1e3;
+        self.scan_noise.reset(&cfg.scan_noise, &mut self.rng);
+        self.step = 0;
+        self.ret = 0.0;
+        self.term_sums = [0.0; NUM_TERMS];
+        self.distance_walked = 0.0;
+        self.commanded_distance = 0.0;
+
+        let base = sensing::base_state(&self.data, &world.index);
+        sensing::joint_state(&self.data, &world.index, &self.applied, &mut self.q, &mut self.qd, &mut self.tau);
+        sensing::contacts(&self.data, &world.index, &world.roles, cfg.termination.contact_force, &mut self.contacts);
+        self.write_observations(world, &base, rows, true);
+    }
+
+    /// Applies `action` (one row, policy order) for one env step.
+    pub fn step(&mut self, world: &World, action: &[f32], rows: Rows<'_>) -> StepFlags {
+        let cfg = &world.cfg;
+        let clip = cfg.observations.clip;
+        std::mem::swap(&mut self.last_action, &mut self.action);
+        std::mem::swap(&mut self.prev_target, &mut self.target);
+        for i in 0..self.action.len() {
+            let a = (action[i] as f64).clamp(-clip, clip);
+            self.action[i] = if a.is_finite() { a } else { 0.0 };
+            self.target[i] = world.q_default[i] + world.action_scale * self.action[i];
+        }
+        self.maybe_push(world);
+        for sub in 0..cfg.decimation {
+            self.apply_drives(world, sub);
+            self.data.step();
+        }
+        if self.unstable() {
+            self.finished = Some(self.episode_info(world, EpisodeEnd::Unstable));
+            return StepFlags { invalid: true, ..Default::default() };
+        }
+
+        let idx = &world.index;
+        let base = sensing::base_state(&self.data, idx);
+        sensing::joint_state(&self.data, idx, &self.applied, &mut self.q, &mut self.qd, &mut self.tau);
+        sensing::contacts(&self.data, idx, &world.roles, cfg.termination.contact_force, &mut self.contacts);
+        sensing::feet(&self.data, idx, &mut self.foot_speed, &mut self.foot_yaw);
+        for (bw, f) in self.foot_force_bw.iter_mut().zip(&self.contacts.foot_force) {
+            *bw = f / world.body_weight;
+        }
+        self.gait.advance(world.dt);
+        self.step += 1;
+        self.since_push += world.dt;
+        self.push_velocity(base.yaw_frame_vel);
+        self.commanded_distance += self.command[0].hypot(self.command[1]) * world.dt;
+        self.distance_walked = (base.pos[0] - self.spawn[0]).hypot(base.pos[1] - self.spawn[1]);
+
+        let ground = world.terrain.field().height_at(base.pos[0], base.pos[1]);
+        let base_height = base.pos[2] - ground;
+        let torso_yaw = match idx.torso_yaw {
+            Some(j) => self.q[j],
+            None => wrap_angle(base.rpy[2] - mean_angle(&self.foot_yaw)),
+        };
+        let terms = rewards::compute(
+            &cfg.rewards,
+            &world.vm,
+            &RewardState {
+                command: self.command,
+                velocity: base.yaw_frame_vel,
+                lin_vel_z: base.lin_vel_world[2],
+                ang_vel_xy: [base.ang_vel_body[0], base.ang_vel_body[1]],
+                roll_pitch: [base.rpy[0], base.rpy[1]],
+                torso_yaw,
+                base_height,
+                action: &self.action,
+                last_action: &self.last_action,
+                q: &self.q,
+                qd: &self.qd,
+                last_qd: &self.last_qd,
+                q_default: &world.q_default,
+                soft_limits: &world.soft_limits,
+                torques: &self.tau,
+                arm_joints: &idx.arm_joints,
+                foot_force: &self.foot_force_bw,
+                foot_speed: &self.foot_speed,
+                collisions: self.contacts.penalised,
+                gait: &self.gait,
+                leg_offsets: &cfg.gait.leg_offsets,
+                dt: world.dt,
+            },
+        );
+        let t = &cfg.termination;
+        let terminated = self.contacts.terminating
+            || base.rpy[0].abs() > t.max_tilt
+            || base.rpy[1].abs() > t.max_tilt
+            || base_height < t.min_base_height;
+        let truncated = !terminated && self.step >= world.max_steps;
+        let mut reward = terms.total(&cfg.rewards, world.dt);
+        if terminated {
+            reward += cfg.rewards.termination;
+        }
+        self.ret += reward;
+        for (s, v) in self.term_sums.iter_mut().zip(&terms.values) {
+            *s += v * world.dt;
+        }
+
+        self.steps_to_resample -= 1;
+        if self.steps_to_resample == 0 {
+            self.command = commands::sample(&cfg.commands, &mut self.rng);
+            self.steps_to_resample = resample_steps(world);
+        }
+        self.write_observations(world, &base, rows, false);
+        self.last_qd.copy_from_slice(&self.qd);
+        if terminated || truncated {
+            let end = if terminated { EpisodeEnd::Terminated } else { EpisodeEnd::TimeOut };
+            self.finished = Some(self.episode_info(world, end));
+        }
+        StepFlags { reward: reward as f32, terminated, truncated, invalid: false }
+    }
+
+    /// PD control of every driven joint for physics sub-step `sub` (latency: the first
+    /// `latency_steps` sub-steps still track the previous target).
+    fn apply_drives(&mut self, world: &World, sub: usize) {
+        let idx = &world.index;
+        let delayed = sub < self.draw.latency_steps;
+        for (i, j) in idx.joints.iter().enumerate() {
+            let target = if delayed { self.prev_target[i] } else { self.target[i] };
+            self.applied[i] = drive(&mut self.data, j, target, self.draw.motor_strength[i]);
+        }
+        for j in &idx.held {
+            drive(&mut self.data, j, j.default, 1.0);
+        }
+    }
+
+    fn maybe_push(&mut self, world: &World) {
+        if self.draw.steps_to_push == usize::MAX {
+            return;
+        }
+        self.draw.steps_to_push -= 1;
+        if self.draw.steps_to_push > 0 {
+            return;
+        }
+        let dr = &world.cfg.domain_rand;
+        let p = domain_rand::push(dr, &mut self.rng);
+        let d = world.index.base_dof;
+        let qvel = self.data.qvel_mut();
+        qvel[d] += p[0];
+        qvel[d + 1] += p[1];
+        self.last_push = p;
+        self.since_push = 0.0;
+        self.draw.steps_to_push = domain_rand::push_interval(dr, world.dt, &mut self.rng);
+    }
+
+    fn push_velocity(&mut self, v: [f64; 3]) {
+        let old = self.vel_ring[self.ring_pos];
+        for k in 0..3 {
+            self.ring_sum[k] += v[k] - old[k];
+        }
+        self.vel_ring[self.ring_pos] = v;
+        self.ring_pos = (self.ring_pos + 1) % self.ring_len;
+    }
+
+    fn unstable(&mut self) -> bool {
+        let now = warning_counts(&self.data);
+        let warned = now != self.warnings;
+        self.warnings = now;
+        let bad = |v: &[f64]| v.iter().any(|x| !x.is_finite() || x.abs() > 1e4);
+        warned || bad(self.data.qpos()) || bad(self.data.qvel())
+    }
+
+    /// Per-term sums are reported per second of episode, as legged_gym logs them.
+    fn episode_info(&self, world: &World, end: EpisodeEnd) -> EpisodeInfo {
+        let secs = (self.step as f64 * world.dt).max(world.dt);
+        let mut extras: Vec<(String, f64)> =
+            TERM_NAMES.iter().zip(&self.term_sums).map(|(n, s)| (format!("rew_{n}"), s / secs)).collect();
+        extras.push(("terrain_level".into(), self.tile.0 as f64));
+        EpisodeInfo { env: self.env_id, return_: self.ret, length: self.step, end, extras }
+    }
+
+    fn write_observations(&mut self, world: &World, base: &BaseState, rows: Rows<'_>, reset: bool) {
+        let cfg = &world.cfg.observations;
+        let n = cfg.noise_level;
+        let rng = &mut self.rng;
+        let mut noisy = |v: [f64; 3], amp: f64| v.map(|x| x + n * amp * uniform(rng, [-1.0, 1.0]));
+        let ang_vel = noisy(base.ang_vel_body, cfg.noise_ang_vel);
+        let gravity = noisy(base.gravity, cfg.noise_gravity);
+        for i in 0..self.q.len() {
+            self.dq[i] = self.q[i] - world.q_default[i] + n * cfg.noise_dof_pos * uniform(&mut self.rng, [-1.0, 1.0]);
+        }
+        // Noisy q̇ goes into its own buffer: the clean q̇ is needed for the next step's rewards.
+        for i in 0..self.qd.len() {
+            self.qd_noisy[i] = self.qd[i] + n * cfg.noise_dof_vel * uniform(&mut self.rng, [-1.0, 1.0]);
+        }
+        let inv = 1.0 / self.ring_len as f64;
+        let avg = [self.ring_sum[0] * inv, self.ring_sum[1] * inv, self.ring_sum[2] * inv];
+        observations::write_proprio(
+            cfg,
+            &ProprioInputs {
+                ang_vel,
+                gravity,
+                command: self.command,
+                dq: &self.dq,
+                qd: &self.qd_noisy,
+                action: &self.action,
+                avg_vel: avg,
+                phase: self.gait.phase,
+                swing_ratio: self.gait.params.swing_ratio,
+                cycle_time: self.gait.params.cycle_time,
+            },
+            &mut self.frame,
+        );
+        rows.proprio.copy_from_slice(&self.frame);
+        if reset {
+            observations::fill_history(rows.history, &self.frame);
+        } else {
+            observations::push_history(rows.history, &self.frame);
+        }
+
+        world.grid.world_points(base.pos[0], base.pos[1], base.rpy[2], &mut self.scan_points);
+        world.terrain.field().heights_at(&self.scan_points, &mut self.scan_heights);
+        observations::write_scan(cfg, base.pos[2], &self.scan_heights, rows.scan_clean);
+        self.scan_noise.apply(&world.cfg.scan_noise, rows.scan_clean, rows.scan, &mut self.rng);
+
+        let variant = &world.variants[self.draw.variant];
+        for (bw, f) in self.foot_force_bw.iter_mut().zip(&self.contacts.foot_force) {
+            *bw = f / world.body_weight;
+        }
+        let ground = world.terrain.field().height_at(base.pos[0], base.pos[1]);
+        observations::write_privileged(
+            cfg,
+            &PrivilegedInputs {
+                lin_vel: base.lin_vel_body,
+                friction: variant.friction,
+                added_mass: variant.added_mass,
+                motor_strength: &self.draw.motor_strength,
+                foot_force: &self.foot_force_bw,
+                push: self.last_push,
+                since_push: self.since_push,
+                base_height: base.pos[2] - ground,
+            },
+            rows.privileged,
+        );
+    }
+}
+
+/// Layout-free helper so tests can size rows.
+pub fn row_dims(layout: &ObsLayout) -> [usize; 5] {
+    [layout.proprio(), layout.history(), layout.dots, layout.dots, layout.privileged()]
+}
+
+/// Sets the actuator input for joint `j` to track `target`; returns the torque written by the env
+/// (0 for position actuators, whose torque MuJoCo computes).
+fn drive(data: &mut MjData<Arc<MjModel>>, j: &JointIndex, target: f64, strength: f64) -> f64 {
+    let q = data.qpos()[j.qpos];
+    match j.drive {
+        Drive::Position { actuator } => {
+            // MuJoCo's position actuator applies kp·(ctrl − q) − kd·q̇; scaling the error by the
+            // motor strength scales the P term as a weaker motor would.
+            data.ctrl_mut()[actuator] = q + strength * (target - q);
+            0.0
+        }
+        Drive::Motor { actuator, gear } => {
+            let qd = data.qvel()[j.dof];
+            let tau = (strength * (j.kp * (target - q) - j.kd * qd)).clamp(-j.torque_limit, j.torque_limit);
+            data.ctrl_mut()[actuator] = tau / gear;
+            tau
+        }
+        Drive::Applied => {
+            let qd = data.qvel()[j.dof];
+            let tau = (strength * (j.kp * (target - q) - j.kd * qd)).clamp(-j.torque_limit, j.torque_limit);
+            data.qfrc_applied_mut()[j.dof] = tau;
+            tau
+        }
+    }
+}
+
+fn warning_counts(data: &Data) -> [i32; mjtWarning::mjNWARNING as usize] {
+    data.ffi().warning.each_ref().map(|w| w.number)
+}
+
+fn resample_steps(world: &World) -> usize {
+    ((world.cfg.commands.resample_time_s / world.dt).round() as usize).max(1)
+}
+
+fn mean_angle(a: &[f64]) -> f64 {
+    let (s, c) = a.iter().fold((0.0, 0.0), |(s, c), x| (s + x.sin(), c + x.cos()));
+    s.atan2(c)
+}

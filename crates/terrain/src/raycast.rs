@@ -1,0 +1,227 @@
+//! Ray casts against the triangulated surface, for the simulated depth camera.
+//!
+//! The ray walks the grid cell by cell in the order it crosses them (Amanatides & Woo, "A Fast
+//! Voxel Traversal Algorithm", 1987), so the first hit found is the nearest and the cost grows
+//! with the ray's length in cells, not with the grid's size. Inside a cell the ray crosses the
+//! split diagonal at most once; on each side the gap between ray and triangle plane is linear in
+//! the ray parameter, so its sign change gives the hit without a general ray–triangle test.
+
+use crate::grid::{Cell, Heightfield};
+
+/// A ray in grid units: xy divided by the grid spacing, z in metres, parameter `t` in metres.
+struct Ray {
+    origin: [f64; 3],
+    dir: [f64; 3],
+}
+
+impl Ray {
+    fn at(&self, t: f64) -> [f64; 3] {
+        std::array::from_fn(|k| self.origin[k] + self.dir[k] * t)
+    }
+}
+
+impl Heightfield {
+    /// Distance along the ray `origin + t · dir` (world metres; `dir` a unit vector, so that `t`
+    /// is a distance) to its first hit with the surface, for `t ∈ [0, max_dist]`; `None` if it
+    /// hits nothing. Allocates nothing.
+    ///
+    /// Only the surface over the grid's footprint can be hit: unlike
+    /// [`height_at`](Self::height_at), the edge heights do not extend outward. The grid is solid
+    /// below its surface, as MuJoCo's heightfield is: a ray that starts below the surface hits at
+    /// `t = 0`, and one that reaches the footprint's edge below the surface hits that side.
+    pub fn raycast(&self, origin: [f64; 3], dir: [f64; 3], max_dist: f64) -> Option<f64> {
+        let inv = 1.0 / self.horizontal_scale();
+        let ray = Ray {
+            origin: [origin[0] * inv, origin[1] * inv, origin[2]],
+            dir: [dir[0] * inv, dir[1] * inv, dir[2]],
+        };
+        let (mut t, t_end) = self.clip(&ray, max_dist)?;
+        let start = ray.at(t);
+        let last = [self.nx() - 2, self.ny() - 2];
+        let mut cell: [usize; 2] =
+            std::array::from_fn(|k| (start[k].max(0.0) as usize).min(last[k]));
+        // Per axis: the t of the next cell boundary crossed and the t between boundaries.
+        let mut next = [f64::INFINITY; 2];
+        let mut delta = [f64::INFINITY; 2];
+        for k in 0..2 {
+            let d = ray.dir[k];
+            if d != 0.0 {
+                let boundary = cell[k] as f64 + if d > 0.0 { 1.0 } else { 0.0 };
+                next[k] = t + (boundary - start[k]) / d;
+                delta[k] = 1.0 / d.abs();
+            }
+        }
+
+        loop {
+            let t_out = next[0].min(next[1]).min(t_end);
+            if let Some(hit) = self.hit_in_cell(&ray, cell, t, t_out) {
+                return Some(hit);
+            }
+            if t_out >= t_end {
+                return None;
+            }
+            let k = if next[0] < next[1] { 0 } else { 1 };
+            let step = if ray.dir[k] > 0.0 {
+                cell[k].checked_add(1)
+            } else {
+                cell[k].checked_sub(1)
+            };
+            cell[k] = step.filter(|&c| c <= last[k])?;
+            next[k] += delta[k];
+            t = t_out;
+        }
+    }
+
+    /// The part `[t_start, t_end]` of `[0, max_dist]` that can hold the first hit: over the
+    /// footprint, and not yet above the highest point (rising) or below the lowest (falling:
+    /// by then it has hit).
+    fn clip(&self, ray: &Ray, max_dist: f64) -> Option<(f64, f64)> {
+        let size = [(self.nx() - 1) as f64, (self.ny() - 1) as f64];
+        let (mut t0, mut t1) = (0.0_f64, max_dist);
+        for ((&o, &d), size) in ray.origin.iter().zip(&ray.dir).zip(size) {
+            if d == 0.0 {
+                if !(0.0..=size).contains(&o) {
+                    return None;
+                }
+            } else {
+                let (a, b) = (-o / d, (size - o) / d);
+                t0 = t0.max(a.min(b));
+                t1 = t1.min(a.max(b));
+            }
+        }
+        let (oz, dz) = (ray.origin[2], ray.dir[2]);
+        if dz < 0.0 {
+            t1 = t1.min(((self.min_height() - oz) / dz).max(t0));
+        } else {
+            t1 = t1.min((self.max_height() - oz) / dz.abs());
+        }
+        (t0 <= t1).then_some((t0, t1))
+    }
+
+    /// First hit inside cell `[ix, iy]` for `t ∈ [t_in, t_out]`.
+    fn hit_in_cell(&self, ray: &Ray, [ix, iy]: [usize; 2], t_in: f64, t_out: f64) -> Option<f64> {
+        let cell = self.cell(ix, iy);
+        let (a, b) = (ray.at(t_in), ray.at(t_out));
+        if a[2].min(b[2]) > cell.max() {
+            return None;
+        }
+        let local = |p: [f64; 3]| [p[0] - ix as f64, p[1] - iy as f64, p[2]];
+        let (a, b) = (local(a), local(b));
+        let (side_a, side_b) = (Cell::side(a[0], a[1]), Cell::side(b[0], b[1]));
+        // Where the ray crosses the diagonal, if it does inside this cell.
+        let t_split = if (side_a >= 0.0) != (side_b >= 0.0) {
+            t_in + (t_out - t_in) * side_a / (side_a - side_b)
+        } else {
+            t_out
+        };
+        let gap = |plane: [f64; 3], t: f64| {
+            let p = local(ray.at(t));
+            p[2] - (plane[0] + plane[1] * p[0] + plane[2] * p[1])
+        };
+        for (t0, t1, first) in [
+            (t_in, t_split, side_a >= 0.0),
+            (t_split, t_out, side_b >= 0.0),
+        ] {
+            let plane = cell.plane(first);
+            let (g0, g1) = (gap(plane, t0), gap(plane, t1));
+            if g0 <= 0.0 {
+                return Some(t0);
+            }
+            if g1 <= 0.0 {
+                return Some(t0 + (t1 - t0) * g0 / (g0 - g1));
+            }
+        }
+        None
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn tilted() -> Heightfield {
+        // z = 0.1·x over a 0.5 m grid.
+        let (nx, ny) = (5, 4);
+        let heights = (0..nx * ny)
+            .map(|i| (0.1 * 0.5 * (i % nx) as f64) as f32)
+            .collect();
+        Heightfield::new(nx, ny, 0.5, heights).unwrap()
+    }
+
+    #[test]
+    fn vertical_ray_hits_at_the_surface_height() {
+        let field = tilted();
+        let t = field
+            .raycast([1.3, 0.7, 2.0], [0.0, 0.0, -1.0], 10.0)
+            .unwrap();
+        assert!((t - (2.0 - 0.13)).abs() < 1e-6, "{t}");
+    }
+
+    #[test]
+    fn ray_hits_an_inclined_plane_analytically() {
+        // Ray from (0, 1, 1) along (a, 0, −c) meets z = 0.1 x at 1 − c t = 0.1 a t.
+        let field = tilted();
+        let (a, c) = (0.8_f64, 0.6_f64);
+        let t = field.raycast([0.0, 1.0, 1.0], [a, 0.0, -c], 10.0).unwrap();
+        assert!((t - 1.0 / (c + 0.1 * a)).abs() < 1e-6, "{t}");
+    }
+
+    #[test]
+    fn rays_that_miss_return_none() {
+        let field = tilted();
+        assert_eq!(field.raycast([1.0, 1.0, 1.0], [0.0, 0.6, 0.8], 10.0), None);
+        assert_eq!(field.raycast([1.0, 1.0, 1.0], [0.0, 0.0, -1.0], 0.5), None);
+        // Passes over the whole grid before it comes down.
+        assert_eq!(
+            field.raycast([-1.0, 1.0, 0.5], [0.9, 0.0, -0.05], 50.0),
+            None
+        );
+        // Starts outside the footprint and never enters it.
+        assert_eq!(field.raycast([-1.0, 1.0, 1.0], [0.0, 0.0, -1.0], 5.0), None);
+    }
+
+    #[test]
+    fn ray_from_outside_enters_the_footprint() {
+        let field = tilted();
+        // Meets z = 0.1 x where 1 − 0.6 t = 0.1 (−1 + 0.8 t), at t = 1.1 / 0.68 (x ≈ 0.29).
+        let t = field
+            .raycast([-1.0, 0.8, 1.0], [0.8, 0.0, -0.6], 10.0)
+            .unwrap();
+        assert!((t - 1.1 / 0.68).abs() < 1e-9, "{t}");
+        // Reaches the footprint's edge (t = 1.25) below the surface: hits the grid's side there.
+        let t = field
+            .raycast([-1.0, 0.8, 0.2], [0.8, 0.0, -0.6], 10.0)
+            .unwrap();
+        assert!((t - 1.25).abs() < 1e-9, "{t}");
+    }
+
+    #[test]
+    fn unbounded_rays_end_at_the_grid_heights() {
+        let field = tilted();
+        let t = field
+            .raycast([1.3, 0.7, 2.0], [0.0, 0.0, -1.0], f64::INFINITY)
+            .unwrap();
+        assert!((t - (2.0 - 0.13)).abs() < 1e-6, "{t}");
+        assert_eq!(
+            field.raycast([0.1, 0.1, 1.0], [1.0, 0.0, 0.0], f64::INFINITY),
+            None
+        );
+        assert_eq!(
+            field.raycast([0.1, 0.1, 1.0], [0.0, 0.0, 1.0], f64::INFINITY),
+            None
+        );
+        // Level, at z = 0.1: over the surface until x = 1, where z = 0.1 x meets it.
+        let t = field
+            .raycast([0.2, 0.1, 0.1], [1.0, 0.0, -0.0], f64::INFINITY)
+            .unwrap();
+        assert!((t - 0.8).abs() < 1e-6, "{t}");
+    }
+
+    #[test]
+    fn ray_starting_below_the_surface_hits_at_zero() {
+        assert_eq!(
+            tilted().raycast([1.0, 1.0, -0.5], [0.0, 0.6, 0.8], 10.0),
+            Some(0.0)
+        );
+    }
+}
