@@ -21,3 +21,4 @@ pub mod observations;
 pub use config::EnvConfig;
 pub use env::LocomotionEnv;
 pub use robot::RobotDescription;
+pub mod bench;

@@ -499,15 +499,14 @@ fn drive(data: &mut MjData<Arc<MjModel>>, j: &JointIndex, target: f64, strength:
             data.ctrl_mut()[actuator] = q + strength * (target - q);
             0.0
         }
+        // The damping half of PD is MuJoCo joint damping (see `robot::model`), integrated implicitly.
         Drive::Motor { actuator, gear } => {
-            let qd = data.qvel()[j.dof];
-            let tau = (strength * (j.kp * (target - q) - j.kd * qd)).clamp(-j.torque_limit, j.torque_limit);
+            let tau = (strength * j.kp * (target - q)).clamp(-j.torque_limit, j.torque_limit);
             data.ctrl_mut()[actuator] = tau / gear;
             tau
         }
         Drive::Applied => {
-            let qd = data.qvel()[j.dof];
-            let tau = (strength * (j.kp * (target - q) - j.kd * qd)).clamp(-j.torque_limit, j.torque_limit);
+            let tau = (strength * j.kp * (target - q)).clamp(-j.torque_limit, j.torque_limit);
             data.qfrc_applied_mut()[j.dof] = tau;
             tau
         }

@@ -7,7 +7,7 @@ use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
-use crate::error::{Error, Result};
+use crate::error::{one_line, Error, Result};
 
 /// The default robot's MJCF, embedded in the binary.
 pub const DEFAULT_MJCF: &str = include_str!("../../assets/tienkung18/tienkung18.xml");
@@ -178,16 +178,6 @@ impl RobotConfig {
     /// Index of a joint in policy order.
     pub fn joint_index(&self, name: &str) -> Option<usize> {
         self.joints.iter().position(|j| j.name == name)
-    }
-}
-
-/// First line of a (possibly multi-line) parser message, so errors stay one line.
-pub(crate) fn one_line(msg: &str) -> String {
-    let mut parts = msg.lines().map(str::trim).filter(|l| !l.is_empty() && !l.starts_with('|'));
-    let first = parts.next().unwrap_or_default().to_string();
-    match parts.last() {
-        Some(last) if last != first => format!("{first} ({last})"),
-        _ => first,
     }
 }
 

@@ -354,8 +354,9 @@ fn model_torque_limit(model: &MjModel, j: &JointIndex) -> Option<f64> {
     None
 }
 
-/// Makes the model's actuator agree with the config: a position actuator gets the config's
-/// gains and effort limit; a motor gets its ctrl range opened to the effort limit (the env clips).
+/// Makes the model agree with the config: a position actuator gets the config's gains and effort
+/// limit; a motor gets its ctrl range set to the effort limit (the env clips too) and, like a
+/// joint without actuator, its damping as MuJoCo joint damping.
 fn configure_drive(model: &mut MjModel, j: &JointIndex) {
     match j.drive {
         Drive::Position { actuator: a } => {
@@ -380,7 +381,10 @@ fn configure_drive(model: &mut MjModel, j: &JointIndex) {
                 model.actuator_ctrllimited_mut()[a] = true;
                 model.actuator_ctrlrange_mut()[a] = [-c, c];
             }
+            model.dof_damping_mut()[j.dof] = j.kd;
         }
-        Drive::Applied => {}
+        // Explicit damping kd·q̇ at a 5 ms step is unstable for stiff, light joints; as joint
+        // damping MuJoCo integrates it implicitly (implicitfast), so the env applies only kp.
+        Drive::Applied => model.dof_damping_mut()[j.dof] = j.kd,
     }
 }

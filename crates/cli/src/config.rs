@@ -1,0 +1,150 @@
+//! The run config: built-in defaults, then `--config FILE`, then `--set key=value`, in that order.
+//!
+//! Overrides are merged as TOML trees and the result is deserialised once with
+//! `deny_unknown_fields`, so a misspelt key — in a file or in `--set` — is an error naming it.
+
+use std::path::Path;
+
+use anyhow::{bail, Context, Result};
+use dppo_locomotion::error::one_line;
+use dppo_locomotion::EnvConfig;
+use dppo_terrain::{CurriculumConfig, TerrainConfig};
+use serde::{Deserialize, Serialize};
+use toml::{Table, Value};
+
+/// Everything a run is made of.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Config {
+    /// Seed of every random stream of the run.
+    pub seed: u64,
+    /// The locomotion env.
+    pub env: EnvConfig,
+    /// The terrain grid.
+    pub terrain: TerrainConfig,
+    /// The terrain curriculum.
+    pub curriculum: CurriculumConfig,
+}
+
+impl Config {
+    /// Defaults, overlaid with `file` (if any) and then with each `key=value` of `sets`.
+    pub fn load(file: Option<&Path>, sets: &[String]) -> Result<Self> {
+        let mut tree = Value::try_from(Config::default()).context("serialising the defaults")?;
+        if let Some(path) = file {
+            let text = std::fs::read_to_string(path).with_context(|| format!("cannot read config {}", path.display()))?;
+            let table: Table = text
+                .parse()
+                .map_err(|e: toml::de::Error| anyhow::anyhow!("{}: {}", path.display(), one_line(&e.to_string())))?;
+            merge(&mut tree, Value::Table(table));
+        }
+        for set in sets {
+            apply_set(&mut tree, set)?;
+        }
+        let config: Config = tree.try_into().map_err(|e: toml::de::Error| {
+            let origin = file.map(|p| p.display().to_string()).unwrap_or_else(|| "--set".into());
+            anyhow::anyhow!("invalid config ({origin}): {}", one_line(&e.to_string()))
+        })?;
+        config.env.validate().map_err(|e| anyhow::anyhow!("invalid config: {e}"))?;
+        config.terrain.validate().map_err(|e| anyhow::anyhow!("invalid config: terrain: {e}"))?;
+        config.curriculum.validate(&config.terrain).map_err(|e| anyhow::anyhow!("invalid config: curriculum: {e}"))?;
+        Ok(config)
+    }
+
+    /// The config as TOML (what `dppo config show` prints).
+    pub fn to_toml(&self) -> String {
+        toml::to_string(self).expect("configs serialise")
+    }
+}
+
+fn merge(base: &mut Value, over: Value) {
+    match (base, over) {
+        (Value::Table(b), Value::Table(o)) => {
+            for (k, v) in o {
+                match b.get_mut(&k) {
+                    Some(slot) => merge(slot, v),
+                    None => {
+                        b.insert(k, v);
+                    }
+                }
+            }
+        }
+        (slot, v) => *slot = v,
+    }
+}
+
+/// `a.b.c=value`: the value is read as TOML (numbers, booleans, arrays, strings in quotes),
+/// and as a bare string if it does not parse.
+fn apply_set(tree: &mut Value, set: &str) -> Result<()> {
+    let Some((key, raw)) = set.split_once('=') else {
+        bail!("--set {set:?}: expected key=value");
+    };
+    let key = key.trim();
+    if key.is_empty() || key.split('.').any(str::is_empty) {
+        bail!("--set {set:?}: malformed key");
+    }
+    let value = match format!("v = {raw}").parse::<Table>() {
+        Ok(mut t) => t.remove("v").expect("just parsed"),
+        Err(_) => Value::String(raw.trim().to_string()),
+    };
+    let mut node = tree;
+    let parts: Vec<&str> = key.split('.').collect();
+    for (i, part) in parts.iter().enumerate() {
+        let Value::Table(t) = node else {
+            bail!("--set {key}: `{}` is not a section", parts[..i].join("."));
+        };
+        if i + 1 == parts.len() {
+            t.insert(part.to_string(), value);
+            return Ok(());
+        }
+        node = t.entry(part.to_string()).or_insert_with(|| Value::Table(Table::new()));
+    }
+    unreachable!("the key has at least one part")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn defaults_load_and_show_round_trips() {
+        let c = Config::load(None, &[]).unwrap();
+        let back: Config = toml::from_str(&c.to_toml()).unwrap();
+        assert_eq!(c, back);
+    }
+
+    #[test]
+    fn set_overrides_nested_values() {
+        let c = Config::load(None, &["env.num_envs=7".into(), "env.commands.lin_vel_x=[0.0, 0.5]".into(), "seed=3".into()]).unwrap();
+        assert_eq!(c.env.num_envs, 7);
+        assert_eq!(c.env.commands.lin_vel_x, [0.0, 0.5]);
+        assert_eq!(c.seed, 3);
+    }
+
+    #[test]
+    fn unknown_keys_are_named() {
+        let err = Config::load(None, &["env.num_env=7".into()]).unwrap_err().to_string();
+        assert!(err.contains("num_env"), "{err}");
+        let err = Config::load(None, &["env.num_envs=lots".into()]).unwrap_err().to_string();
+        assert!(err.contains("num_envs"), "{err}");
+    }
+
+    #[test]
+    fn file_overrides_and_errors_name_the_file() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("c.toml");
+        std::fs::write(&p, "seed = 9\n[env]\ndecimation = 2\n").unwrap();
+        let c = Config::load(Some(&p), &["env.decimation=3".into()]).unwrap();
+        assert_eq!((c.seed, c.env.decimation), (9, 3));
+        std::fs::write(&p, "[env]\ndecimaton = 2\n").unwrap();
+        let err = Config::load(Some(&p), &[]).unwrap_err().to_string();
+        assert!(err.contains("decimaton") && err.contains("c.toml"), "{err}");
+        std::fs::write(&p, "[env\n").unwrap();
+        assert!(Config::load(Some(&p), &[]).unwrap_err().to_string().contains("c.toml"));
+    }
+
+    #[test]
+    fn invalid_values_are_named() {
+        let err = Config::load(None, &["env.sim_dt=-1.0".into()]).unwrap_err().to_string();
+        assert!(err.contains("env.sim_dt"), "{err}");
+    }
+}

@@ -1,0 +1,114 @@
+//! `dppo`: the command-line front of the framework. It parses arguments, loads configs, wires the
+//! libraries together and maps errors to exit codes; it holds no algorithm.
+
+mod bench;
+mod config;
+mod demo;
+mod runtime;
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use clap::{Args, Parser, Subcommand};
+
+use config::Config;
+
+#[derive(Parser)]
+#[command(name = "dppo", version, about = "Two-stage Distillation-PPO training of perceptive humanoid locomotion")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Inspect configs.
+    Config {
+        #[command(subcommand)]
+        action: ConfigAction,
+    },
+    /// Run the teacher env for a while with a standing policy and report what happens.
+    Demo(DemoArgs),
+    /// Measure speed.
+    Bench {
+        #[command(subcommand)]
+        what: BenchWhat,
+    },
+}
+
+#[derive(Subcommand)]
+enum ConfigAction {
+    /// Print the effective config (defaults, then --config, then --set).
+    Show(CommonArgs),
+}
+
+#[derive(Subcommand)]
+enum BenchWhat {
+    /// Env stepping against bare `mj_step` on the same model, envs and threads.
+    Env(bench::EnvBenchArgs),
+}
+
+/// Options every command that builds an env takes.
+#[derive(Args, Clone, Debug, Default)]
+pub struct CommonArgs {
+    /// TOML file overriding the built-in defaults.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Override one value, e.g. `--set env.num_envs=256` (repeatable; applied after --config).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub sets: Vec<String>,
+    /// Robot TOML (its `mjcf` path is relative to the file); default: the built-in humanoid.
+    #[arg(long)]
+    pub robot: Option<PathBuf>,
+    /// Seed of the run (overrides the config's `seed`).
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Worker threads (default: RAYON_NUM_THREADS, else all cores).
+    #[arg(long)]
+    pub threads: Option<usize>,
+}
+
+impl CommonArgs {
+    /// The effective config.
+    pub fn config(&self) -> anyhow::Result<Config> {
+        let mut sets = self.sets.clone();
+        if let Some(seed) = self.seed {
+            sets.push(format!("seed={seed}"));
+        }
+        Config::load(self.config.as_deref(), &sets)
+    }
+}
+
+#[derive(Args)]
+struct DemoArgs {
+    #[command(flatten)]
+    common: CommonArgs,
+    /// Number of envs.
+    #[arg(long, default_value_t = 64)]
+    envs: usize,
+    /// Simulated seconds to run.
+    #[arg(long, default_value_t = 10.0)]
+    seconds: f64,
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    match run(cli) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {}", runtime::one_line_error(&e));
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn run(cli: Cli) -> anyhow::Result<()> {
+    match cli.command {
+        Command::Config { action: ConfigAction::Show(common) } => {
+            print!("{}", common.config()?.to_toml());
+            Ok(())
+        }
+        Command::Demo(args) => demo::run(&args.common, args.envs, args.seconds),
+        Command::Bench { what: BenchWhat::Env(args) } => bench::env(&args),
+    }
+}

@@ -1,0 +1,59 @@
+//! Process-level set-up shared by the commands: MuJoCo check, thread pool, robot loading, errors.
+
+use anyhow::{bail, Context, Result};
+use dppo_locomotion::RobotDescription;
+
+use crate::CommonArgs;
+
+
+/// Fails with a one-line hint unless the loaded libmujoco is the version dppo was built for.
+pub fn check_mujoco() -> Result<()> {
+    // SAFETY: a pure query of the loaded library.
+    let v = unsafe { mujoco_rs::mujoco_c::mj_version() };
+    // Encoded as major·10⁶ + minor·10³ + patch; the bindings were generated for 3.17.0.
+    if v != mujoco_rs::mujoco_c::mjVERSION_HEADER as i32 {
+        bail!("libmujoco.so is MuJoCo {}.{}.{}, dppo needs 3.17.0: run scripts/setup", v / 1_000_000, v / 1000 % 1000, v % 1000);
+    }
+    Ok(())
+}
+
+/// Sizes rayon's global pool: `--threads`, else `RAYON_NUM_THREADS`, else all cores.
+pub fn init_threads(threads: Option<usize>) -> Result<usize> {
+    let mut b = rayon::ThreadPoolBuilder::new();
+    if let Some(t) = threads {
+        if t == 0 {
+            bail!("--threads must be ≥ 1");
+        }
+        b = b.num_threads(t);
+    }
+    b.build_global().context("cannot start the thread pool")?;
+    Ok(rayon::current_num_threads())
+}
+
+/// The robot of `--robot`, or the built-in humanoid.
+pub fn robot(common: &CommonArgs) -> Result<RobotDescription> {
+    Ok(match &common.robot {
+        Some(path) => RobotDescription::from_file(path)?,
+        None => RobotDescription::default_humanoid(),
+    })
+}
+
+/// The error chain on one line.
+pub fn one_line_error(e: &anyhow::Error) -> String {
+    let mut parts: Vec<String> = Vec::new();
+    for cause in e.chain() {
+        let s = cause.to_string().lines().map(str::trim).filter(|l| !l.is_empty()).collect::<Vec<_>>().join(" ");
+        if !parts.iter().any(|p| p.contains(&s)) {
+            parts.push(s);
+        }
+    }
+    parts.join(": ")
+}
+
+/// Peak resident memory of this process (MB), from /proc.
+pub fn peak_rss_mb() -> Option<f64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
+    let kb: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kb / 1024.0)
+}

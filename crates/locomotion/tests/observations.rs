@@ -1,0 +1,115 @@
+//! Observation groups read the world as documented: history order, scan dots over flat ground
+//! and next to a step.
+
+mod common;
+
+use dppo_locomotion::observations::{group, HISTORY_LEN};
+use dppo_terrain::{TerrainConfig, TerrainType};
+use dppo_vecenv::VecEnv;
+
+#[test]
+fn history_starts_filled_with_the_first_frame_and_runs_oldest_to_newest() {
+    let mut env = common::env(common::quiet_config(2), &common::flat_terrain(), 1);
+    let obs = env.reset().clone();
+    let d = obs.dims[group::PROPRIO];
+    for e in 0..2 {
+        let first = obs.row("proprio", e).unwrap().to_vec();
+        let hist = obs.row("history", e).unwrap();
+        assert_eq!(hist.len(), HISTORY_LEN * d);
+        assert!(hist.chunks(d).all(|f| f == first.as_slice()), "every frame is the first frame at reset");
+    }
+    let mut frames = vec![obs.row("proprio", 0).unwrap().to_vec()];
+    let actions = vec![0.1f32; 2 * 18];
+    for _ in 0..3 {
+        let out = env.step(&actions);
+        frames.push(out.obs.row("proprio", 0).unwrap().to_vec());
+    }
+    let hist = env.observations().row("history", 0).unwrap();
+    let n = HISTORY_LEN;
+    for (k, f) in frames.iter().rev().enumerate() {
+        assert_eq!(&hist[(n - 1 - k) * d..(n - k) * d], f.as_slice(), "frame {k} from the end");
+    }
+    // Before the reset frame, the history still holds copies of the first frame.
+    assert_eq!(&hist[(n - 5) * d..(n - 4) * d], frames[0].as_slice());
+}
+
+#[test]
+fn flat_ground_scan_reads_the_base_height() {
+    let mut env = common::env(common::quiet_config(3), &common::flat_terrain(), 2);
+    env.reset();
+    env.step(&vec![0.0; 3 * 18]);
+    for (e, state) in env.envs().iter().enumerate() {
+        let z = state.data().qpos()[2];
+        let ground = env.world().terrain.field().height_at(state.data().qpos()[0], state.data().qpos()[1]);
+        for (name, tol) in [("scan_clean", 1e-5), ("scan", 1e-5)] {
+            let row = env.observations().row(name, e).unwrap();
+            assert_eq!(row.len(), 441);
+            for &v in row {
+                assert!((v as f64 - (z - ground)).abs() < tol, "{name}: {v} vs {}", z - ground);
+            }
+        }
+    }
+}
+
+#[test]
+fn scan_dots_over_a_step_read_its_height() {
+    // Stairs up at the top level: 0.16 m steps, 0.30 m wide.
+    let terrain = TerrainConfig {
+        tile_length: 8.0,
+        tile_width: 8.0,
+        num_levels: 5,
+        border: 2.0,
+        types: vec![TerrainType::StairsUp],
+        ..Default::default()
+    };
+    let mut cfg = common::quiet_config(1);
+    cfg.observations.height_clip = [-10.0, 10.0];
+    let mut env = common::env(cfg, &terrain, 3);
+    env.reset();
+    let placed: Vec<f64>;
+    {
+        let world = env.world();
+        let [cx, cy] = world.terrain.tile_center(4, 0);
+        // Place the base 1.3 m from the tile centre along +x, facing +x.
+        let (x, y) = (cx + 1.3, cy);
+        // High enough that the legs touch nothing during the step.
+        let z = world.terrain.field().height_at(x, y) + 3.0;
+        let state = &mut env.envs_mut()[0];
+        let q = state.data_mut().qpos_mut();
+        q[0..3].copy_from_slice(&[x, y, z]);
+        q[3..7].copy_from_slice(&[1.0, 0.0, 0.0, 0.0]);
+        placed = vec![x, y, z];
+    }
+    // One step writes the observations at the new pose (the base barely moves in 20 ms of fall).
+    env.step(&[0.0; 18]);
+    let world = env.world();
+    let q = env.envs()[0].data().qpos().to_vec();
+    let (x, y, z) = (q[0], q[1], q[2]);
+    assert!((x - placed[0]).abs() < 0.01 && (y - placed[1]).abs() < 0.01);
+    let scan = env.observations().row("scan_clean", 0).unwrap();
+    let params = world.terrain.tile_params(4, 0);
+    let dppo_terrain::TileParams::Stairs { step_height, .. } = params else { panic!("stairs expected") };
+    let mut checked = 0;
+    for iy in 0..21 {
+        for ix in 0..21 {
+            let (px, py) = (x + (ix as f64 - 10.0) * 0.1, y + (iy as f64 - 10.0) * 0.1);
+            let truth = world.terrain.field().height_at(px, py);
+            let cell = |dx: f64| world.terrain.field().height_at(px + dx, py);
+            // Only dots well inside a tread (away from the one-cell ramp at each edge).
+            if (cell(0.06) - truth).abs() > 1e-6 || (cell(-0.06) - truth).abs() > 1e-6 {
+                continue;
+            }
+            let read = z - scan[iy * 21 + ix] as f64;
+            assert!((read - truth).abs() < 0.01, "dot ({ix},{iy}) reads {read}, tread at {truth}");
+            // Treads sit a whole number of steps above the tile's edge (height 0).
+            let k = (read / step_height.abs()).round();
+            assert!((read - k * step_height.abs()).abs() < 0.01, "dot ({ix},{iy}) reads {read}: not on a tread");
+            checked += 1;
+        }
+    }
+    // The patch spans several treads: readings differ by whole steps.
+    let reads: Vec<f64> = scan.iter().map(|&s| z - s as f64).collect();
+    let (lo, hi) = reads.iter().fold((f64::MAX, f64::MIN), |(a, b), &v| (a.min(v), b.max(v)));
+    assert!(hi - lo > 2.0 * step_height.abs() - 0.01, "patch covers {} m of height", hi - lo);
+    assert!(checked > 150, "{checked} dots checked");
+}

@@ -1,0 +1,139 @@
+//! The simulated world agrees with the env's own bookkeeping: the heightfield MuJoCo collides with
+//! is the surface the scan reads; episodes end and restart as reported; runs are reproducible.
+
+mod common;
+
+use dppo_terrain::TerrainConfig;
+use dppo_vecenv::{EpisodeEnd, VecEnv};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+#[test]
+fn mujoco_heightfield_is_the_surface_the_scan_reads() {
+    // The full default terrain: every type at every level.
+    let mut env = common::env(common::quiet_config(1), &TerrainConfig::default(), 5);
+    env.reset();
+    let terrain_geom = env.world().index.terrain_geom;
+    let [ex, ey] = env.world().terrain.field().extent();
+    let field_max = env.world().terrain.field().max_height();
+    let mut rng = ChaCha8Rng::seed_from_u64(11);
+    let mut probes = Vec::new();
+    for _ in 0..3000 {
+        probes.push([rng.random_range(0.5..ex - 0.5), rng.random_range(0.5..ey - 0.5)]);
+    }
+    let heights: Vec<f64> = probes.iter().map(|p| env.world().terrain.field().height_at(p[0], p[1])).collect();
+    let data = env.envs_mut()[0].data_mut();
+    let top = field_max + 10.0;
+    let mut worst: f64 = 0.0;
+    for (p, h) in probes.iter().zip(&heights) {
+        // Straight down; the robot stands elsewhere, so only the terrain can be hit.
+        let (geom, dist) = data.ray(&[p[0], p[1], top], &[0.0, 0.0, -1.0], None, true, Some(1), None);
+        assert_eq!(geom, Some(terrain_geom), "ray at {p:?} hit {geom:?}");
+        worst = worst.max(((top - dist) - h).abs());
+    }
+    assert!(worst < 1e-4, "largest difference between MuJoCo's surface and height_at: {worst} m");
+}
+
+fn random_actions(rng: &mut ChaCha8Rng, n: usize, scale: f32) -> Vec<f32> {
+    (0..n).map(|_| rng.random_range(-scale..scale)).collect()
+}
+
+fn rollout(threads: usize, seed: u64, steps: usize) -> (Vec<f32>, Vec<f32>) {
+    let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+    pool.install(|| {
+        let cfg = dppo_locomotion::EnvConfig { num_envs: 8, ..Default::default() };
+        let mut env = common::env(cfg, &TerrainConfig::default(), seed);
+        env.reset();
+        let mut rng = ChaCha8Rng::seed_from_u64(99);
+        let (mut obs, mut rew) = (Vec::new(), Vec::new());
+        for _ in 0..steps {
+            let a = random_actions(&mut rng, 8 * 18, 1.0);
+            let out = env.step(&a);
+            rew.extend_from_slice(out.rewards);
+            for b in &out.obs.buffers {
+                obs.extend_from_slice(b);
+            }
+        }
+        (obs, rew)
+    })
+}
+
+#[test]
+fn same_seed_gives_identical_runs_on_one_and_two_threads() {
+    let a = rollout(2, 7, 200);
+    let b = rollout(2, 7, 200);
+    assert!(a == b, "two runs with the same seed and threads differ");
+    let c = rollout(1, 7, 200);
+    assert!(a == c, "1 and 2 threads differ");
+    let d = rollout(2, 8, 20);
+    assert!(a.1[..d.1.len()] != d.1[..], "a different seed gives the same rewards");
+}
+
+#[test]
+fn time_outs_and_falls_are_reported_apart() {
+    let mut cfg = common::quiet_config(4);
+    cfg.episode_length_s = 0.5;
+    cfg.commands.standing_fraction = 1.0;
+    let mut env = common::env(cfg, &common::flat_terrain(), 4);
+    env.reset();
+    let zeros = vec![0.0f32; 4 * 18];
+    let mut time_outs = 0;
+    for step in 1..=25 {
+        let out = env.step(&zeros);
+        if step < 25 {
+            assert!(out.truncated.iter().all(|t| !t));
+        } else {
+            assert!(out.truncated.iter().all(|&t| t), "all envs time out at 0.5 s");
+            assert!(out.terminated.iter().all(|&t| !t));
+            for ep in out.episodes {
+                assert_eq!(ep.end, EpisodeEnd::TimeOut);
+                assert_eq!(ep.length, 25);
+                time_outs += 1;
+            }
+            // final_obs holds the last state before the reset, obs the new episode's first.
+            let last = out.final_obs.row("history", 0).unwrap();
+            let first = out.obs.row("history", 0).unwrap();
+            assert_ne!(last, first);
+            let d = out.obs.dims[0];
+            assert!(first.chunks(d).all(|f| f == &first[..d]), "the new history is all first frame");
+        }
+    }
+    assert_eq!(time_outs, 4);
+    assert_eq!(env.counters().time_outs, 4);
+
+    // Large random actions make the robots fall: terminations, not time-outs.
+    let mut cfg = common::quiet_config(4);
+    cfg.episode_length_s = 20.0;
+    let mut env = common::env(cfg, &common::flat_terrain(), 4);
+    env.reset();
+    let mut rng = ChaCha8Rng::seed_from_u64(3);
+    let mut falls = 0;
+    for _ in 0..300 {
+        let out = env.step(&random_actions(&mut rng, 4 * 18, 8.0));
+        for (i, ep) in out.episodes.iter().enumerate() {
+            assert_eq!(ep.end, EpisodeEnd::Terminated);
+            assert!(out.terminated[ep.env] && !out.truncated[ep.env], "episode {i}");
+            falls += 1;
+        }
+    }
+    assert!(falls > 0);
+    assert_eq!(env.counters().terminations, falls);
+    assert_eq!(env.counters().time_outs, 0);
+}
+
+#[test]
+fn an_unstable_simulation_is_reset_and_its_step_marked_invalid() {
+    let mut env = common::env(common::quiet_config(2), &common::flat_terrain(), 6);
+    env.reset();
+    env.envs_mut()[1].data_mut().qvel_mut()[0] = f64::NAN;
+    let out = env.step(&vec![0.0; 2 * 18]);
+    assert_eq!(out.invalid, &[false, true]);
+    assert!(!out.terminated[1] && !out.truncated[1]);
+    assert_eq!(out.episodes.len(), 1);
+    assert_eq!(out.episodes[0].end, EpisodeEnd::Unstable);
+    assert!(out.obs.buffers.iter().all(|b| b.iter().all(|v| v.is_finite())), "no NaN reaches the learner");
+    assert_eq!(env.counters().unstable_resets, 1);
+    // The env was reset and steps normally again.
+    let out = env.step(&vec![0.0; 2 * 18]);
+    assert_eq!(out.invalid, &[false, false]);
+}

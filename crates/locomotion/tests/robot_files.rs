@@ -1,0 +1,120 @@
+//! Robots described by files: torque motors with env-side PD, joints outside the policy held at
+//! their default, and clear errors for every kind of bad description.
+
+mod common;
+
+use std::path::Path;
+
+use dppo_locomotion::robot::config::{DEFAULT_MJCF, DEFAULT_ROBOT_TOML};
+use dppo_locomotion::robot::Drive;
+use dppo_locomotion::{LocomotionEnv, RobotDescription};
+use dppo_terrain::CurriculumConfig;
+use dppo_vecenv::VecEnv;
+
+/// The default humanoid with `motor` actuators (ctrl in N·m), as MuJoCo Menagerie robots have,
+/// and an extra unactuated `head_yaw` joint that the policy does not drive.
+fn motor_humanoid_mjcf() -> String {
+    let mut xml = String::new();
+    for line in DEFAULT_MJCF.lines() {
+        let t = line.trim_start();
+        if t.starts_with("<position ") && t.contains("joint=") {
+            let attr = |name: &str| t.split(&format!("{name}=\"")).nth(1).and_then(|r| r.split('"').next()).unwrap().to_string();
+            let range = attr("forcerange");
+            xml.push_str(&format!(
+                "    <motor name=\"{}\" joint=\"{}\" ctrlrange=\"{}\"/>\n",
+                attr("name"),
+                attr("joint"),
+                range
+            ));
+        } else if t.starts_with("<geom name=\"head\"") {
+            xml.push_str("      <body name=\"head_link\" pos=\"0.01 0 0.62\">\n");
+            xml.push_str("        <joint name=\"head_yaw\" axis=\"0 0 1\" range=\"-1 1\"/>\n");
+            xml.push_str("        <inertial pos=\"0 0 0\" mass=\"0.5\" diaginertia=\"0.002 0.002 0.002\"/>\n");
+            xml.push_str("        <geom name=\"head\" type=\"sphere\" size=\"0.1\"/>\n");
+            xml.push_str("      </body>\n");
+        } else {
+            xml.push_str(line);
+            xml.push('\n');
+        }
+    }
+    xml
+}
+
+fn write_robot(dir: &Path, xml: &str, toml: &str) -> std::path::PathBuf {
+    std::fs::create_dir_all(dir.join("mjcf")).unwrap();
+    std::fs::write(dir.join("mjcf/robot.xml"), xml).unwrap();
+    let p = dir.join("robot.toml");
+    std::fs::write(&p, toml.replace("mjcf = \"tienkung18.xml\"", "mjcf = \"mjcf/robot.xml\"")).unwrap();
+    p
+}
+
+fn build(path: &Path, envs: usize) -> Result<LocomotionEnv, String> {
+    let robot = RobotDescription::from_file(path).map_err(|e| e.to_string())?;
+    LocomotionEnv::new(common::quiet_config(envs), &common::flat_terrain(), &CurriculumConfig::default(), &robot, 0)
+        .map_err(|e| e.to_string())
+}
+
+#[test]
+fn torque_motor_robot_from_a_file_stands_and_holds_extra_joints() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = write_robot(dir.path(), &motor_humanoid_mjcf(), DEFAULT_ROBOT_TOML);
+    let mut env = build(&path, 2).unwrap();
+    let idx = &env.world().index;
+    assert!(idx.joints.iter().all(|j| matches!(j.drive, Drive::Motor { .. })));
+    assert_eq!(idx.held.len(), 1, "head_yaw is held");
+    let head = idx.held[0];
+    let torque_limits: Vec<f64> = idx.joints.iter().map(|j| j.torque_limit).collect();
+    env.reset();
+    // Nudge the held joint; PD brings it back while the robot stands for 3 s.
+    env.envs_mut()[0].data_mut().qpos_mut()[head.qpos] = 0.5;
+    let zeros = vec![0.0f32; 2 * 18];
+    for _ in 0..150 {
+        let out = env.step(&zeros);
+        assert!(out.terminated.iter().all(|t| !t), "fell");
+        assert!(out.invalid.iter().all(|t| !t), "unstable");
+        // Env-computed torques never exceed the effort limits.
+        for e in env.envs() {
+            let ctrl = e.data().ctrl();
+            for (c, lim) in ctrl.iter().zip(&torque_limits) {
+                assert!(c.abs() <= lim + 1e-9);
+            }
+        }
+    }
+    let q = env.envs()[0].data().qpos()[head.qpos];
+    assert!(q.abs() < 0.05, "held joint at {q}");
+}
+
+fn error_for(xml: &str, toml: &str) -> String {
+    let dir = tempfile::tempdir().unwrap();
+    let path = write_robot(dir.path(), xml, toml);
+    match build(&path, 1) {
+        Ok(_) => panic!("expected an error"),
+        Err(e) => e,
+    }
+}
+
+#[test]
+fn bad_robot_descriptions_give_one_line_errors() {
+    let cases = [
+        (DEFAULT_MJCF.to_string(), DEFAULT_ROBOT_TOML.replace("\"knee_pitch_l_joint\"\ndefault", "\"knee_l\"\ndefault"), "knee_l"),
+        (DEFAULT_MJCF.to_string(), DEFAULT_ROBOT_TOML.replace("base_body = \"pelvis\"", "base_body = \"torso\""), "torso"),
+        (DEFAULT_MJCF.to_string(), DEFAULT_ROBOT_TOML.replace("base_body = \"pelvis\"", "base_body = \"hip_roll_l_link\""), "free joint"),
+        (DEFAULT_MJCF.to_string(), DEFAULT_ROBOT_TOML.replace("\"foot_l_toe_l\"", "\"thigh_l\""), "thigh_l"),
+        (DEFAULT_MJCF.replace("<site name=\"imu\" pos=\"0 0 0\"/>", "<site name=\"imu\" pos=\"0 0 0\"/><body name=\"b\"><joint name=\"ball\" type=\"ball\"/><inertial pos=\"0 0 0\" mass=\"0.1\" diaginertia=\"1e-4 1e-4 1e-4\"/></body>"),
+            DEFAULT_ROBOT_TOML.replace("\"hip_roll_l_joint\"\ndefault", "\"ball\"\ndefault"), "ball"),
+        (DEFAULT_MJCF.replace("</worldbody>", "<body><geom type=\"nosuchtype\"/></body></worldbody>"), DEFAULT_ROBOT_TOML.to_string(), "nosuchtype"),
+        ("<mujoco><worldbody>".to_string(), DEFAULT_ROBOT_TOML.to_string(), "robot.xml"),
+        (DEFAULT_MJCF.to_string(), DEFAULT_ROBOT_TOML.replace("action_scale = 0.25", "action_scale = \"big\""), "action_scale"),
+    ];
+    for (xml, toml, needle) in cases {
+        let e = error_for(&xml, &toml);
+        assert!(e.contains(needle), "error {e:?} does not name {needle:?}");
+        assert!(!e.contains('\n'), "error is not one line: {e:?}");
+    }
+    let missing = RobotDescription::from_file(Path::new("/nonexistent/robot.toml")).unwrap_err().to_string();
+    assert!(missing.contains("/nonexistent/robot.toml"));
+    let dir = tempfile::tempdir().unwrap();
+    let p = dir.path().join("robot.toml");
+    std::fs::write(&p, DEFAULT_ROBOT_TOML).unwrap();
+    assert!(RobotDescription::from_file(&p).unwrap_err().to_string().contains("tienkung18.xml"));
+}
