@@ -5,7 +5,7 @@ use std::time::Instant;
 
 use anyhow::Result;
 use clap::Args;
-use dppo_locomotion::{bench::raw_physics_steps_per_s, LocomotionEnv};
+use dppo_locomotion::{bench::RawPhysics, LocomotionEnv};
 use dppo_vecenv::VecEnv;
 use serde_json::json;
 
@@ -19,16 +19,20 @@ pub struct EnvBenchArgs {
     /// Number of envs.
     #[arg(long, default_value_t = 256)]
     envs: usize,
-    /// Seconds of wall time per measurement.
-    #[arg(long, default_value_t = 5.0)]
+    /// Seconds of wall time in all, split over the rounds and between env and bare physics.
+    #[arg(long, default_value_t = 10.0)]
     seconds: f64,
+    /// Alternating env / bare-physics rounds; medians are reported, so load that comes and goes
+    /// on a shared machine hits both sides alike.
+    #[arg(long, default_value_t = 5)]
+    rounds: usize,
     /// Print one JSON object.
     #[arg(long)]
     json: bool,
 }
 
 /// Steps the env with zero actions (PD to the default pose, every observation and reward on),
-/// then bare `mj_step` on copies of the same data, both on the same pool.
+/// and bare `mj_step` on copies of the same data, on the same pool, in alternating windows.
 pub fn env(args: &EnvBenchArgs) -> Result<()> {
     runtime::check_mujoco()?;
     let threads = runtime::init_threads(args.common.threads)?;
@@ -39,19 +43,30 @@ pub fn env(args: &EnvBenchArgs) -> Result<()> {
     let spec = env.spec().clone();
     env.reset();
     let actions = vec![0.0f32; spec.num_envs * spec.action_dim];
-    // Warm up (first contacts, page faults), then measure.
+    // Warm up (first contacts, page faults), then alternate env and bare-physics windows.
     for _ in 0..10 {
         env.step(&actions);
     }
-    let start = Instant::now();
-    let mut steps = 0u64;
-    while start.elapsed().as_secs_f64() < args.seconds {
-        env.step(&actions);
-        steps += spec.num_envs as u64;
+    let mut raw = RawPhysics::new(&env);
+    let window = args.seconds / (2 * args.rounds.max(1)) as f64;
+    let (mut env_rates, mut raw_rates, mut ratios) = (Vec::new(), Vec::new(), Vec::new());
+    for _ in 0..args.rounds.max(1) {
+        let start = Instant::now();
+        let mut steps = 0u64;
+        while start.elapsed().as_secs_f64() < window {
+            env.step(&actions);
+            steps += spec.num_envs as u64;
+        }
+        let env_rate = steps as f64 / start.elapsed().as_secs_f64();
+        let raw_rate = raw.steps_per_s(window);
+        ratios.push(env_rate * cfg.env.decimation as f64 / raw_rate);
+        env_rates.push(env_rate);
+        raw_rates.push(raw_rate);
     }
-    let env_steps_per_s = steps as f64 / start.elapsed().as_secs_f64();
+    let env_steps_per_s = median(&env_rates);
     let physics_steps_per_s = env_steps_per_s * cfg.env.decimation as f64;
-    let raw = raw_physics_steps_per_s(&env, args.seconds);
+    let raw = median(&raw_rates);
+    let ratio = median(&ratios);
     let report = json!({
         "bench": "env",
         "envs": spec.num_envs,
@@ -61,7 +76,9 @@ pub fn env(args: &EnvBenchArgs) -> Result<()> {
         "env_steps_per_s": env_steps_per_s,
         "physics_steps_per_s": physics_steps_per_s,
         "raw_physics_steps_per_s": raw,
-        "ratio": physics_steps_per_s / raw,
+        "ratio": ratio,
+        "rounds": args.rounds.max(1),
+        "ratio_per_round": ratios,
         "unstable_resets": env.counters().unstable_resets,
         "peak_rss_mb": runtime::peak_rss_mb(),
     });
@@ -73,9 +90,17 @@ pub fn env(args: &EnvBenchArgs) -> Result<()> {
             env_steps_per_s,
             physics_steps_per_s,
             raw,
-            physics_steps_per_s / raw,
+            ratio,
             runtime::peak_rss_mb().unwrap_or(f64::NAN)
         );
     }
     Ok(())
+}
+
+/// Median of a non-empty sample.
+pub fn median(v: &[f64]) -> f64 {
+    let mut s = v.to_vec();
+    s.sort_by(|a, b| a.total_cmp(b));
+    let n = s.len();
+    if n % 2 == 1 { s[n / 2] } else { 0.5 * (s[n / 2 - 1] + s[n / 2]) }
 }

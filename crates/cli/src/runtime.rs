@@ -6,8 +6,12 @@ use dppo_locomotion::RobotDescription;
 use crate::CommonArgs;
 
 
-/// Fails with a one-line hint unless the loaded libmujoco is the version dppo was built for.
+/// Fails with a one-line hint unless the loaded libmujoco is the version dppo was built for, and
+/// routes MuJoCo's messages: warnings are dropped (the env detects instability from MuJoCo's
+/// warning counters and resets the env), an error is printed on one line before MuJoCo exits.
 pub fn check_mujoco() -> Result<()> {
+    // SAFETY: called first thing in every command, before any thread uses MuJoCo.
+    unsafe { mujoco_rs::logging::set_log_handler(mujoco_message) };
     // SAFETY: a pure query of the loaded library.
     let v = unsafe { mujoco_rs::mujoco_c::mj_version() };
     // Encoded as major·10⁶ + minor·10³ + patch; the bindings were generated for 3.17.0.
@@ -56,4 +60,11 @@ pub fn peak_rss_mb() -> Option<f64> {
     let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
     let kb: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
     Some(kb / 1024.0)
+}
+
+fn mujoco_message(m: &mujoco_rs::prelude::MjLogMessage) {
+    if m.level() == mujoco_rs::prelude::MjtLogLevel::mjLOG_ERROR {
+        let body = m.body().unwrap_or_default().replace('\n', " ");
+        eprintln!("error: MuJoCo: {} {}", m.subject(), body.trim());
+    }
 }

@@ -4,22 +4,34 @@ use std::time::Instant;
 
 use rayon::prelude::*;
 
-use crate::env::LocomotionEnv;
+use crate::env::{Data, LocomotionEnv};
 
-/// Physics steps per second of bare `mj_step` over copies of every env's current `MjData`, with
-/// their controls held, stepped in parallel on the current rayon pool for about `seconds`.
-pub fn raw_physics_steps_per_s(env: &LocomotionEnv, seconds: f64) -> f64 {
-    let mut datas: Vec<_> = env.envs().iter().map(|e| e.data().clone()).collect();
-    let chunk = env.world().cfg.decimation;
-    let start = Instant::now();
-    let mut steps = 0u64;
-    while start.elapsed().as_secs_f64() < seconds {
-        datas.par_iter_mut().for_each(|d| {
-            for _ in 0..chunk {
-                d.step();
-            }
-        });
-        steps += (datas.len() * chunk) as u64;
+/// Copies of every env's current `MjData`, to be stepped bare with their controls held.
+pub struct RawPhysics {
+    datas: Vec<Data>,
+    decimation: usize,
+}
+
+impl RawPhysics {
+    /// Snapshots the env's data.
+    pub fn new(env: &LocomotionEnv) -> Self {
+        Self { datas: env.envs().iter().map(|e| e.data().clone()).collect(), decimation: env.world().cfg.decimation }
     }
-    steps as f64 / start.elapsed().as_secs_f64()
+
+    /// Physics steps per second of bare `mj_step`, stepped in parallel on the current rayon pool
+    /// (one parallel pass per `decimation` steps, as the env does) for about `seconds`.
+    pub fn steps_per_s(&mut self, seconds: f64) -> f64 {
+        let chunk = self.decimation;
+        let start = Instant::now();
+        let mut steps = 0u64;
+        while start.elapsed().as_secs_f64() < seconds {
+            self.datas.par_iter_mut().for_each(|d| {
+                for _ in 0..chunk {
+                    d.step();
+                }
+            });
+            steps += (self.datas.len() * chunk) as u64;
+        }
+        steps as f64 / start.elapsed().as_secs_f64()
+    }
 }

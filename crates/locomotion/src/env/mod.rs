@@ -16,7 +16,7 @@ use dppo_terrain::{Curriculum, CurriculumConfig, Terrain, TerrainConfig};
 use dppo_vecenv::{EnvSpec, EpisodeInfo, Observations, StepOut, VecEnv};
 use rayon::prelude::*;
 
-pub use sensing::BodyRole;
+pub use sensing::{BodyRole, Data};
 pub use state::{EnvState, Rows, StepFlags};
 pub use world::World;
 
@@ -198,17 +198,14 @@ impl VecEnv for LocomotionEnv {
         let a = self.spec.action_dim;
         assert_eq!(actions.len(), a * self.envs.len(), "actions must be [num_envs × action_dim]");
         // Phase 1: step every env.
-        let mut flags = vec![StepFlags::default(); self.envs.len()];
-        {
-            let flag_slots: Vec<std::sync::Mutex<&mut StepFlags>> = flags.iter_mut().map(std::sync::Mutex::new).collect();
-            self.for_each_env(None, |world, i, env, rows| {
-                let out = env.step(world, &actions[i * a..(i + 1) * a], rows);
-                **flag_slots[i].lock().expect("not poisoned") = out;
-            });
-        }
+        self.for_each_env(None, |world, i, env, rows| {
+            env.flags = env.step(world, &actions[i * a..(i + 1) * a], rows);
+        });
         // Phase 2: bookkeeping, in env order.
         self.episodes.clear();
-        for (i, f) in flags.iter().enumerate() {
+        let mut any_done = false;
+        for i in 0..self.envs.len() {
+            let f = self.envs[i].flags;
             self.rewards[i] = f.reward;
             self.terminated[i] = f.terminated;
             self.truncated[i] = f.truncated;
@@ -217,6 +214,7 @@ impl VecEnv for LocomotionEnv {
             if !f.done() {
                 continue;
             }
+            any_done = true;
             self.counters.unstable_resets += f.invalid as u64;
             self.counters.terminations += f.terminated as u64;
             self.counters.time_outs += f.truncated as u64;
@@ -233,11 +231,14 @@ impl VecEnv for LocomotionEnv {
                 self.curriculum.update(i, env.distance_walked, env.commanded_distance);
             }
         }
-        // Phase 3: reset finished envs.
-        let tiles: Vec<_> = (0..self.envs.len()).map(|i| self.curriculum.tile(i)).collect();
-        let done = std::mem::take(&mut self.done);
-        self.for_each_env(Some(&done), |world, i, env, rows| env.reset(world, tiles[i], rows));
-        self.done = done;
+        // Phase 3: reset finished envs (their tiles were just updated by the curriculum).
+        if any_done {
+            let done = std::mem::take(&mut self.done);
+            let curriculum = &self.curriculum;
+            let tiles: Vec<_> = (0..self.envs.len()).map(|i| curriculum.tile(i)).collect();
+            self.for_each_env(Some(&done), |world, i, env, rows| env.reset(world, tiles[i], rows));
+            self.done = done;
+        }
         StepOut {
             obs: &self.obs,
             rewards: &self.rewards,

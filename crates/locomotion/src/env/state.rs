@@ -97,6 +97,8 @@ pub struct EnvState {
     warnings: [i32; mjtWarning::mjNWARNING as usize],
     /// The episode that ended on the last step, if any.
     pub finished: Option<EpisodeInfo>,
+    /// What the last step produced.
+    pub flags: StepFlags,
     /// Planar distance from the spawn point (for the curriculum).
     pub distance_walked: f64,
     /// Distance the commands asked for over the episode (for the curriculum).
@@ -154,6 +156,7 @@ impl EnvState {
             contacts: ContactSummary { foot_force: vec![0.0; nf], ..Default::default() },
             warnings: [0; mjtWarning::mjNWARNING as usize],
             finished: None,
+            flags: StepFlags::default(),
             distance_walked: 0.0,
             commanded_distance: 0.0,
             env_id,
