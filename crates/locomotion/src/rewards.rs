@@ -265,6 +265,45 @@ mod tests {
         assert_eq!(base.values[idx("dof_limits")], 0.0);
     }
 
+    /// Each regulariser scores a calm state above a restless one (exp terms are bounded by their
+    /// weight; linear penalties are ≤ 0 and zero when calm).
+    #[test]
+    fn every_regulariser_prefers_the_calm_state() {
+        type Mutate = fn(&mut RewardState<'_>);
+        let restless: [(&str, Mutate); 10] = [
+            ("dof_vel", |s| s.qd = &[3.0, 0.0, 0.0, 0.0]),
+            ("dof_acc", |s| s.qd = &[1.0, 0.0, 0.0, 0.0]),
+            ("orientation", |s| s.roll_pitch = [0.2, -0.1]),
+            ("torso_yaw", |s| s.torso_yaw = -0.3),
+            ("torques", |s| s.torques = &[50.0, 20.0, 0.0, 0.0]),
+            ("lin_vel_z", |s| s.lin_vel_z = 0.5),
+            ("ang_vel_xy", |s| s.ang_vel_xy = [1.0, 0.5]),
+            ("base_height", |s| s.base_height = 0.7),
+            ("collision", |s| s.collisions = 2),
+            ("tracking_yaw", |s| s.velocity[2] = 0.8),
+        ];
+        let cfg = RewardConfig::default();
+        let vm = VonMisesCdf::new(50.0);
+        let f = Fixture::new();
+        let calm = compute(&cfg, &vm, &f.state());
+        for (name, mutate) in restless {
+            let mut s = f.state();
+            mutate(&mut s);
+            let i = idx(name);
+            let v = compute(&cfg, &vm, &s).values[i];
+            assert!(v < calm.values[i], "{name}: restless {v} vs calm {}", calm.values[i]);
+            // No other term moved, except dof_acc which also sees q̇.
+            for (j, (a, b)) in compute(&cfg, &vm, &s).values.iter().zip(&calm.values).enumerate() {
+                if j != i && !(name == "dof_vel" && TERM_NAMES[j] == "dof_acc") && !(name == "dof_acc" && TERM_NAMES[j] == "dof_vel") {
+                    assert_eq!(a, b, "{name} changed {}", TERM_NAMES[j]);
+                }
+            }
+        }
+        // Bounded terms never exceed their weight.
+        assert!((calm.values[idx("orientation")] - cfg.orientation.weight).abs() < 1e-12);
+        assert_eq!(calm.values[idx("collision")], 0.0);
+    }
+
     #[test]
     fn limit_violation_counts_both_sides() {
         let v = limit_violation(&[1.2, -1.5, 0.0], &[[-1.0, 1.0]; 3]);

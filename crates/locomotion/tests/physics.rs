@@ -137,3 +137,28 @@ fn an_unstable_simulation_is_reset_and_its_step_marked_invalid() {
     let out = env.step(&vec![0.0; 2 * 18]);
     assert_eq!(out.invalid, &[false, false]);
 }
+
+#[test]
+fn restart_depends_only_on_the_seed_and_the_curriculum() {
+    let cfg = dppo_locomotion::EnvConfig { num_envs: 4, ..Default::default() };
+    let mut a = common::env(cfg.clone(), &TerrainConfig::default(), 3);
+    let mut b = common::env(cfg, &TerrainConfig::default(), 3);
+    a.reset();
+    b.reset();
+    let mut rng = ChaCha8Rng::seed_from_u64(1);
+    // `a` runs for a while first; after the same restart both continue identically.
+    for _ in 0..30 {
+        a.step(&random_actions(&mut rng, 4 * 18, 1.0));
+    }
+    b.set_curriculum(a.curriculum().clone()).unwrap();
+    let oa = a.restart(77).clone();
+    let ob = b.restart(77).clone();
+    assert_eq!(oa, ob);
+    for _ in 0..20 {
+        let act = random_actions(&mut rng, 4 * 18, 1.0);
+        let ra = a.step(&act).rewards.to_vec();
+        let rb = b.step(&act).rewards.to_vec();
+        assert_eq!(ra, rb);
+    }
+    assert_eq!(a.observations(), b.observations());
+}

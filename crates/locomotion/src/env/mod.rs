@@ -158,6 +158,29 @@ impl LocomotionEnv {
         self.counters
     }
 
+    /// Replaces the curriculum state (resuming a run).
+    pub fn set_curriculum(&mut self, curriculum: Curriculum) -> Result<()> {
+        if curriculum.num_envs() != self.envs.len() {
+            return Err(Error::Config(format!(
+                "the saved curriculum has {} envs, this run {}",
+                curriculum.num_envs(),
+                self.envs.len()
+            )));
+        }
+        self.curriculum = curriculum;
+        Ok(())
+    }
+
+    /// Starts every env afresh from a state that depends only on `seed` and the curriculum: each
+    /// env's random stream is re-seeded, then all are reset. A run resumed from a checkpoint
+    /// taken at such a boundary continues exactly as the run that never stopped.
+    pub fn restart(&mut self, seed: u64) -> &Observations {
+        for e in &mut self.envs {
+            e.reseed(seed);
+        }
+        self.reset()
+    }
+
     /// Runs `f` on every env (or only those with `mask[i]`) in parallel, with its observation rows.
     fn for_each_env<F>(&mut self, mask: Option<&[bool]>, f: F)
     where

@@ -163,6 +163,12 @@ impl EnvState {
         }
     }
 
+    /// Re-seeds this env's random stream (stream = env index, as at construction).
+    pub fn reseed(&mut self, seed: u64) {
+        self.rng = ChaCha8Rng::seed_from_u64(seed);
+        self.rng.set_stream(self.env_id as u64 + 1);
+    }
+
     /// The env's `MjData` (for viewers, tests and benchmarks).
     pub fn data(&self) -> &MjData<Arc<MjModel>> {
         &self.data
