@@ -1,0 +1,5 @@
+//! Learning algorithms: each owns its loss, its optimiser and its update loop.
+
+pub mod ppo;
+
+pub use ppo::{LrSchedule, Ppo, PpoConfig, UpdateStats};

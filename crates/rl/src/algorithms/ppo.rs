@@ -1,0 +1,604 @@
+//! Proximal Policy Optimisation (clip version), with rsl_rl's defaults and loss.
+//!
+//! This file holds the whole PPO loss and update, and nothing else learns here:
+//!
+//! * the clipped surrogate `max(−A·r, −A·clip(r, 1 ± ε))` ([`surrogate_loss`]),
+//! * the clipped value loss `max((V − R)², (V_old + clip(V − V_old, ±ε) − R)²)` ([`value_loss`]),
+//! * the entropy bonus of the diagonal Gaussian,
+//! * `loss = surrogate + c_v · value_loss − c_e · entropy`,
+//! * the adaptive-KL learning-rate schedule ([`adapt_learning_rate`]): per minibatch, before the
+//!   step, `lr ÷ 1.5` when `KL > 2·KL*`, `lr × 1.5` when `0 < KL < KL*/2`, kept in
+//!   `[1e-5, 1e-2]`,
+//! * a global gradient-norm clip (1.0) over actor and critic together, then [`Adam`].
+//!
+//! **Advantages are normalised once over the whole batch** (mean 0, std 1 over the valid
+//! transitions), rsl_rl's default (`normalize_advantage_per_mini_batch = False`): with a few
+//! minibatches per rollout the batch statistics are steadier and every minibatch sees the same
+//! scale. Invalid transitions are left out of the minibatches altogether, so every loss is a
+//! plain mean over the transitions that may be learned from.
+//!
+//! A minibatch whose loss or gradient is NaN / inf is skipped (no parameter changes), counted in
+//! [`UpdateStats::skipped_minibatches`], and reported once on stderr.
+
+use candle_core::{Device, Tensor};
+use rand::seq::SliceRandom;
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+use crate::modules::actor_critic::{ActorCritic, gaussian_entropy, gaussian_log_prob};
+use crate::optim::{Adam, AdamConfig, clip_coefficient, global_grad_norm};
+use crate::storage::RolloutStorage;
+use crate::util::with_f32_slice;
+use crate::{Error, Result};
+
+/// How the learning rate changes during training.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum LrSchedule {
+    /// Adapted per minibatch to keep the KL divergence near `desired_kl`.
+    #[default]
+    Adaptive,
+    /// Constant.
+    Fixed,
+}
+
+/// PPO's hyper-parameters; defaults are rsl_rl's.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PpoConfig {
+    /// ε of the ratio clip (and of the value clip).
+    pub clip_param: f64,
+    /// Discount γ.
+    pub gamma: f32,
+    /// GAE λ.
+    pub lambda: f32,
+    /// Passes over the rollout per update.
+    pub num_learning_epochs: usize,
+    /// Minibatches per pass.
+    pub num_mini_batches: usize,
+    /// Initial learning rate.
+    pub learning_rate: f64,
+    /// Learning-rate schedule.
+    pub schedule: LrSchedule,
+    /// Target KL of the adaptive schedule.
+    pub desired_kl: f64,
+    /// Factor by which the adaptive schedule lowers / raises the learning rate.
+    pub lr_factor: f64,
+    /// Lower bound of the adaptive learning rate.
+    pub min_learning_rate: f64,
+    /// Upper bound of the adaptive learning rate.
+    pub max_learning_rate: f64,
+    /// Weight of the value loss.
+    pub value_loss_coef: f64,
+    /// Clip the value loss around the old values.
+    pub use_clipped_value_loss: bool,
+    /// Weight of the entropy bonus.
+    pub entropy_coef: f64,
+    /// Global gradient-norm clip; 0 disables.
+    pub max_grad_norm: f64,
+    /// Normalise advantages over the batch.
+    pub normalize_advantage: bool,
+    /// Adam's hyper-parameters.
+    pub adam: AdamConfig,
+}
+
+impl Default for PpoConfig {
+    fn default() -> Self {
+        Self {
+            clip_param: 0.2,
+            gamma: 0.99,
+            lambda: 0.95,
+            num_learning_epochs: 5,
+            num_mini_batches: 4,
+            learning_rate: 1e-3,
+            schedule: LrSchedule::Adaptive,
+            desired_kl: 0.01,
+            lr_factor: 1.5,
+            min_learning_rate: 1e-5,
+            max_learning_rate: 1e-2,
+            value_loss_coef: 1.0,
+            use_clipped_value_loss: true,
+            entropy_coef: 0.01,
+            max_grad_norm: 1.0,
+            normalize_advantage: true,
+            adam: AdamConfig::default(),
+        }
+    }
+}
+
+impl PpoConfig {
+    /// Checks ranges.
+    pub fn validate(&self) -> Result<()> {
+        let bad = |m: &str| Err(Error::Config(format!("ppo: {m}")));
+        if self.num_learning_epochs == 0 || self.num_mini_batches == 0 {
+            return bad("num_learning_epochs and num_mini_batches must be ≥ 1");
+        }
+        if !(0.0..=1.0).contains(&self.gamma) || !(0.0..=1.0).contains(&self.lambda) {
+            return bad("gamma and lambda must lie in [0, 1]");
+        }
+        let positive = |x: f64| x.is_finite() && x > 0.0;
+        if !positive(self.learning_rate)
+            || self
+                .min_learning_rate
+                .partial_cmp(&self.max_learning_rate)
+                .is_none_or(|o| o.is_gt())
+        {
+            return bad("learning rates must be > 0 with min ≤ max");
+        }
+        if !positive(self.clip_param) || self.lr_factor.is_nan() || self.lr_factor < 1.0 {
+            return bad("clip_param must be > 0 and lr_factor ≥ 1");
+        }
+        Ok(())
+    }
+}
+
+/// Means over the minibatches of one update.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct UpdateStats {
+    /// Clipped surrogate loss.
+    pub surrogate_loss: f64,
+    /// (Clipped) value loss.
+    pub value_loss: f64,
+    /// Policy entropy.
+    pub entropy: f64,
+    /// KL(old ‖ new), measured before each step.
+    pub kl: f64,
+    /// Gradient norm before clipping.
+    pub grad_norm: f64,
+    /// Learning rate after the update.
+    pub learning_rate: f64,
+    /// Minibatches skipped for a non-finite loss or gradient.
+    pub skipped_minibatches: usize,
+    /// Minibatch updates applied.
+    pub minibatches: usize,
+    /// Transitions learned from (valid ones).
+    pub transitions: usize,
+}
+
+/// Clipped surrogate loss (to minimise): `mean(max(−A·r, −A·clip(r, 1−ε, 1+ε)))` with
+/// `r = exp(log_prob − old_log_prob)`; all `[n]`.
+pub fn surrogate_loss(
+    log_prob: &Tensor,
+    old_log_prob: &Tensor,
+    advantages: &Tensor,
+    clip: f64,
+) -> Result<Tensor> {
+    let ratio = log_prob.sub(old_log_prob)?.exp()?;
+    let s = advantages.neg()?.mul(&ratio)?;
+    let sc = advantages
+        .neg()?
+        .mul(&ratio.clamp(1.0 - clip, 1.0 + clip)?)?;
+    Ok(s.maximum(&sc)?.mean_all()?)
+}
+
+/// Value loss: `mean((V − R)²)`, or with `clip = Some(ε)` rsl_rl's clipped form
+/// `mean(max((V − R)², (V_old + clip(V − V_old, ±ε) − R)²))`; all `[n]`.
+pub fn value_loss(
+    values: &Tensor,
+    old_values: &Tensor,
+    returns: &Tensor,
+    clip: Option<f64>,
+) -> Result<Tensor> {
+    let l = values.sub(returns)?.sqr()?;
+    Ok(match clip {
+        None => l.mean_all()?,
+        Some(c) => {
+            let vc = old_values.add(&values.sub(old_values)?.clamp(-c, c)?)?;
+            let lc = vc.sub(returns)?.sqr()?;
+            l.maximum(&lc)?.mean_all()?
+        }
+    })
+}
+
+/// Mean over rows of KL(old ‖ new) between diagonal Gaussians with state-independent `log σ`:
+/// `Σ_j [ln(σ_j/σ_old,j) + (σ_old,j² + (μ_old − μ)²) / (2σ_j²) − ½]`, as rsl_rl computes it.
+/// `old_mean` and `mean` are `[n × action_dim]`.
+pub fn kl_diag_gaussian(
+    old_mean: &[f32],
+    old_log_std: &[f32],
+    mean: &[f32],
+    log_std: &[f32],
+) -> f64 {
+    let a = log_std.len();
+    let n = mean.len() / a.max(1);
+    if n == 0 {
+        return 0.0;
+    }
+    let mut total = 0.0f64;
+    let mut konst = 0.0f64;
+    let inv2var: Vec<f64> = log_std
+        .iter()
+        .map(|&l| 0.5 * (-2.0 * l as f64).exp())
+        .collect();
+    for j in 0..a {
+        let (l, lo) = (log_std[j] as f64, old_log_std[j] as f64);
+        konst += l - lo + (2.0 * lo).exp() * inv2var[j] - 0.5;
+    }
+    for (mo, m) in old_mean.chunks_exact(a).zip(mean.chunks_exact(a)) {
+        for j in 0..a {
+            let d = (mo[j] - m[j]) as f64;
+            total += d * d * inv2var[j];
+        }
+    }
+    konst + total / n as f64
+}
+
+/// rsl_rl's adaptive schedule: `lr / factor` if `kl > 2·desired`, `lr · factor` if
+/// `0 < kl < desired / 2`, clamped to `[min, max]`.
+pub fn adapt_learning_rate(lr: f64, kl: f64, cfg: &PpoConfig) -> f64 {
+    if kl > cfg.desired_kl * 2.0 {
+        (lr / cfg.lr_factor).max(cfg.min_learning_rate)
+    } else if kl < cfg.desired_kl / 2.0 && kl > 0.0 {
+        (lr * cfg.lr_factor).min(cfg.max_learning_rate)
+    } else {
+        lr
+    }
+}
+
+/// Preallocated minibatch gather buffers.
+#[derive(Clone, Debug, Default)]
+struct Minibatch {
+    obs: Vec<Vec<f32>>,
+    actions: Vec<f32>,
+    old_mean: Vec<f32>,
+    old_log_prob: Vec<f32>,
+    old_values: Vec<f32>,
+    returns: Vec<f32>,
+    advantages: Vec<f32>,
+    mean: Vec<f32>,
+}
+
+/// The PPO learner: optimiser, learning rate and update loop.
+#[derive(Debug)]
+pub struct Ppo {
+    cfg: PpoConfig,
+    optimizer: Adam,
+    learning_rate: f64,
+    indices: Vec<u32>,
+    mb: Minibatch,
+    warned_non_finite: bool,
+}
+
+impl Ppo {
+    /// A learner for the parameters of `policy`.
+    pub fn new(cfg: PpoConfig, policy: &ActorCritic) -> Result<Self> {
+        cfg.validate()?;
+        let optimizer = Adam::new(policy.params().vars(), cfg.adam.clone())?;
+        let learning_rate = cfg.learning_rate;
+        Ok(Self {
+            cfg,
+            optimizer,
+            learning_rate,
+            indices: Vec::new(),
+            mb: Minibatch::default(),
+            warned_non_finite: false,
+        })
+    }
+
+    /// The hyper-parameters.
+    pub fn config(&self) -> &PpoConfig {
+        &self.cfg
+    }
+
+    /// The current learning rate.
+    pub fn learning_rate(&self) -> f64 {
+        self.learning_rate
+    }
+
+    /// Sets the learning rate (e.g. restored from a checkpoint).
+    pub fn set_learning_rate(&mut self, lr: f64) {
+        self.learning_rate = lr;
+    }
+
+    /// The optimiser (its state is saved with checkpoints).
+    pub fn optimizer(&self) -> &Adam {
+        &self.optimizer
+    }
+
+    /// Mutable optimiser, to restore its state.
+    pub fn optimizer_mut(&mut self) -> &mut Adam {
+        &mut self.optimizer
+    }
+
+    /// Normalises the advantages of the valid transitions of `storage` in place.
+    fn normalize_advantages(storage: &mut RolloutStorage, valid: &[u32]) {
+        let n = valid.len();
+        if n < 2 {
+            return;
+        }
+        let mean = valid
+            .iter()
+            .map(|&i| storage.advantages[i as usize] as f64)
+            .sum::<f64>()
+            / n as f64;
+        let var = valid
+            .iter()
+            .map(|&i| {
+                let d = storage.advantages[i as usize] as f64 - mean;
+                d * d
+            })
+            .sum::<f64>()
+            / (n - 1) as f64;
+        let inv = 1.0 / (var.sqrt() + 1e-8);
+        for &i in valid {
+            let a = &mut storage.advantages[i as usize];
+            *a = ((*a as f64 - mean) * inv) as f32;
+        }
+    }
+
+    /// Runs the epochs × minibatches of one update over a full `storage` whose returns are
+    /// computed; minibatch order comes from `rng`.
+    pub fn update(
+        &mut self,
+        policy: &ActorCritic,
+        storage: &mut RolloutStorage,
+        rng: &mut ChaCha8Rng,
+    ) -> Result<UpdateStats> {
+        let mut indices = std::mem::take(&mut self.indices);
+        storage.valid_indices(&mut indices);
+        let n = indices.len();
+        let mut stats = UpdateStats {
+            transitions: n,
+            ..Default::default()
+        };
+        if self.cfg.normalize_advantage {
+            Self::normalize_advantages(storage, &indices);
+        }
+        let nmb = self.cfg.num_mini_batches.min(n.max(1));
+        for _ in 0..self.cfg.num_learning_epochs {
+            indices.shuffle(rng);
+            for b in 0..nmb {
+                let mb = &indices[b * n / nmb..(b + 1) * n / nmb];
+                if mb.is_empty() {
+                    continue;
+                }
+                self.minibatch_step(policy, storage, mb, &mut stats)?;
+            }
+        }
+        self.indices = indices;
+        let k = stats.minibatches.max(1) as f64;
+        stats.surrogate_loss /= k;
+        stats.value_loss /= k;
+        stats.entropy /= k;
+        stats.kl /= k;
+        stats.grad_norm /= k;
+        stats.learning_rate = self.learning_rate;
+        Ok(stats)
+    }
+
+    fn gather(&mut self, storage: &RolloutStorage, mb: &[u32]) {
+        let a = storage.action_dim();
+        let m = &mut self.mb;
+        m.obs.resize(storage.group_dims().len(), Vec::new());
+        for (g, &d) in storage.group_dims().iter().enumerate() {
+            let src = &storage.obs[g];
+            let dst = &mut m.obs[g];
+            dst.resize(mb.len() * d, 0.0);
+            for (r, &i) in mb.iter().enumerate() {
+                let i = i as usize;
+                dst[r * d..(r + 1) * d].copy_from_slice(&src[i * d..(i + 1) * d]);
+            }
+        }
+        let rows = |dst: &mut Vec<f32>, src: &[f32], w: usize| {
+            dst.resize(mb.len() * w, 0.0);
+            for (r, &i) in mb.iter().enumerate() {
+                let i = i as usize;
+                dst[r * w..(r + 1) * w].copy_from_slice(&src[i * w..(i + 1) * w]);
+            }
+        };
+        rows(&mut m.actions, &storage.actions, a);
+        rows(&mut m.old_mean, &storage.action_mean, a);
+        rows(&mut m.old_log_prob, &storage.log_probs, 1);
+        rows(&mut m.old_values, &storage.values, 1);
+        rows(&mut m.returns, &storage.returns, 1);
+        rows(&mut m.advantages, &storage.advantages, 1);
+    }
+
+    fn minibatch_step(
+        &mut self,
+        policy: &ActorCritic,
+        storage: &RolloutStorage,
+        mb: &[u32],
+        stats: &mut UpdateStats,
+    ) -> Result<()> {
+        self.gather(storage, mb);
+        let dev = Device::Cpu;
+        let n = mb.len();
+        let a = storage.action_dim();
+        let m = &self.mb;
+        let inputs: Vec<Tensor> = storage
+            .group_dims()
+            .iter()
+            .zip(&m.obs)
+            .map(|(&d, buf)| Tensor::from_slice(&buf[..n * d], (n, d), &dev))
+            .collect::<candle_core::Result<_>>()?;
+        let mean = policy.action_mean(&inputs)?;
+        let values = policy.value(&inputs)?;
+        let log_std = policy.log_std();
+
+        // KL of the policy before this step, and the learning rate for it.
+        let mut mean_buf = std::mem::take(&mut self.mb.mean);
+        mean_buf.resize(n * a, 0.0);
+        crate::util::copy_to_slice(&mean, &mut mean_buf)?;
+        let kl = with_f32_slice(log_std, |ls| {
+            kl_diag_gaussian(&self.mb.old_mean, &storage.log_std, &mean_buf, ls)
+        })?;
+        self.mb.mean = mean_buf;
+        if self.cfg.schedule == LrSchedule::Adaptive && kl.is_finite() {
+            self.learning_rate = adapt_learning_rate(self.learning_rate, kl, &self.cfg);
+        }
+
+        let m = &self.mb;
+        let actions = Tensor::from_slice(&m.actions, (n, a), &dev)?;
+        let old_lp = Tensor::from_slice(&m.old_log_prob, n, &dev)?;
+        let old_v = Tensor::from_slice(&m.old_values, n, &dev)?;
+        let ret = Tensor::from_slice(&m.returns, n, &dev)?;
+        let adv = Tensor::from_slice(&m.advantages, n, &dev)?;
+
+        let lp = gaussian_log_prob(&actions, &mean, log_std)?;
+        let surrogate = surrogate_loss(&lp, &old_lp, &adv, self.cfg.clip_param)?;
+        let vclip = self
+            .cfg
+            .use_clipped_value_loss
+            .then_some(self.cfg.clip_param);
+        let vloss = value_loss(&values, &old_v, &ret, vclip)?;
+        let entropy = gaussian_entropy(log_std)?;
+        let loss = ((&surrogate + (&vloss * self.cfg.value_loss_coef)?)?
+            - (&entropy * self.cfg.entropy_coef)?)?;
+
+        let loss_v = loss.to_scalar::<f32>()?;
+        let mut skip = !loss_v.is_finite();
+        let mut norm = 0.0;
+        let grads = if skip { None } else { Some(loss.backward()?) };
+        if let Some(g) = &grads {
+            norm = global_grad_norm(self.optimizer.vars(), g)?;
+            skip = !norm.is_finite();
+        }
+        if skip {
+            stats.skipped_minibatches += 1;
+            if !self.warned_non_finite {
+                self.warned_non_finite = true;
+                eprintln!(
+                    "dppo-rl: warning: non-finite PPO loss or gradient (loss = {loss_v}); skipping that minibatch \
+                     (further ones are counted in the stats, not reported)"
+                );
+            }
+            return Ok(());
+        }
+        let coef = if self.cfg.max_grad_norm > 0.0 {
+            clip_coefficient(norm, self.cfg.max_grad_norm)
+        } else {
+            1.0
+        };
+        self.optimizer.step(
+            grads.as_ref().expect("grads present"),
+            self.learning_rate,
+            coef,
+        )?;
+        stats.minibatches += 1;
+        stats.surrogate_loss += surrogate.to_scalar::<f32>()? as f64;
+        stats.value_loss += vloss.to_scalar::<f32>()? as f64;
+        stats.entropy += entropy.to_scalar::<f32>()? as f64;
+        stats.kl += kl;
+        stats.grad_norm += norm;
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::modules::testing::{assert_grads_match_fd, random_tensor};
+    use candle_core::DType;
+    use rand::SeedableRng;
+
+    fn t(v: &[f64]) -> Tensor {
+        Tensor::new(v, &Device::Cpu).unwrap()
+    }
+
+    #[test]
+    fn surrogate_loss_matches_hand_values() {
+        // ratios e^{0.5} ≈ 1.6487 (clipped to 1.2), e^{−0.5} ≈ 0.6065 (clipped to 0.8), 1.1, 1.1
+        let lp = t(&[0.5, -0.5, 1.1f64.ln(), 1.1f64.ln()]);
+        let old = t(&[0.0; 4]);
+        let adv = t(&[1.0, 1.0, -2.0, 2.0]);
+        let l = surrogate_loss(&lp, &old, &adv, 0.2)
+            .unwrap()
+            .to_scalar::<f64>()
+            .unwrap();
+        // sample 0: A>0, r>1+ε → −A·1.2 = −1.2 (max of −1.6487, −1.2)
+        // sample 1: A>0, r<1−ε → −A·r = −0.6065 (max of −0.6065, −0.8)
+        // sample 2: A<0, r=1.1 → 2.2;  sample 3: A>0, r=1.1 → −2.2
+        let want = (-1.2 + -(-0.5f64).exp() + 2.2 - 2.2) / 4.0;
+        assert!((l - want).abs() < 1e-12, "{l} vs {want}");
+    }
+
+    #[test]
+    fn clipped_value_loss_matches_hand_values() {
+        let v = t(&[1.0, 0.0, 2.0]);
+        let old = t(&[0.5, 0.5, 1.9]);
+        let ret = t(&[3.0, -1.0, 2.5]);
+        // sample 0: unclipped (1−3)² = 4; clipped V = 0.5 + 0.2 = 0.7 → (0.7−3)² = 5.29 → 5.29
+        // sample 1: unclipped 1; clipped 0.5 − 0.2 = 0.3 → 1.69 → 1.69
+        // sample 2: |V − V_old| = 0.1 inside: 0.25 both
+        let l = value_loss(&v, &old, &ret, Some(0.2))
+            .unwrap()
+            .to_scalar::<f64>()
+            .unwrap();
+        assert!((l - (5.29 + 1.69 + 0.25) / 3.0).abs() < 1e-12, "{l}");
+        let u = value_loss(&v, &old, &ret, None)
+            .unwrap()
+            .to_scalar::<f64>()
+            .unwrap();
+        assert!((u - (4.0 + 1.0 + 0.25) / 3.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn entropy_matches_closed_form() {
+        let e = gaussian_entropy(&t(&[0.0, 0.0]))
+            .unwrap()
+            .to_scalar::<f64>()
+            .unwrap();
+        // one standard normal has entropy ½ ln(2πe) ≈ 1.4189385
+        assert!((e - 2.0 * 1.418_938_533_204_672_7).abs() < 1e-12);
+    }
+
+    #[test]
+    fn loss_gradients_match_finite_differences() {
+        let mut rng = ChaCha8Rng::seed_from_u64(7);
+        // Values away from the clip kinks: ratios near 1, value moves < ε.
+        let lp = (random_tensor(&[6], DType::F64, &mut rng) * 0.1).unwrap();
+        let old = (random_tensor(&[6], DType::F64, &mut rng) * 0.05).unwrap();
+        let adv = random_tensor(&[6], DType::F64, &mut rng);
+        let v = random_tensor(&[6], DType::F64, &mut rng);
+        let vo = (&v + 0.05).unwrap();
+        let ret = random_tensor(&[6], DType::F64, &mut rng);
+        assert_grads_match_fd(&[lp, v], |x| {
+            let s = surrogate_loss(&x[0], &old, &adv, 0.2)?;
+            let l = value_loss(&x[1], &vo, &ret, Some(0.2))?;
+            Ok((s + l)?)
+        });
+        // Far outside the clip the surrogate has no gradient.
+        let lp = t(&[1.0]);
+        let var = candle_core::Var::from_tensor(&lp).unwrap();
+        let g = surrogate_loss(var.as_tensor(), &t(&[0.0]), &t(&[1.0]), 0.2)
+            .unwrap()
+            .backward()
+            .unwrap();
+        assert_eq!(
+            g.get(var.as_tensor()).unwrap().to_vec1::<f64>().unwrap(),
+            vec![0.0]
+        );
+    }
+
+    #[test]
+    fn kl_schedule_follows_rsl_rl() {
+        let cfg = PpoConfig::default();
+        assert!((adapt_learning_rate(1e-3, 0.03, &cfg) - 1e-3 / 1.5).abs() < 1e-15);
+        assert!((adapt_learning_rate(1e-3, 0.001, &cfg) - 1.5e-3).abs() < 1e-15);
+        assert_eq!(adapt_learning_rate(1e-3, 0.01, &cfg), 1e-3);
+        assert_eq!(
+            adapt_learning_rate(1e-3, 0.0, &cfg),
+            1e-3,
+            "zero KL leaves lr alone"
+        );
+        assert_eq!(adapt_learning_rate(1.2e-5, 1.0, &cfg), 1e-5, "floor");
+        assert_eq!(adapt_learning_rate(9e-3, 1e-4, &cfg), 1e-2, "ceiling");
+        // Exactly 2·KL* is not "above", exactly KL*/2 is not "below".
+        assert_eq!(adapt_learning_rate(1e-3, 0.02, &cfg), 1e-3);
+        assert_eq!(adapt_learning_rate(1e-3, 0.005, &cfg), 1e-3);
+    }
+
+    #[test]
+    fn kl_matches_hand_value() {
+        // one action dim, σ_old = 1, σ = e^{0.5}; means differ by 1 on row 0 and 0 on row 1
+        let kl = kl_diag_gaussian(&[1.0, 0.0], &[0.0], &[0.0, 0.0], &[0.5]);
+        let s2 = 1f64.exp();
+        let want = 0.5 + (1.0 + 0.5) / (2.0 * s2) - 0.5;
+        assert!((kl - want).abs() < 1e-7, "{kl} vs {want}");
+        assert_eq!(
+            kl_diag_gaussian(&[0.3, 0.2], &[0.1], &[0.3, 0.2], &[0.1]),
+            0.0
+        );
+    }
+}

@@ -1,0 +1,430 @@
+//! Checkpoints: weights PyTorch can open, plus everything needed to resume bit for bit.
+//!
+//! A checkpoint `STEM` is three files:
+//!
+//! * `STEM.safetensors` — the actor-critic's weights under their module names
+//!   (`actor.mlp.0.weight`, `actor.log_std`, `critic.scan_encoder.conv.0.weight`, …), f32, in
+//!   PyTorch's layouts: `safetensors.torch.load_file` opens it as it is.
+//! * `STEM.optim.safetensors` — Adam's moments, `exp_avg.NAME` and `exp_avg_sq.NAME`.
+//! * `STEM.json` — the sidecar: format version, the full [`TrainConfig`], iteration and step
+//!   counters, the observation-group layout, the parameter list with shapes, Adam's step counts,
+//!   the adaptive learning rate, the normaliser's statistics, the RNG states and the episode
+//!   window. Floats are written so that they parse back to the same bits.
+//!
+//! Every file is written to a temporary name in the same folder, synced, then renamed, so a
+//! crash never leaves a half-written checkpoint under the real name; the sidecar goes last and
+//! is the file that says the checkpoint is complete. Loading checks every name and shape against
+//! the network the sidecar's config builds and reports the first mismatch by name; weights (or
+//! moments) holding NaN or inf are refused, on save as on load.
+
+use std::collections::HashMap;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use candle_core::{DType, Device, Tensor};
+use dppo_vecenv::EnvSpec;
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+use crate::config::TrainConfig;
+use crate::modules::{NormalizerState, ParamStore};
+use crate::runner::OnPolicyRunner;
+use crate::util::{all_finite, with_f32_slice};
+use crate::{Error, Result};
+
+/// Value of [`CheckpointMeta::format`].
+pub const FORMAT: &str = "dppo-rl-checkpoint";
+/// Current sidecar version.
+pub const VERSION: u32 = 1;
+
+/// The three files of a checkpoint.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct CheckpointPaths {
+    /// `STEM.safetensors`.
+    pub weights: PathBuf,
+    /// `STEM.optim.safetensors`.
+    pub optimizer: PathBuf,
+    /// `STEM.json`.
+    pub sidecar: PathBuf,
+}
+
+impl CheckpointPaths {
+    /// Paths for `stem`; a trailing `.json`, `.optim.safetensors` or `.safetensors` is stripped,
+    /// so any of the three files names the checkpoint.
+    pub fn new(stem: impl AsRef<Path>) -> Self {
+        let s = stem.as_ref().to_string_lossy().into_owned();
+        let base = [".optim.safetensors", ".safetensors", ".json"]
+            .iter()
+            .find_map(|ext| s.strip_suffix(ext))
+            .unwrap_or(&s)
+            .to_string();
+        Self {
+            weights: PathBuf::from(format!("{base}.safetensors")),
+            optimizer: PathBuf::from(format!("{base}.optim.safetensors")),
+            sidecar: PathBuf::from(format!("{base}.json")),
+        }
+    }
+}
+
+/// Name and shape of one parameter.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ParamMeta {
+    /// Checkpoint name.
+    pub name: String,
+    /// Shape.
+    pub shape: Vec<usize>,
+}
+
+/// The JSON sidecar.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CheckpointMeta {
+    /// Always [`FORMAT`].
+    pub format: String,
+    /// Sidecar version.
+    pub version: u32,
+    /// Iterations completed.
+    pub iteration: u64,
+    /// Env steps collected.
+    pub total_env_steps: u64,
+    /// The config the runner was built from.
+    pub config: TrainConfig,
+    /// Observation groups the networks read (name, width).
+    pub inputs: Vec<(String, usize)>,
+    /// Action width.
+    pub action_dim: usize,
+    /// Weights file name (beside the sidecar).
+    pub weights_file: String,
+    /// Optimiser file name (beside the sidecar).
+    pub optimizer_file: String,
+    /// Parameters in optimiser order.
+    pub parameters: Vec<ParamMeta>,
+    /// Adam's per-parameter step counts.
+    pub adam_steps: Vec<u64>,
+    /// PPO's (adaptive) learning rate.
+    pub learning_rate: f64,
+    /// Observation statistics.
+    pub normalizer: NormalizerState,
+    /// Action-sampling RNG.
+    pub sample_rng: ChaCha8Rng,
+    /// Minibatch-shuffle RNG.
+    pub shuffle_rng: ChaCha8Rng,
+    /// Returns of the last finished episodes.
+    pub episode_returns: Vec<f64>,
+    /// Lengths of the last finished episodes.
+    pub episode_lengths: Vec<f64>,
+}
+
+fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
+    }
+    let file_name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    let tmp = path.with_file_name(format!(".{file_name}.tmp-{}", std::process::id()));
+    let mut f = std::fs::File::create(&tmp).map_err(|e| Error::io(&tmp, e))?;
+    f.write_all(bytes).map_err(|e| Error::io(&tmp, e))?;
+    f.sync_all().map_err(|e| Error::io(&tmp, e))?;
+    drop(f);
+    std::fs::rename(&tmp, path).map_err(|e| {
+        let _ = std::fs::remove_file(&tmp);
+        Error::io(path, e)
+    })
+}
+
+/// Writes `tensors` as a safetensors file, atomically; refuses non-finite values.
+pub fn write_safetensors(path: &Path, tensors: &[(String, Tensor)]) -> Result<()> {
+    for (name, t) in tensors {
+        if !all_finite(t)? {
+            return Err(Error::NonFinite {
+                path: path.to_path_buf(),
+                name: name.clone(),
+            });
+        }
+    }
+    let meta = HashMap::from([("format".to_string(), "pt".to_string())]);
+    let bytes = safetensors::serialize(tensors.iter().map(|(n, t)| (n.as_str(), t)), Some(meta))
+        .map_err(|source| Error::SafeTensors {
+            path: path.to_path_buf(),
+            source,
+        })?;
+    write_atomic(path, &bytes)
+}
+
+/// Reads every tensor of a safetensors file.
+pub fn read_safetensors(path: &Path) -> Result<HashMap<String, Tensor>> {
+    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+    safetensors::SafeTensors::deserialize(&bytes).map_err(|source| Error::SafeTensors {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    Ok(candle_core::safetensors::load_buffer(&bytes, &Device::Cpu)?)
+}
+
+/// Checks that `tensors` holds exactly the parameters `expected` (names, shapes, f32, finite).
+pub fn validate_tensors(
+    path: &Path,
+    expected: &[(String, Vec<usize>)],
+    tensors: &HashMap<String, Tensor>,
+) -> Result<()> {
+    let mismatch = |reason: String| Error::CheckpointMismatch {
+        path: path.to_path_buf(),
+        reason,
+    };
+    for (name, shape) in expected {
+        let t = tensors
+            .get(name)
+            .ok_or_else(|| mismatch(format!("tensor `{name}` is missing")))?;
+        if t.dims() != shape.as_slice() {
+            return Err(mismatch(format!(
+                "tensor `{name}` has shape {:?}, expected {shape:?}",
+                t.dims()
+            )));
+        }
+        if t.dtype() != DType::F32 {
+            return Err(mismatch(format!(
+                "tensor `{name}` is {:?}, expected F32",
+                t.dtype()
+            )));
+        }
+        if !all_finite(t)? {
+            return Err(Error::NonFinite {
+                path: path.to_path_buf(),
+                name: name.clone(),
+            });
+        }
+    }
+    let mut extra: Vec<&String> = tensors
+        .keys()
+        .filter(|k| !expected.iter().any(|(n, _)| n == *k))
+        .collect();
+    extra.sort();
+    if let Some(name) = extra.first() {
+        return Err(mismatch(format!(
+            "unexpected tensor `{name}` (the network has no such parameter)"
+        )));
+    }
+    Ok(())
+}
+
+/// Saves the parameters of `store` alone (e.g. a teacher for distillation, an export).
+pub fn save_params(store: &ParamStore, path: &Path) -> Result<()> {
+    let tensors: Vec<(String, Tensor)> = store
+        .iter()
+        .map(|(n, v)| (n.to_string(), v.as_tensor().clone()))
+        .collect();
+    write_safetensors(path, &tensors)
+}
+
+/// Loads weights saved by [`save_params`] (or a checkpoint's weights file) into `store`,
+/// checking names and shapes first.
+pub fn load_params(store: &ParamStore, path: &Path) -> Result<()> {
+    let tensors = read_safetensors(path)?;
+    let expected: Vec<(String, Vec<usize>)> = store
+        .iter()
+        .map(|(n, v)| (n.to_string(), v.dims().to_vec()))
+        .collect();
+    validate_tensors(path, &expected, &tensors)?;
+    for (name, var) in store.iter() {
+        var.set(&tensors[name])?;
+    }
+    Ok(())
+}
+
+/// Writes the checkpoint of `runner` to the files of `stem`.
+pub fn save(runner: &OnPolicyRunner, stem: impl AsRef<Path>) -> Result<CheckpointPaths> {
+    let paths = CheckpointPaths::new(stem);
+    let store = runner.policy.params();
+    save_params(store, &paths.weights)?;
+    let adam = runner.ppo.optimizer();
+    let mut moments = Vec::with_capacity(2 * store.len());
+    for (i, (name, var)) in store.iter().enumerate() {
+        let shape = var.dims();
+        moments.push((
+            format!("exp_avg.{name}"),
+            Tensor::from_slice(&adam.first_moments()[i], shape, &Device::Cpu)?,
+        ));
+        moments.push((
+            format!("exp_avg_sq.{name}"),
+            Tensor::from_slice(&adam.second_moments()[i], shape, &Device::Cpu)?,
+        ));
+    }
+    write_safetensors(&paths.optimizer, &moments)?;
+    let file = |p: &Path| {
+        p.file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_default()
+    };
+    let meta = CheckpointMeta {
+        format: FORMAT.into(),
+        version: VERSION,
+        iteration: runner.iteration,
+        total_env_steps: runner.total_env_steps,
+        config: runner.cfg.clone(),
+        inputs: runner.policy.inputs().to_vec(),
+        action_dim: runner.policy.action_dim(),
+        weights_file: file(&paths.weights),
+        optimizer_file: file(&paths.optimizer),
+        parameters: store
+            .iter()
+            .map(|(n, v)| ParamMeta {
+                name: n.into(),
+                shape: v.dims().to_vec(),
+            })
+            .collect(),
+        adam_steps: adam.steps().to_vec(),
+        learning_rate: runner.ppo.learning_rate(),
+        normalizer: runner.normalizer.state(),
+        sample_rng: runner.sample_rng.clone(),
+        shuffle_rng: runner.shuffle_rng.clone(),
+        episode_returns: runner.episode_returns.iter().copied().collect(),
+        episode_lengths: runner.episode_lengths.iter().copied().collect(),
+    };
+    if !meta.learning_rate.is_finite() {
+        return Err(Error::NonFinite {
+            path: paths.sidecar.clone(),
+            name: "learning_rate".into(),
+        });
+    }
+    let json = serde_json::to_vec_pretty(&meta).map_err(|source| Error::Json {
+        path: paths.sidecar.clone(),
+        source,
+    })?;
+    write_atomic(&paths.sidecar, &json)?;
+    Ok(paths)
+}
+
+/// Reads a checkpoint's sidecar.
+pub fn read_meta(stem: impl AsRef<Path>) -> Result<CheckpointMeta> {
+    let paths = CheckpointPaths::new(stem);
+    let bytes = std::fs::read(&paths.sidecar).map_err(|e| Error::io(&paths.sidecar, e))?;
+    let meta: CheckpointMeta = serde_json::from_slice(&bytes).map_err(|source| Error::Json {
+        path: paths.sidecar.clone(),
+        source,
+    })?;
+    if meta.format != FORMAT || meta.version != VERSION {
+        return Err(Error::CheckpointMismatch {
+            path: paths.sidecar,
+            reason: format!(
+                "format `{}` v{}, this build reads `{FORMAT}` v{VERSION}",
+                meta.format, meta.version
+            ),
+        });
+    }
+    Ok(meta)
+}
+
+/// Rebuilds a runner for envs laid out as `spec` from the checkpoint `stem`: same config,
+/// weights, optimiser, normaliser, RNGs and counters. The next collect resets the env (or call
+/// [`OnPolicyRunner::set_observations`] to continue a running one).
+pub fn load(stem: impl AsRef<Path>, spec: &EnvSpec) -> Result<OnPolicyRunner> {
+    let paths = CheckpointPaths::new(stem);
+    let meta = read_meta(&paths.sidecar)?;
+    let dir = paths.sidecar.parent().unwrap_or(Path::new(""));
+    let weights = dir.join(&meta.weights_file);
+    let optim = dir.join(&meta.optimizer_file);
+    let mut runner = OnPolicyRunner::new(spec, meta.config.clone())?;
+    let mismatch = |p: &Path, reason: String| Error::CheckpointMismatch {
+        path: p.to_path_buf(),
+        reason,
+    };
+    if runner.policy.inputs() != meta.inputs.as_slice()
+        || runner.policy.action_dim() != meta.action_dim
+    {
+        return Err(mismatch(
+            &paths.sidecar,
+            format!(
+                "saved for observation groups {:?} and {} actions, the env gives {:?} and {}",
+                meta.inputs,
+                meta.action_dim,
+                runner.policy.inputs(),
+                runner.policy.action_dim()
+            ),
+        ));
+    }
+    let expected: Vec<(String, Vec<usize>)> = runner
+        .policy
+        .params()
+        .iter()
+        .map(|(n, v)| (n.to_string(), v.dims().to_vec()))
+        .collect();
+    let listed: Vec<(String, Vec<usize>)> = meta
+        .parameters
+        .iter()
+        .map(|p| (p.name.clone(), p.shape.clone()))
+        .collect();
+    if listed != expected {
+        return Err(mismatch(
+            &paths.sidecar,
+            "parameter list differs from the network its config builds".into(),
+        ));
+    }
+    load_params(runner.policy.params(), &weights)?;
+
+    let moments = read_safetensors(&optim)?;
+    let mut mexp = Vec::with_capacity(2 * expected.len());
+    for (n, s) in &expected {
+        mexp.push((format!("exp_avg.{n}"), s.clone()));
+        mexp.push((format!("exp_avg_sq.{n}"), s.clone()));
+    }
+    validate_tensors(&optim, &mexp, &moments)?;
+    let to_vec = |name: &str| with_f32_slice(&moments[name], |s| s.to_vec());
+    let mut m = Vec::with_capacity(expected.len());
+    let mut v = Vec::with_capacity(expected.len());
+    for (n, _) in &expected {
+        m.push(to_vec(&format!("exp_avg.{n}"))?);
+        v.push(to_vec(&format!("exp_avg_sq.{n}"))?);
+    }
+    runner
+        .ppo
+        .optimizer_mut()
+        .set_state(m, v, meta.adam_steps.clone())
+        .map_err(|e| mismatch(&paths.sidecar, e.to_string()))?;
+    if !meta.learning_rate.is_finite() {
+        return Err(Error::NonFinite {
+            path: paths.sidecar.clone(),
+            name: "learning_rate".into(),
+        });
+    }
+    runner.ppo.set_learning_rate(meta.learning_rate);
+    runner
+        .normalizer
+        .set_state(meta.normalizer.clone())
+        .map_err(|r| mismatch(&paths.sidecar, r))?;
+    runner.sample_rng = meta.sample_rng.clone();
+    runner.shuffle_rng = meta.shuffle_rng.clone();
+    runner.iteration = meta.iteration;
+    runner.total_env_steps = meta.total_env_steps;
+    runner.episode_returns = meta.episode_returns.iter().copied().collect();
+    runner.episode_lengths = meta.episode_lengths.iter().copied().collect();
+    Ok(runner)
+}
+
+impl OnPolicyRunner {
+    /// Writes a checkpoint (see [`save`]).
+    pub fn save_checkpoint(&self, stem: impl AsRef<Path>) -> Result<CheckpointPaths> {
+        save(self, stem)
+    }
+
+    /// Loads a checkpoint (see [`load`]).
+    pub fn load_checkpoint(stem: impl AsRef<Path>, spec: &EnvSpec) -> Result<Self> {
+        load(stem, spec)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn any_file_of_a_checkpoint_names_it() {
+        let a = CheckpointPaths::new("runs/x/model_10");
+        assert_eq!(a, CheckpointPaths::new("runs/x/model_10.json"));
+        assert_eq!(a, CheckpointPaths::new("runs/x/model_10.optim.safetensors"));
+        assert_eq!(a, CheckpointPaths::new("runs/x/model_10.safetensors"));
+        assert_eq!(a.weights, PathBuf::from("runs/x/model_10.safetensors"));
+    }
+}

@@ -1,0 +1,23 @@
+//! Neural-network modules: layers, encoders, the actor-critic and the observation normaliser.
+//!
+//! Everything is candle on the CPU in f32 (f64 in the gradient tests). Parameters live in one
+//! ordered [`ParamStore`] per actor-critic so that initialisation, optimisation and checkpoints
+//! all see them in the same order under the same names.
+
+pub mod actor_critic;
+pub mod encoders;
+pub mod layers;
+pub mod normalizer;
+pub mod params;
+#[cfg(test)]
+pub(crate) mod testing;
+
+pub use actor_critic::{
+    ActorCritic, ActorCriticConfig, Network, NetworkConfig, gaussian_entropy, gaussian_log_prob,
+};
+pub use encoders::{
+    ConvLayerConfig, HistoryEncoder, HistoryEncoderConfig, ScanEncoder, ScanEncoderConfig,
+};
+pub use layers::{Activation, Conv1d, Linear, Mlp, conv1d_unfold};
+pub use normalizer::{NormalizerConfig, NormalizerState, ObsNormalizer, RunningMeanStd};
+pub use params::ParamStore;

@@ -1,0 +1,573 @@
+//! The on-policy training loop: collect a rollout from a [`VecEnv`], then update with PPO.
+//!
+//! Like rsl_rl's `OnPolicyRunner`, but the env is *handed in* at every call rather than owned,
+//! so the same runner trains on a built-in toy task, on the MuJoCo locomotion env, or resumes
+//! from a checkpoint with a fresh env, and knows nothing about any of them. One iteration is
+//! [`OnPolicyRunner::collect`] followed by [`OnPolicyRunner::update`]; [`OnPolicyRunner::learn`]
+//! loops over both.
+//!
+//! All randomness comes from the config's seed through `ChaCha8Rng` streams: stream 0
+//! initialises the weights, stream 1 samples actions, stream 2 shuffles minibatches. With the
+//! same seed, env and thread count two runs give bit-identical weights; the sampling and
+//! shuffling streams are saved in checkpoints so a resumed run continues the same sequence.
+//!
+//! Collection is batched over all envs (one actor and one critic forward per step) and writes
+//! into the preallocated [`RolloutStorage`]; the only per-step allocations left are the input
+//! tensors and candle's own intermediate results.
+
+use std::collections::VecDeque;
+use std::time::Instant;
+
+use candle_core::{DType, Device, Tensor};
+use dppo_vecenv::{EnvSpec, Observations, VecEnv};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, StandardNormal};
+use serde::{Deserialize, Serialize};
+
+use crate::algorithms::{Ppo, UpdateStats};
+use crate::config::TrainConfig;
+use crate::modules::actor_critic::HALF_LN_2PI;
+use crate::modules::{ActorCritic, ObsNormalizer};
+use crate::storage::{RolloutStorage, StepFlags};
+use crate::util::{copy_to_slice, with_f32_slice};
+use crate::{Error, Result};
+
+/// Episodes kept for the running mean return / length (rsl_rl's window).
+pub const EPISODE_WINDOW: usize = 100;
+
+/// What one training iteration did.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct IterationStats {
+    /// Iterations completed, this one included.
+    pub iteration: u64,
+    /// Env steps (over all envs) since the start of training.
+    pub total_env_steps: u64,
+    /// Mean undiscounted return of the last [`EPISODE_WINDOW`] finished episodes (NaN if none yet).
+    pub mean_return: f64,
+    /// Mean length of those episodes (NaN if none yet).
+    pub mean_episode_length: f64,
+    /// Episodes that finished during this iteration's rollout.
+    pub episodes_finished: usize,
+    /// Transitions flagged invalid by the env in this rollout.
+    pub invalid_transitions: usize,
+    /// PPO's losses, KL, learning rate and skipped minibatches.
+    pub update: UpdateStats,
+    /// Mean policy standard deviation after the update.
+    pub action_std: f64,
+    /// Seconds spent collecting.
+    pub collect_s: f64,
+    /// Seconds spent updating.
+    pub learn_s: f64,
+    /// Env steps per second over the whole iteration.
+    pub steps_per_s: f64,
+}
+
+/// What [`OnPolicyRunner::collect`] did.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct CollectStats {
+    /// Episodes that finished.
+    pub episodes_finished: usize,
+    /// Transitions flagged invalid.
+    pub invalid_transitions: usize,
+    /// Seconds.
+    pub seconds: f64,
+}
+
+/// Result of a deterministic evaluation.
+#[derive(Clone, Debug, PartialEq)]
+pub struct EvalStats {
+    /// Mean return of the first episode of every env.
+    pub mean_return: f64,
+    /// Mean length of those episodes.
+    pub mean_length: f64,
+    /// Their returns, by env.
+    pub returns: Vec<f64>,
+}
+
+/// Scratch buffers reused every step.
+#[derive(Clone, Debug, Default)]
+struct Scratch {
+    /// Per input group: normalised rows for critic-only passes (empty for groups the critic skips).
+    critic_rows: Vec<Vec<f32>>,
+    /// Envs whose bootstrap value is needed this step.
+    rows: Vec<usize>,
+    /// Values of those rows.
+    values: Vec<f32>,
+    /// `V` of the observations after the last step.
+    last_values: Vec<f32>,
+}
+
+/// Collects rollouts and updates an actor-critic with PPO.
+#[derive(Debug)]
+pub struct OnPolicyRunner {
+    pub(crate) cfg: TrainConfig,
+    pub(crate) spec: EnvSpec,
+    pub(crate) policy: ActorCritic,
+    pub(crate) ppo: Ppo,
+    pub(crate) normalizer: ObsNormalizer,
+    pub(crate) sample_rng: ChaCha8Rng,
+    pub(crate) shuffle_rng: ChaCha8Rng,
+    pub(crate) iteration: u64,
+    pub(crate) total_env_steps: u64,
+    pub(crate) episode_returns: VecDeque<f64>,
+    pub(crate) episode_lengths: VecDeque<f64>,
+    storage: RolloutStorage,
+    /// Raw observations of the input groups the next step acts on; `None` before the first reset.
+    current: Option<Vec<Vec<f32>>>,
+    scratch: Scratch,
+    pending: Option<CollectStats>,
+}
+
+impl OnPolicyRunner {
+    /// A runner for envs laid out as `spec`, weights initialised from `cfg.seed`.
+    pub fn new(spec: &EnvSpec, cfg: TrainConfig) -> Result<Self> {
+        cfg.validate()?;
+        let mut init_rng = seeded(cfg.seed, 0);
+        let policy = ActorCritic::new(&cfg.policy, spec, DType::F32, &mut init_rng)?;
+        if policy.action_dim() != spec.action_dim {
+            return Err(Error::Config(
+                "actor output width differs from the action width".into(),
+            ));
+        }
+        let ppo = Ppo::new(cfg.ppo.clone(), &policy)?;
+        let normalizer = ObsNormalizer::new(cfg.normalizer.clone(), policy.inputs());
+        let dims: Vec<usize> = policy.inputs().iter().map(|g| g.1).collect();
+        let storage =
+            RolloutStorage::new(cfg.num_steps_per_env, spec.num_envs, spec.action_dim, &dims);
+        let critic_set = policy.critic_inputs().to_vec();
+        let scratch = Scratch {
+            critic_rows: dims
+                .iter()
+                .enumerate()
+                .map(|(i, d)| {
+                    if critic_set.contains(&i) {
+                        vec![0.0; d * spec.num_envs]
+                    } else {
+                        Vec::new()
+                    }
+                })
+                .collect(),
+            rows: Vec::with_capacity(spec.num_envs),
+            values: vec![0.0; spec.num_envs],
+            last_values: vec![0.0; spec.num_envs],
+        };
+        Ok(Self {
+            sample_rng: seeded(cfg.seed, 1),
+            shuffle_rng: seeded(cfg.seed, 2),
+            cfg,
+            spec: spec.clone(),
+            policy,
+            ppo,
+            normalizer,
+            iteration: 0,
+            total_env_steps: 0,
+            episode_returns: VecDeque::with_capacity(EPISODE_WINDOW),
+            episode_lengths: VecDeque::with_capacity(EPISODE_WINDOW),
+            storage,
+            current: None,
+            scratch,
+            pending: None,
+        })
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &TrainConfig {
+        &self.cfg
+    }
+
+    /// The env layout the runner was built for.
+    pub fn spec(&self) -> &EnvSpec {
+        &self.spec
+    }
+
+    /// The actor-critic being trained.
+    pub fn policy(&self) -> &ActorCritic {
+        &self.policy
+    }
+
+    /// The PPO learner (optimiser state, learning rate).
+    pub fn ppo(&self) -> &Ppo {
+        &self.ppo
+    }
+
+    /// The observation normaliser.
+    pub fn normalizer(&self) -> &ObsNormalizer {
+        &self.normalizer
+    }
+
+    /// Iterations completed.
+    pub fn iteration(&self) -> u64 {
+        self.iteration
+    }
+
+    /// The raw observations (input groups, in [`ActorCritic::inputs`] order) the next step will
+    /// act on; `None` until the first [`collect`](Self::collect) resets the env.
+    pub fn observations(&self) -> Option<&[Vec<f32>]> {
+        self.current.as_deref()
+    }
+
+    /// Continues from the given env observations instead of resetting the env at the next
+    /// collect (e.g. after loading a checkpoint while keeping a running env).
+    pub fn set_observations(&mut self, obs: &Observations) -> Result<()> {
+        let mut cur = Vec::new();
+        copy_groups(&self.policy, obs, self.spec.num_envs, &mut cur)?;
+        self.current = Some(cur);
+        Ok(())
+    }
+
+    /// Forgets the current observations: the next collect resets the env.
+    pub fn clear_observations(&mut self) {
+        self.current = None;
+    }
+
+    fn check_env(&self, spec: &EnvSpec) -> Result<()> {
+        if spec.num_envs != self.spec.num_envs || spec.action_dim != self.spec.action_dim {
+            return Err(Error::Env(format!(
+                "env has {} envs × {} actions, the runner was built for {} × {}",
+                spec.num_envs, spec.action_dim, self.spec.num_envs, self.spec.action_dim
+            )));
+        }
+        for (name, d) in self.policy.inputs() {
+            match spec.group_dim(name) {
+                Some(x) if x == *d => {}
+                Some(x) => {
+                    return Err(Error::GroupShape {
+                        group: name.clone(),
+                        reason: format!("env gives width {x}, the networks expect {d}"),
+                    });
+                }
+                None => {
+                    return Err(Error::MissingGroup {
+                        group: name.clone(),
+                        network: "policy".into(),
+                        available: spec
+                            .obs_groups
+                            .iter()
+                            .map(|g| g.name.as_str())
+                            .collect::<Vec<_>>()
+                            .join(", "),
+                    });
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// Runs the policy in `env` for `num_steps_per_env` steps, filling the rollout storage and
+    /// computing advantages. The env is reset on the first call only.
+    pub fn collect(&mut self, env: &mut dyn VecEnv) -> Result<CollectStats> {
+        let t0 = Instant::now();
+        self.check_env(env.spec())?;
+        if self.current.is_none() {
+            let obs = env.reset();
+            let mut cur = Vec::new();
+            copy_groups(&self.policy, obs, self.spec.num_envs, &mut cur)?;
+            self.current = Some(cur);
+        }
+        let dev = Device::Cpu;
+        let e_n = self.spec.num_envs;
+        let a_n = self.spec.action_dim;
+        let dims: Vec<usize> = self.policy.inputs().iter().map(|g| g.1).collect();
+        let scale = self.cfg.reward_scale;
+        let mut stats = CollectStats::default();
+        self.storage.clear();
+        with_f32_slice(self.policy.log_std(), |ls| {
+            self.storage.log_std.copy_from_slice(ls)
+        })?;
+        let log_std = self.storage.log_std.clone();
+        let std: Vec<f32> = log_std.iter().map(|l| l.exp()).collect();
+        let lp_const = log_std.iter().map(|&l| l as f64).sum::<f64>() + a_n as f64 * HALF_LN_2PI;
+
+        for t in 0..self.cfg.num_steps_per_env {
+            let cur = self.current.as_ref().expect("observations present");
+            let mut inputs = Vec::with_capacity(dims.len());
+            for (g, &d) in dims.iter().enumerate() {
+                self.normalizer.update(g, &cur[g]);
+                let slot = self.storage.slot(t, d);
+                self.normalizer
+                    .normalize(g, &cur[g], &mut self.storage.obs[g][slot.clone()]);
+                inputs.push(Tensor::from_slice(
+                    &self.storage.obs[g][slot],
+                    (e_n, d),
+                    &dev,
+                )?);
+            }
+            let mean = self.policy.action_mean(&inputs)?;
+            let values = self.policy.value(&inputs)?;
+            let aslot = self.storage.slot(t, a_n);
+            let sslot = self.storage.slot(t, 1);
+            copy_to_slice(&mean, &mut self.storage.action_mean[aslot.clone()])?;
+            copy_to_slice(&values, &mut self.storage.values[sslot.clone()])?;
+            {
+                let mu = &self.storage.action_mean[aslot.clone()];
+                let act = &mut self.storage.actions[aslot.clone()];
+                let lps = &mut self.storage.log_probs[sslot.clone()];
+                for e in 0..e_n {
+                    let mut quad = 0.0f64;
+                    for j in 0..a_n {
+                        let z: f32 = StandardNormal.sample(&mut self.sample_rng);
+                        act[e * a_n + j] = mu[e * a_n + j] + std[j] * z;
+                        quad += (z as f64) * (z as f64);
+                    }
+                    lps[e] = (-0.5 * quad - lp_const) as f32;
+                }
+            }
+
+            let out = env.step(&self.storage.actions[aslot]);
+            if out.rewards.len() != e_n
+                || out.terminated.len() != e_n
+                || out.truncated.len() != e_n
+                || out.invalid.len() != e_n
+            {
+                return Err(Error::Env(format!(
+                    "step returned buffers of the wrong length for {e_n} envs"
+                )));
+            }
+            self.scratch.rows.clear();
+            for e in 0..e_n {
+                let i = sslot.start + e;
+                let f = StepFlags {
+                    terminated: out.terminated[e],
+                    truncated: out.truncated[e],
+                    invalid: out.invalid[e],
+                };
+                self.storage.flags[i] = f;
+                self.storage.rewards[i] = out.rewards[e] * scale;
+                if f.invalid {
+                    stats.invalid_transitions += 1;
+                } else if f.truncated && !f.terminated {
+                    self.scratch.rows.push(e);
+                }
+            }
+            if !self.scratch.rows.is_empty() {
+                let k = self.scratch.rows.len();
+                let mut ts = Vec::with_capacity(self.policy.critic_inputs().len());
+                for &g in self.policy.critic_inputs() {
+                    let d = dims[g];
+                    let name = &self.policy.inputs()[g].0;
+                    let src = out
+                        .final_obs
+                        .group(name)
+                        .ok_or_else(|| missing_final(name))?;
+                    if src.len() != e_n * d {
+                        return Err(missing_final(name));
+                    }
+                    let buf = &mut self.scratch.critic_rows[g];
+                    for (r, &e) in self.scratch.rows.iter().enumerate() {
+                        self.normalizer.normalize(
+                            g,
+                            &src[e * d..(e + 1) * d],
+                            &mut buf[r * d..(r + 1) * d],
+                        );
+                    }
+                    ts.push(Tensor::from_slice(&buf[..k * d], (k, d), &dev)?);
+                }
+                let v = self.policy.critic().forward(&ts)?;
+                copy_to_slice(&v, &mut self.scratch.values[..k])?;
+                for (r, &e) in self.scratch.rows.iter().enumerate() {
+                    self.storage.bootstrap_values[sslot.start + e] = self.scratch.values[r];
+                }
+            }
+            for ep in out.episodes {
+                stats.episodes_finished += 1;
+                if self.episode_returns.len() == EPISODE_WINDOW {
+                    self.episode_returns.pop_front();
+                    self.episode_lengths.pop_front();
+                }
+                self.episode_returns.push_back(ep.return_);
+                self.episode_lengths.push_back(ep.length as f64);
+            }
+            let obs = out.obs;
+            let cur = self.current.as_mut().expect("observations present");
+            for (g, (name, d)) in self.policy.inputs().iter().enumerate() {
+                let src = obs
+                    .group(name)
+                    .ok_or_else(|| Error::Env(format!("step returned no `{name}` observations")))?;
+                if src.len() != e_n * d {
+                    return Err(Error::Env(format!(
+                        "`{name}` observations have {} values, expected {}",
+                        src.len(),
+                        e_n * d
+                    )));
+                }
+                cur[g].copy_from_slice(src);
+            }
+            self.storage.advance();
+        }
+
+        // V of the observations after the last step (normalised with the current statistics,
+        // which the next rollout's first step will update with these same observations).
+        let cur = self.current.as_ref().expect("observations present");
+        let mut ts = Vec::with_capacity(self.policy.critic_inputs().len());
+        for &g in self.policy.critic_inputs() {
+            let d = dims[g];
+            let buf = &mut self.scratch.critic_rows[g];
+            self.normalizer.normalize(g, &cur[g], &mut buf[..e_n * d]);
+            ts.push(Tensor::from_slice(&buf[..e_n * d], (e_n, d), &dev)?);
+        }
+        let v = self.policy.critic().forward(&ts)?;
+        copy_to_slice(&v, &mut self.scratch.last_values)?;
+        let (gamma, lambda) = (self.cfg.ppo.gamma, self.cfg.ppo.lambda);
+        self.storage
+            .compute_returns(&self.scratch.last_values, gamma, lambda);
+        self.total_env_steps += (self.cfg.num_steps_per_env * e_n) as u64;
+        stats.seconds = t0.elapsed().as_secs_f64();
+        self.pending = Some(stats.clone());
+        Ok(stats)
+    }
+
+    /// Updates the networks from the collected rollout; call after [`collect`](Self::collect).
+    pub fn update(&mut self) -> Result<IterationStats> {
+        let collect = self
+            .pending
+            .take()
+            .ok_or_else(|| Error::Config("update() called without a collected rollout".into()))?;
+        let t0 = Instant::now();
+        let update = self
+            .ppo
+            .update(&self.policy, &mut self.storage, &mut self.shuffle_rng)?;
+        let learn_s = t0.elapsed().as_secs_f64();
+        self.iteration += 1;
+        let action_std = with_f32_slice(self.policy.log_std(), |ls| {
+            ls.iter().map(|l| l.exp() as f64).sum::<f64>() / ls.len().max(1) as f64
+        })?;
+        let mean = |q: &VecDeque<f64>| {
+            if q.is_empty() {
+                f64::NAN
+            } else {
+                q.iter().sum::<f64>() / q.len() as f64
+            }
+        };
+        let steps = (self.cfg.num_steps_per_env * self.spec.num_envs) as f64;
+        Ok(IterationStats {
+            iteration: self.iteration,
+            total_env_steps: self.total_env_steps,
+            mean_return: mean(&self.episode_returns),
+            mean_episode_length: mean(&self.episode_lengths),
+            episodes_finished: collect.episodes_finished,
+            invalid_transitions: collect.invalid_transitions,
+            update,
+            action_std,
+            collect_s: collect.seconds,
+            learn_s,
+            steps_per_s: steps / (collect.seconds + learn_s).max(1e-9),
+        })
+    }
+
+    /// `iterations` rounds of collect + update; `on_iteration` sees each iteration's stats.
+    pub fn learn(
+        &mut self,
+        env: &mut dyn VecEnv,
+        iterations: usize,
+        mut on_iteration: impl FnMut(&IterationStats),
+    ) -> Result<Vec<IterationStats>> {
+        let mut all = Vec::with_capacity(iterations);
+        for _ in 0..iterations {
+            self.collect(env)?;
+            let s = self.update()?;
+            on_iteration(&s);
+            all.push(s);
+        }
+        Ok(all)
+    }
+
+    /// Mean actions (no sampling) for `obs`, normalised with the frozen statistics; `actions`
+    /// is `[num_envs × action_dim]` for the env count of `obs`.
+    pub fn act_deterministic(&self, obs: &Observations, actions: &mut [f32]) -> Result<()> {
+        let a_n = self.policy.action_dim();
+        let n = actions.len() / a_n.max(1);
+        let mut inputs = Vec::with_capacity(self.policy.inputs().len());
+        for (g, (name, d)) in self.policy.inputs().iter().enumerate() {
+            let src = obs
+                .group(name)
+                .ok_or_else(|| Error::Env(format!("observations have no `{name}` group")))?;
+            if src.len() != n * d {
+                return Err(Error::Env(format!(
+                    "`{name}` has {} values, expected {}",
+                    src.len(),
+                    n * d
+                )));
+            }
+            let mut buf = vec![0.0; n * d];
+            self.normalizer.normalize(g, src, &mut buf);
+            inputs.push(Tensor::from_vec(buf, (n, *d), &Device::Cpu)?);
+        }
+        copy_to_slice(&self.policy.action_mean(&inputs)?, actions)
+    }
+
+    /// Runs the deterministic policy in `env` (reset first) until every env has finished one
+    /// episode (or `max_steps` steps pass) and reports the returns of those first episodes.
+    pub fn evaluate(&self, env: &mut dyn VecEnv, max_steps: usize) -> Result<EvalStats> {
+        let n = env.spec().num_envs;
+        let a_n = env.spec().action_dim;
+        let mut actions = vec![0.0; n * a_n];
+        let mut returns: Vec<Option<(f64, usize)>> = vec![None; n];
+        let obs = env.reset().clone();
+        self.act_deterministic(&obs, &mut actions)?;
+        let mut obs = obs;
+        for _ in 0..max_steps {
+            let out = env.step(&actions);
+            for ep in out.episodes {
+                if ep.env < n && returns[ep.env].is_none() {
+                    returns[ep.env] = Some((ep.return_, ep.length));
+                }
+            }
+            for (dst, src) in obs.buffers.iter_mut().zip(&out.obs.buffers) {
+                dst.copy_from_slice(src);
+            }
+            if returns.iter().all(Option::is_some) {
+                break;
+            }
+            self.act_deterministic(&obs, &mut actions)?;
+        }
+        let done: Vec<(f64, usize)> = returns.iter().flatten().copied().collect();
+        if done.is_empty() {
+            return Err(Error::Env(format!(
+                "no episode finished within {max_steps} steps"
+            )));
+        }
+        let k = done.len() as f64;
+        Ok(EvalStats {
+            mean_return: done.iter().map(|r| r.0).sum::<f64>() / k,
+            mean_length: done.iter().map(|r| r.1 as f64).sum::<f64>() / k,
+            returns: done.iter().map(|r| r.0).collect(),
+        })
+    }
+}
+
+fn missing_final(name: &str) -> Error {
+    Error::Env(format!(
+        "a truncated env's `final_obs` lacks the `{name}` rows needed to bootstrap its value"
+    ))
+}
+
+/// A `ChaCha8Rng` on stream `stream` of `seed`.
+pub(crate) fn seeded(seed: u64, stream: u64) -> ChaCha8Rng {
+    let mut r = ChaCha8Rng::seed_from_u64(seed);
+    r.set_stream(stream);
+    r
+}
+
+fn copy_groups(
+    policy: &ActorCritic,
+    obs: &Observations,
+    n: usize,
+    out: &mut Vec<Vec<f32>>,
+) -> Result<()> {
+    out.clear();
+    for (name, d) in policy.inputs() {
+        let src = obs
+            .group(name)
+            .ok_or_else(|| Error::Env(format!("env observations have no `{name}` group")))?;
+        if src.len() != n * d {
+            return Err(Error::Env(format!(
+                "`{name}` observations have {} values, expected {}",
+                src.len(),
+                n * d
+            )));
+        }
+        out.push(src.to_vec());
+    }
+    Ok(())
+}
