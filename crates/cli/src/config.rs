@@ -8,6 +8,7 @@ use std::path::Path;
 use anyhow::{bail, Context, Result};
 use dppo_locomotion::error::one_line;
 use dppo_locomotion::EnvConfig;
+use dppo_rl::TrainConfig;
 use dppo_terrain::{CurriculumConfig, TerrainConfig};
 use serde::{Deserialize, Serialize};
 use toml::{Table, Value};
@@ -24,6 +25,28 @@ pub struct Config {
     pub terrain: TerrainConfig,
     /// The terrain curriculum.
     pub curriculum: CurriculumConfig,
+    /// The learner: networks, PPO, observation normalisation, steps per env per iteration.
+    /// (`train.seed` is ignored: the run's `seed` seeds the learner too.)
+    pub train: TrainConfig,
+    /// Length of the run, checkpoints and logs.
+    pub runner: RunnerConfig,
+}
+
+/// How long a training run is and how often it saves.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RunnerConfig {
+    /// Total iterations of the run (a resumed run stops at the same total).
+    pub iterations: u64,
+    /// Iterations between checkpoints. Envs restart from a seed at every checkpoint boundary, so
+    /// a run resumed from a checkpoint continues exactly as one that never stopped.
+    pub save_interval: u64,
+}
+
+impl Default for RunnerConfig {
+    fn default() -> Self {
+        Self { iterations: 1500, save_interval: 50 }
+    }
 }
 
 impl Config {
@@ -45,6 +68,10 @@ impl Config {
             anyhow::anyhow!("invalid config ({origin}): {}", one_line(&e.to_string()))
         })?;
         config.env.validate().map_err(|e| anyhow::anyhow!("invalid config: {e}"))?;
+        config.train.validate().map_err(|e| anyhow::anyhow!("invalid config: train: {e}"))?;
+        if config.runner.save_interval == 0 {
+            bail!("invalid config: runner.save_interval must be ≥ 1");
+        }
         config.terrain.validate().map_err(|e| anyhow::anyhow!("invalid config: terrain: {e}"))?;
         config.curriculum.validate(&config.terrain).map_err(|e| anyhow::anyhow!("invalid config: curriculum: {e}"))?;
         Ok(config)

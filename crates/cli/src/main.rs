@@ -4,7 +4,9 @@
 mod bench;
 mod config;
 mod demo;
+mod episode_log;
 mod runtime;
+mod train;
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -27,6 +29,8 @@ enum Command {
         #[command(subcommand)]
         action: ConfigAction,
     },
+    /// Train a policy (PPO teacher; logs, checkpoints, exact resume).
+    Train(train::TrainArgs),
     /// Run the teacher env for a while with a standing policy and report what happens.
     Demo(DemoArgs),
     /// Measure speed.
@@ -108,6 +112,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             print!("{}", common.config()?.to_toml());
             Ok(())
         }
+        Command::Train(args) => train::run(&args),
         Command::Demo(args) => demo::run(&args.common, args.envs, args.seconds),
         Command::Bench { what: BenchWhat::Env(args) } => bench::env(&args),
     }

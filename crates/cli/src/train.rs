@@ -1,0 +1,271 @@
+//! `dppo train`: wires the locomotion env, the PPO runner, logs and checkpoints together.
+//!
+//! Resuming is exact: envs restart from a seed derived from the run seed and the iteration at
+//! every checkpoint boundary (every `runner.save_interval` iterations), and a checkpoint stores
+//! the learner (weights, optimiser, normaliser, RNGs) plus the curriculum. A run killed at any
+//! moment and resumed with `--resume` ends with the same weights, bit for bit, as one that ran
+//! straight through.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{bail, Context, Result};
+use clap::{Args, ValueEnum};
+use dppo_locomotion::LocomotionEnv;
+use dppo_metrics::{CsvWriter, TensorBoardWriter};
+use dppo_rl::{checkpoint, IterationStats, OnPolicyRunner};
+use dppo_terrain::Curriculum;
+use dppo_vecenv::VecEnv;
+use indicatif::{ProgressBar, ProgressStyle};
+
+use crate::episode_log::EpisodeLog;
+use crate::{runtime, CommonArgs};
+
+/// Which stage to train.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum Stage {
+    /// Stage 1: PPO with clean, privileged terrain heights.
+    Teacher,
+}
+
+/// Options of `dppo train`.
+#[derive(Args)]
+pub struct TrainArgs {
+    #[command(flatten)]
+    pub common: CommonArgs,
+    /// Training stage.
+    #[arg(long, value_enum, default_value = "teacher")]
+    pub stage: Stage,
+    /// Number of envs (overrides `env.num_envs`).
+    #[arg(long)]
+    pub envs: Option<usize>,
+    /// Total iterations of the run (overrides `runner.iterations`).
+    #[arg(long)]
+    pub iterations: Option<u64>,
+    /// Run folder: config, checkpoints, TensorBoard events, CSV.
+    #[arg(long, default_value = "runs/teacher")]
+    pub out: PathBuf,
+    /// Continue the run in `--out` from its newest checkpoint.
+    #[arg(long)]
+    pub resume: bool,
+}
+
+const CONFIG_FILE: &str = "config.toml";
+
+pub fn run(args: &TrainArgs) -> Result<()> {
+    runtime::check_mujoco()?;
+    dppo_rl::memory::keep_freed_memory();
+    let threads = runtime::init_threads(args.common.threads)?;
+    let mut cfg = args.common.config()?;
+    if let Some(n) = args.envs {
+        cfg.env.num_envs = n;
+    }
+    if let Some(n) = args.iterations {
+        cfg.runner.iterations = n;
+    }
+    cfg.train.seed = cfg.seed;
+    let robot = runtime::robot(&args.common)?;
+    let out = &args.out;
+    std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
+    let newest = newest_checkpoint(out)?;
+
+    let mut env = LocomotionEnv::new(cfg.env.clone(), &cfg.terrain, &cfg.curriculum, &robot, cfg.seed)?;
+    let spec = env.spec().clone();
+    let mut runner = match (&newest, args.resume) {
+        (Some((_, stem)), true) => {
+            check_same_run(out, &cfg)?;
+            let runner = checkpoint::load(stem, &spec).with_context(|| format!("cannot resume from {}", stem.display()))?;
+            env.set_curriculum(read_curriculum(stem)?)?;
+            runner
+        }
+        (None, true) => bail!("--resume: no checkpoint in {}", out.display()),
+        (Some(_), false) => bail!("{} already holds a run: pass --resume to continue it, or choose another --out", out.display()),
+        (None, false) => OnPolicyRunner::new(&spec, cfg.train.clone())?,
+    };
+    write_atomic(&out.join(CONFIG_FILE), comparable(&cfg).as_bytes())?;
+
+    let total = cfg.runner.iterations;
+    let start = runner.iteration();
+    println!(
+        "train --stage teacher: {} envs × {} steps, {} threads, iterations {start}→{total}, out {}",
+        spec.num_envs,
+        cfg.train.num_steps_per_env,
+        threads,
+        out.display()
+    );
+    let mut tb = TensorBoardWriter::create(out)?;
+    let mut csv = CsvWriter::open(&out.join("progress.csv"), &COLUMNS)?;
+    let bar = ProgressBar::new(total).with_position(start);
+    bar.set_style(ProgressStyle::with_template("{bar:40} {pos}/{len} iterations, {elapsed} elapsed, ETA {eta}").expect("valid template"));
+    let mut log = EpisodeLog::new(&mut env);
+    let t0 = Instant::now();
+    while runner.iteration() < total {
+        let it = runner.iteration();
+        if it % cfg.runner.save_interval == 0 || it == start {
+            let obs = log.inner_mut().restart(boundary_seed(cfg.seed, it));
+            runner.set_observations(obs)?;
+        }
+        runner.collect(&mut log)?;
+        let stats = runner.update()?;
+        let episodes = log.take();
+        let level = log.inner().curriculum().mean_level();
+        let row = scalars(&stats, level, &episodes);
+        tb.scalars(stats.iteration as i64, &row.iter().map(|(k, v)| (k.as_str(), *v)).collect::<Vec<_>>())?;
+        csv.row(&COLUMNS.iter().map(|c| row.iter().find(|(k, _)| k == c).map_or(f64::NAN, |(_, v)| *v)).collect::<Vec<_>>())?;
+        // Without a terminal the bar is hidden and would swallow the line.
+        if bar.is_hidden() {
+            println!("{}", line(&stats, total, level));
+        } else {
+            bar.println(line(&stats, total, level));
+        }
+        bar.inc(1);
+        if stats.iteration % cfg.runner.save_interval == 0 || stats.iteration == total {
+            save(out, &runner, log.inner().curriculum())?;
+        }
+    }
+    bar.finish_and_clear();
+    println!("done: {total} iterations in {:.1} s; newest checkpoint in {}", t0.elapsed().as_secs_f64(), out.display());
+    Ok(())
+}
+
+/// Columns of `progress.csv` (the same names as the TensorBoard tags).
+const COLUMNS: [&str; 16] = [
+    "iteration",
+    "Train/total_env_steps",
+    "Train/mean_reward",
+    "Train/mean_episode_length",
+    "Train/episodes",
+    "Train/invalid_transitions",
+    "Episode/terrain_level",
+    "Loss/value_function",
+    "Loss/surrogate",
+    "Loss/entropy",
+    "Loss/kl",
+    "Loss/learning_rate",
+    "Policy/mean_noise_std",
+    "Perf/total_fps",
+    "Perf/collection_time",
+    "Perf/learning_time",
+];
+
+fn scalars(s: &IterationStats, level: f64, episodes: &[(String, f64)]) -> Vec<(String, f64)> {
+    let u = &s.update;
+    let mut v: Vec<(String, f64)> = [
+        ("iteration", s.iteration as f64),
+        ("Train/total_env_steps", s.total_env_steps as f64),
+        ("Train/mean_reward", s.mean_return),
+        ("Train/mean_episode_length", s.mean_episode_length),
+        ("Train/episodes", s.episodes_finished as f64),
+        ("Train/invalid_transitions", s.invalid_transitions as f64),
+        ("Episode/terrain_level", level),
+        ("Loss/value_function", u.value_loss),
+        ("Loss/surrogate", u.surrogate_loss),
+        ("Loss/entropy", u.entropy),
+        ("Loss/kl", u.kl),
+        ("Loss/learning_rate", u.learning_rate),
+        ("Policy/mean_noise_std", s.action_std),
+        ("Perf/total_fps", s.steps_per_s),
+        ("Perf/collection_time", s.collect_s),
+        ("Perf/learning_time", s.learn_s),
+    ]
+    .into_iter()
+    .map(|(k, v)| (k.to_string(), v))
+    .collect();
+    v.extend(episodes.iter().map(|(k, x)| (format!("Episode/{k}"), *x)));
+    v
+}
+
+fn line(s: &IterationStats, total: u64, level: f64) -> String {
+    let u = &s.update;
+    format!(
+        "it {:>5}/{total} | collect {:5.1}s learn {:5.1}s | {:6.0} steps/s | return {:8.3} len {:6.1} | level {:4.2} | value {:.4} surr {:+.4} ent {:6.2} | kl {:.4} lr {:.1e} | std {:.3}{}",
+        s.iteration,
+        s.collect_s,
+        s.learn_s,
+        s.steps_per_s,
+        s.mean_return,
+        s.mean_episode_length,
+        level,
+        u.value_loss,
+        u.surrogate_loss,
+        u.entropy,
+        u.kl,
+        u.learning_rate,
+        s.action_std,
+        if u.skipped_minibatches > 0 { format!(" | skipped {} non-finite minibatches", u.skipped_minibatches) } else { String::new() }
+    )
+}
+
+/// Seed of the env restart at iteration `it` of a run seeded `seed`.
+fn boundary_seed(seed: u64, it: u64) -> u64 {
+    seed ^ it.wrapping_add(1).wrapping_mul(0x9E37_79B9_7F4A_7C15)
+}
+
+/// The curriculum is written first; the learner's sidecar (`model_N.json`), written last, marks
+/// the checkpoint complete.
+fn save(out: &Path, runner: &OnPolicyRunner, curriculum: &Curriculum) -> Result<()> {
+    let stem = out.join(format!("model_{}", runner.iteration()));
+    let json = serde_json::to_vec(curriculum).context("serialising the curriculum")?;
+    write_atomic(&curriculum_path(&stem), &json)?;
+    checkpoint::save(runner, &stem).with_context(|| format!("cannot write checkpoint {}", stem.display()))?;
+    Ok(())
+}
+
+fn curriculum_path(stem: &Path) -> PathBuf {
+    stem.with_extension("curriculum.json")
+}
+
+fn read_curriculum(stem: &Path) -> Result<Curriculum> {
+    let p = curriculum_path(stem);
+    let bytes = std::fs::read(&p).with_context(|| format!("cannot read {}", p.display()))?;
+    serde_json::from_slice(&bytes).with_context(|| format!("{} is not a curriculum state", p.display()))
+}
+
+/// The newest complete checkpoint `model_N` in `dir`: `(N, stem)`.
+pub fn newest_checkpoint(dir: &Path) -> Result<Option<(u64, PathBuf)>> {
+    let Ok(entries) = std::fs::read_dir(dir) else { return Ok(None) };
+    let mut best: Option<(u64, PathBuf)> = None;
+    for e in entries {
+        let name = e.with_context(|| format!("cannot list {}", dir.display()))?.file_name();
+        let name = name.to_string_lossy();
+        let Some(n) = name.strip_prefix("model_").and_then(|r| r.strip_suffix(".json")).and_then(|n| n.parse::<u64>().ok()) else {
+            continue;
+        };
+        if best.as_ref().is_none_or(|(b, _)| n > *b) {
+            best = Some((n, dir.join(format!("model_{n}"))));
+        }
+    }
+    Ok(best)
+}
+
+/// The config as saved in the run folder, without the run length (which `--resume` may change).
+fn comparable(cfg: &crate::config::Config) -> String {
+    let mut c = cfg.clone();
+    c.runner.iterations = 0;
+    c.to_toml()
+}
+
+fn check_same_run(out: &Path, cfg: &crate::config::Config) -> Result<()> {
+    let p = out.join(CONFIG_FILE);
+    let Ok(saved) = std::fs::read_to_string(&p) else { return Ok(()) };
+    let now = comparable(cfg);
+    if saved != now {
+        let diff = saved.lines().zip(now.lines()).find(|(a, b)| a != b).map(|(a, b)| format!("`{a}` became `{b}`"));
+        bail!(
+            "--resume with a different config than the run in {} ({}); resume with the same options",
+            out.display(),
+            diff.unwrap_or_else(|| "sections differ".into())
+        );
+    }
+    Ok(())
+}
+
+/// Writes `bytes` to a temporary file beside `path`, syncs it and renames it over `path`.
+fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
+    use std::io::Write;
+    let tmp = path.with_extension("tmp");
+    let mut f = std::fs::File::create(&tmp).with_context(|| format!("cannot write {}", tmp.display()))?;
+    f.write_all(bytes).and_then(|_| f.sync_all()).with_context(|| format!("cannot write {}", tmp.display()))?;
+    std::fs::rename(&tmp, path).with_context(|| format!("cannot write {}", path.display()))?;
+    Ok(())
+}

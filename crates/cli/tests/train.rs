@@ -1,0 +1,85 @@
+//! The `dppo` binary end to end: a training run killed mid-way and resumed ends bit-identical to
+//! one that ran straight through; logs are written; bad input is a one-line error.
+
+use std::path::Path;
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+fn dppo() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_dppo"))
+}
+
+const SMALL: [&str; 10] = [
+    "--envs", "4", "--iterations", "6", "--threads", "2",
+    "--set", "runner.save_interval=2",
+    "--set", "train.num_steps_per_env=8",
+];
+
+fn train(out: &Path, extra: &[&str]) -> std::process::Output {
+    dppo().arg("train").args(SMALL).arg("--out").arg(out).args(extra).output().unwrap()
+}
+
+#[test]
+fn a_killed_and_resumed_run_matches_a_straight_run_bit_for_bit() {
+    let dir = tempfile::tempdir().unwrap();
+    let (a, b) = (dir.path().join("straight"), dir.path().join("killed"));
+    let straight = train(&a, &[]);
+    assert!(straight.status.success(), "{}", String::from_utf8_lossy(&straight.stderr));
+
+    // Kill -9 the second run as soon as its first checkpoint is complete.
+    let mut child = dppo().arg("train").args(SMALL).arg("--out").arg(&b).stdout(Stdio::null()).spawn().unwrap();
+    let t = Instant::now();
+    while !b.join("model_2.json").exists() {
+        assert!(t.elapsed() < Duration::from_secs(120), "no checkpoint appeared");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    child.kill().unwrap();
+    child.wait().unwrap();
+    let resumed = train(&b, &["--resume"]);
+    assert!(resumed.status.success(), "{}", String::from_utf8_lossy(&resumed.stderr));
+
+    for file in ["model_6.safetensors", "model_6.optim.safetensors", "model_6.curriculum.json"] {
+        let x = std::fs::read(a.join(file)).unwrap();
+        let y = std::fs::read(b.join(file)).unwrap();
+        assert!(x == y, "{file} differs between the straight and the resumed run");
+    }
+    // The learner's sidecars agree too (apart from nothing: they hold no wall-clock data).
+    assert_eq!(std::fs::read(a.join("model_6.json")).unwrap(), std::fs::read(b.join("model_6.json")).unwrap());
+
+    // Logs: one CSV row per iteration in the straight run, TensorBoard events present.
+    let csv = std::fs::read_to_string(a.join("progress.csv")).unwrap();
+    assert_eq!(csv.lines().count(), 7, "{csv}");
+    let events: Vec<_> = std::fs::read_dir(&a).unwrap().filter_map(|e| e.ok()).filter(|e| e.file_name().to_string_lossy().starts_with("events.out.tfevents")).collect();
+    assert_eq!(events.len(), 1);
+    let scalars = dppo_metrics::read_scalars(&events[0].path()).unwrap();
+    assert!(scalars.iter().any(|(step, tag, _)| *step == 6 && tag == "Loss/value_function"));
+    // The resumed run refuses to start over an existing run without --resume.
+    let again = train(&b, &[]);
+    assert!(!again.status.success());
+}
+
+#[test]
+fn bad_input_is_a_one_line_error() {
+    let cases: [&[&str]; 5] = [
+        &["config", "show", "--set", "env.num_env=3"],
+        &["config", "show", "--set", "env.sim_dt=-1"],
+        &["config", "show", "--config", "/nonexistent.toml"],
+        &["train", "--resume", "--out", "/nonexistent-dppo-run"],
+        &["demo", "--robot", "/nonexistent/robot.toml"],
+    ];
+    for args in cases {
+        let out = dppo().args(args).output().unwrap();
+        assert!(!out.status.success(), "{args:?} succeeded");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(err.trim().lines().count(), 1, "{args:?}: {err}");
+        assert!(err.starts_with("error: "), "{args:?}: {err}");
+    }
+}
+
+#[test]
+fn config_show_prints_the_effective_config() {
+    let out = dppo().args(["config", "show", "--set", "env.num_envs=7", "--seed", "5"]).output().unwrap();
+    assert!(out.status.success());
+    let text = String::from_utf8(out.stdout).unwrap();
+    assert!(text.contains("num_envs = 7") && text.starts_with("seed = 5"), "{text}");
+}
