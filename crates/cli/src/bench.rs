@@ -6,6 +6,7 @@ use std::time::Instant;
 use anyhow::Result;
 use clap::Args;
 use dppo_locomotion::{bench::RawPhysics, LocomotionEnv};
+use dppo_rl::OnPolicyRunner;
 use dppo_vecenv::VecEnv;
 use serde_json::json;
 
@@ -103,4 +104,70 @@ pub fn median(v: &[f64]) -> f64 {
     s.sort_by(|a, b| a.total_cmp(b));
     let n = s.len();
     if n % 2 == 1 { s[n / 2] } else { 0.5 * (s[n / 2 - 1] + s[n / 2]) }
+}
+
+/// Options of `dppo bench iteration`.
+#[derive(Args)]
+pub struct IterationBenchArgs {
+    #[command(flatten)]
+    common: CommonArgs,
+    /// Number of envs.
+    #[arg(long, default_value_t = 1024)]
+    envs: usize,
+    /// Measured iterations (after one warm-up iteration); medians are reported.
+    #[arg(long, default_value_t = 3)]
+    iterations: usize,
+    /// Print one JSON object.
+    #[arg(long)]
+    json: bool,
+}
+
+/// One full PPO iteration on the locomotion env: collect `envs × steps_per_env`, then update.
+pub fn iteration(args: &IterationBenchArgs) -> Result<()> {
+    runtime::check_mujoco()?;
+    dppo_rl::memory::keep_freed_memory();
+    let threads = runtime::init_threads(args.common.threads)?;
+    let mut cfg = args.common.config()?;
+    cfg.env.num_envs = args.envs;
+    cfg.train.seed = cfg.seed;
+    let robot = runtime::robot(&args.common)?;
+    let mut env = LocomotionEnv::new(cfg.env.clone(), &cfg.terrain, &cfg.curriculum, &robot, cfg.seed)?;
+    let mut runner = OnPolicyRunner::new(env.spec(), cfg.train.clone())?;
+    let (mut collect, mut update, mut total) = (Vec::new(), Vec::new(), Vec::new());
+    for i in 0..=args.iterations.max(1) {
+        let t = Instant::now();
+        let c = runner.collect(&mut env)?;
+        let u = Instant::now();
+        runner.update()?;
+        if i > 0 {
+            collect.push(c.seconds);
+            update.push(u.elapsed().as_secs_f64());
+            total.push(t.elapsed().as_secs_f64());
+        }
+    }
+    let steps = (args.envs * cfg.train.num_steps_per_env) as f64;
+    let report = json!({
+        "bench": "iteration",
+        "envs": args.envs,
+        "steps_per_env": cfg.train.num_steps_per_env,
+        "threads": threads,
+        "iterations": total.len(),
+        "collect_s": median(&collect),
+        "update_s": median(&update),
+        "iteration_s": median(&total),
+        "env_steps_per_s": steps / median(&total),
+        "collect_env_steps_per_s": steps / median(&collect),
+        "peak_rss_mb": runtime::peak_rss_mb(),
+    });
+    if args.json {
+        println!("{report}");
+    } else {
+        println!(
+            "iteration: collect {:.2} s + update {:.2} s = {:.0} env steps/s overall",
+            median(&collect),
+            median(&update),
+            steps / median(&total)
+        );
+    }
+    Ok(())
 }

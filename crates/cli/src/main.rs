@@ -50,6 +50,8 @@ enum ConfigAction {
 enum BenchWhat {
     /// Env stepping against bare `mj_step` on the same model, envs and threads.
     Env(bench::EnvBenchArgs),
+    /// One full PPO iteration on the locomotion env (collect, then update).
+    Iteration(bench::IterationBenchArgs),
 }
 
 /// Options every command that builds an env takes.
@@ -115,5 +117,6 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Train(args) => train::run(&args),
         Command::Demo(args) => demo::run(&args.common, args.envs, args.seconds),
         Command::Bench { what: BenchWhat::Env(args) } => bench::env(&args),
+        Command::Bench { what: BenchWhat::Iteration(args) } => bench::iteration(&args),
     }
 }

@@ -46,8 +46,11 @@ pub struct TrainArgs {
     #[arg(long, default_value = "runs/teacher")]
     pub out: PathBuf,
     /// Continue the run in `--out` from its newest checkpoint.
-    #[arg(long)]
+    #[arg(long, conflicts_with = "resume_or_start")]
     pub resume: bool,
+    /// Resume when `--out` holds a checkpoint, start a new run otherwise.
+    #[arg(long)]
+    pub resume_or_start: bool,
 }
 
 const CONFIG_FILE: &str = "config.toml";
@@ -71,7 +74,8 @@ pub fn run(args: &TrainArgs) -> Result<()> {
 
     let mut env = LocomotionEnv::new(cfg.env.clone(), &cfg.terrain, &cfg.curriculum, &robot, cfg.seed)?;
     let spec = env.spec().clone();
-    let mut runner = match (&newest, args.resume) {
+    let resume = args.resume || (args.resume_or_start && newest.is_some());
+    let mut runner = match (&newest, resume) {
         (Some((_, stem)), true) => {
             check_same_run(out, &cfg)?;
             let runner = checkpoint::load(stem, &spec).with_context(|| format!("cannot resume from {}", stem.display()))?;
@@ -124,7 +128,11 @@ pub fn run(args: &TrainArgs) -> Result<()> {
         }
     }
     bar.finish_and_clear();
-    println!("done: {total} iterations in {:.1} s; newest checkpoint in {}", t0.elapsed().as_secs_f64(), out.display());
+    println!(
+        "done: iterations {start}→{total} in {:.1} s; newest checkpoint in {}",
+        t0.elapsed().as_secs_f64(),
+        out.display()
+    );
     Ok(())
 }
 

@@ -6,7 +6,8 @@
 //! the observation groups its config names. The layout follows rsl_rl, one concept per file
 //! named after the algorithm's nouns: [`modules`] (layers, encoders, actor-critic, normaliser),
 //! [`storage`] (rollout buffer, GAE), [`algorithms`] (PPO), [`optim`] (Adam),
-//! [`runner`] (collect + update), [`checkpoint`], [`tasks`] and [`config`].
+//! [`runner`] (collect + update), [`checkpoint`], [`tasks`] and [`config`]; [`bench`] times
+//! learning on the paper's networks.
 //!
 //! ```no_run
 //! dppo_rl::memory::keep_freed_memory();
@@ -20,6 +21,7 @@
 #![warn(missing_docs)]
 
 pub mod algorithms;
+pub mod bench;
 pub mod checkpoint;
 pub mod config;
 pub mod error;

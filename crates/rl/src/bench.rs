@@ -1,0 +1,229 @@
+//! Learning throughput on the paper's networks: one full PPO update and actor inference, timed
+//! on random data, for `dppo bench learn`.
+//!
+//! The networks are [`ActorCriticConfig::default()`] over the locomotion env's observation
+//! layout ([`locomotion_spec`]); the update is the real [`Ppo::update`] (every epoch and
+//! minibatch, actor and critic forward + backward, gradient-norm clip, Adam) over a
+//! [`RolloutStorage`] of `num_envs × num_steps` random transitions. Each measurement is repeated
+//! and the median reported, because this machine's timings are noisy: compare numbers only
+//! within one run.
+
+use std::time::Instant;
+
+use candle_core::{DType, Device, Tensor};
+use dppo_vecenv::{EnvSpec, ObsGroupSpec};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+use crate::algorithms::{Ppo, PpoConfig};
+use crate::modules::{ActorCritic, ActorCriticConfig};
+use crate::storage::RolloutStorage;
+use crate::Result;
+
+/// What to time.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct LearnBenchConfig {
+    /// Envs per rollout.
+    pub num_envs: usize,
+    /// Steps per env in a rollout.
+    pub num_steps: usize,
+    /// PPO's hyper-parameters (epochs, minibatches, …).
+    pub ppo: PpoConfig,
+    /// Batch of the inference measurement.
+    pub inference_batch: usize,
+    /// Timed PPO updates (after one warm-up update).
+    pub update_runs: usize,
+    /// Timed inference passes (after one warm-up pass).
+    pub inference_runs: usize,
+    /// Seed of the weights and the random data.
+    pub seed: u64,
+}
+
+impl Default for LearnBenchConfig {
+    fn default() -> Self {
+        Self {
+            num_envs: 1024,
+            num_steps: 24,
+            ppo: PpoConfig::default(),
+            inference_batch: 4096,
+            update_runs: 5,
+            inference_runs: 20,
+            seed: 0,
+        }
+    }
+}
+
+/// What [`learn_benchmark`] measured.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct LearnBench {
+    /// Threads of the compute pool (candle's gemm and the crate's kernels).
+    pub threads: usize,
+    /// Batch of the inference measurement.
+    pub batch: usize,
+    /// Transitions in the rollout.
+    pub transitions: usize,
+    /// Transitions per minibatch.
+    pub minibatch_size: usize,
+    /// Passes over the rollout per update.
+    pub epochs: usize,
+    /// Scalar parameters of actor and critic.
+    pub parameters: usize,
+    /// `transitions × epochs / seconds` of one PPO update: the median over the runs.
+    pub update_samples_per_s: f64,
+    /// Seconds of each timed update.
+    pub update_runs_s: Vec<f64>,
+    /// `batch / seconds` of one actor forward (mean action): the median over the runs.
+    pub inference_samples_per_s: f64,
+    /// Seconds of each timed inference pass.
+    pub inference_runs_s: Vec<f64>,
+}
+
+/// The locomotion env's observation layout (proprio 70, 50-frame history 3500, clean scan 441,
+/// privileged 29) and 18 actions, for `num_envs` envs.
+pub fn locomotion_spec(num_envs: usize) -> EnvSpec {
+    let g = |n: &str, dim| ObsGroupSpec {
+        name: n.into(),
+        dim,
+    };
+    EnvSpec {
+        num_envs,
+        action_dim: 18,
+        obs_groups: vec![
+            g("proprio", 70),
+            g("history", 50 * 70),
+            g("scan_clean", 441),
+            g("privileged", 29),
+        ],
+        step_dt: 0.02,
+        max_episode_steps: 1000,
+    }
+}
+
+/// Times one PPO update and actor inference of the default actor-critic (see the module docs).
+pub fn learn_benchmark(cfg: &LearnBenchConfig) -> Result<LearnBench> {
+    let spec = locomotion_spec(cfg.num_envs);
+    let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
+    let policy = ActorCritic::new(&ActorCriticConfig::default(), &spec, DType::F32, &mut rng)?;
+    let mut ppo = Ppo::new(cfg.ppo.clone(), &policy)?;
+    let dims: Vec<usize> = policy.inputs().iter().map(|g| g.1).collect();
+    let mut storage = random_rollout(cfg, &dims, spec.action_dim, &mut rng);
+    let transitions = storage.len();
+
+    let mut update_runs_s = Vec::with_capacity(cfg.update_runs);
+    for run in 0..=cfg.update_runs {
+        let t0 = Instant::now();
+        ppo.update(&policy, &mut storage, &mut rng)?;
+        if run > 0 {
+            update_runs_s.push(t0.elapsed().as_secs_f64());
+        }
+    }
+
+    let b = cfg.inference_batch;
+    let inputs: Vec<Tensor> = dims
+        .iter()
+        .map(|&d| {
+            let v: Vec<f32> = (0..b * d).map(|_| rng.random_range(-1.0..1.0)).collect();
+            Tensor::from_vec(v, (b, d), &Device::Cpu)
+        })
+        .collect::<candle_core::Result<_>>()?;
+    let mut inference_runs_s = Vec::with_capacity(cfg.inference_runs);
+    for run in 0..=cfg.inference_runs {
+        let t0 = Instant::now();
+        let mean = policy.action_mean(&inputs)?;
+        std::hint::black_box(&mean);
+        if run > 0 {
+            inference_runs_s.push(t0.elapsed().as_secs_f64());
+        }
+    }
+
+    let samples = (transitions * cfg.ppo.num_learning_epochs) as f64;
+    Ok(LearnBench {
+        threads: candle_core::utils::get_num_threads(),
+        batch: b,
+        transitions,
+        minibatch_size: transitions / cfg.ppo.num_mini_batches.max(1),
+        epochs: cfg.ppo.num_learning_epochs,
+        parameters: policy.params().num_scalars(),
+        update_samples_per_s: samples / median(&update_runs_s),
+        update_runs_s,
+        inference_samples_per_s: b as f64 / median(&inference_runs_s),
+        inference_runs_s,
+    })
+}
+
+/// A full rollout of random transitions (observations in (−1, 1), unit-scale advantages).
+fn random_rollout(
+    cfg: &LearnBenchConfig,
+    dims: &[usize],
+    action_dim: usize,
+    rng: &mut ChaCha8Rng,
+) -> RolloutStorage {
+    let mut s = RolloutStorage::new(cfg.num_steps, cfg.num_envs, action_dim, dims);
+    let mut fill = |v: &mut [f32], scale: f32| {
+        for x in v {
+            *x = scale * rng.random_range(-1.0..1.0);
+        }
+    };
+    for o in &mut s.obs {
+        fill(o, 1.0);
+    }
+    fill(&mut s.actions, 1.0);
+    fill(&mut s.action_mean, 0.1);
+    fill(&mut s.log_probs, 1.0);
+    fill(&mut s.values, 1.0);
+    fill(&mut s.returns, 1.0);
+    fill(&mut s.advantages, 1.0);
+    s.log_probs.iter_mut().for_each(|x| *x -= 18.0 * 0.92);
+    while !s.is_full() {
+        s.advance();
+    }
+    s
+}
+
+/// Median of a non-empty sample (mean of the two middle values for an even count); NaN if empty.
+fn median(x: &[f64]) -> f64 {
+    if x.is_empty() {
+        return f64::NAN;
+    }
+    let mut v = x.to_vec();
+    v.sort_by(f64::total_cmp);
+    let n = v.len();
+    if n % 2 == 1 {
+        v[n / 2]
+    } else {
+        0.5 * (v[n / 2 - 1] + v[n / 2])
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn small_benchmark_reports_every_field() {
+        let cfg = LearnBenchConfig {
+            num_envs: 16,
+            num_steps: 4,
+            inference_batch: 8,
+            update_runs: 2,
+            inference_runs: 3,
+            ..Default::default()
+        };
+        let r = learn_benchmark(&cfg).unwrap();
+        assert_eq!(r.transitions, 64);
+        assert_eq!(r.minibatch_size, 16);
+        assert_eq!(r.update_runs_s.len(), 2);
+        assert_eq!(r.inference_runs_s.len(), 3);
+        assert!(r.update_samples_per_s > 0.0 && r.inference_samples_per_s > 0.0);
+        assert!(serde_json::to_string(&r).unwrap().contains("update_samples_per_s"));
+    }
+
+    #[test]
+    fn median_of_odd_and_even_samples() {
+        assert_eq!(median(&[3.0, 1.0, 2.0]), 2.0);
+        assert_eq!(median(&[4.0, 1.0, 2.0, 3.0]), 2.5);
+        assert!(median(&[]).is_nan());
+    }
+}
