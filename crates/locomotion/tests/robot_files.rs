@@ -118,3 +118,42 @@ fn bad_robot_descriptions_give_one_line_errors() {
     std::fs::write(&p, DEFAULT_ROBOT_TOML).unwrap();
     assert!(RobotDescription::from_file(&p).unwrap_err().to_string().contains("tienkung18.xml"));
 }
+
+/// A binary STL of an axis-aligned box with half-sizes `h`.
+fn box_stl(h: [f32; 3]) -> Vec<u8> {
+    let v = |x: f32, y: f32, z: f32| [x * h[0], y * h[1], z * h[2]];
+    let faces: [[[f32; 3]; 3]; 12] = [
+        [v(-1., -1., -1.), v(1., 1., -1.), v(1., -1., -1.)], [v(-1., -1., -1.), v(-1., 1., -1.), v(1., 1., -1.)],
+        [v(-1., -1., 1.), v(1., -1., 1.), v(1., 1., 1.)], [v(-1., -1., 1.), v(1., 1., 1.), v(-1., 1., 1.)],
+        [v(-1., -1., -1.), v(1., -1., -1.), v(1., -1., 1.)], [v(-1., -1., -1.), v(1., -1., 1.), v(-1., -1., 1.)],
+        [v(-1., 1., -1.), v(1., 1., 1.), v(1., 1., -1.)], [v(-1., 1., -1.), v(-1., 1., 1.), v(1., 1., 1.)],
+        [v(-1., -1., -1.), v(-1., 1., 1.), v(-1., 1., -1.)], [v(-1., -1., -1.), v(-1., -1., 1.), v(-1., 1., 1.)],
+        [v(1., -1., -1.), v(1., 1., -1.), v(1., 1., 1.)], [v(1., -1., -1.), v(1., 1., 1.), v(1., -1., 1.)],
+    ];
+    let mut out = vec![0u8; 80];
+    out.extend_from_slice(&(faces.len() as u32).to_le_bytes());
+    for f in faces {
+        out.extend_from_slice(&[0u8; 12]);
+        for p in f {
+            for c in p {
+                out.extend_from_slice(&c.to_le_bytes());
+            }
+        }
+        out.extend_from_slice(&[0u8; 2]);
+    }
+    out
+}
+
+#[test]
+fn meshes_resolve_relative_to_the_mjcf() {
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::create_dir_all(dir.path().join("mjcf/meshes")).unwrap();
+    std::fs::write(dir.path().join("mjcf/meshes/torso.stl"), box_stl([0.13, 0.15, 0.2])).unwrap();
+    let xml = DEFAULT_MJCF
+        .replace("<compiler angle=\"radian\" autolimits=\"true\"/>", "<compiler angle=\"radian\" autolimits=\"true\" meshdir=\"meshes\"/>\n  <asset><mesh name=\"torso\" file=\"torso.stl\"/></asset>")
+        .replace("<geom name=\"torso\" type=\"box\" size=\"0.13 0.15 0.2\" pos=\"0.005 0 0.25\"/>", "<geom name=\"torso\" type=\"mesh\" mesh=\"torso\" pos=\"0.005 0 0.25\"/>");
+    assert!(xml.contains("type=\"mesh\""));
+    let path = write_robot(dir.path(), &xml, DEFAULT_ROBOT_TOML);
+    let env = build(&path, 1).expect("a robot with a mesh in a subfolder loads");
+    assert_eq!(env.world().index.joints.len(), 18);
+}
