@@ -20,11 +20,10 @@ pub struct EnvBenchArgs {
     /// Number of envs.
     #[arg(long, default_value_t = 256)]
     envs: usize,
-    /// Seconds of wall time in all, split over the rounds and between env and bare physics.
+    /// Seconds of wall time in all (env and bare physics together), split over the rounds.
     #[arg(long, default_value_t = 10.0)]
     seconds: f64,
-    /// Alternating env / bare-physics rounds; medians are reported, so load that comes and goes
-    /// on a shared machine hits both sides alike.
+    /// Rounds of interleaved env / bare-physics steps; medians over rounds are reported.
     #[arg(long, default_value_t = 5)]
     rounds: usize,
     /// Print one JSON object.
@@ -33,7 +32,7 @@ pub struct EnvBenchArgs {
 }
 
 /// Steps the env with zero actions (PD to the default pose, every observation and reward on),
-/// and bare `mj_step` on copies of the same data, on the same pool, in alternating windows.
+/// and bare `mj_step` on copies of the same data, on the same pool, interleaved step by step.
 pub fn env(args: &EnvBenchArgs) -> Result<()> {
     runtime::check_mujoco()?;
     let threads = runtime::init_threads(args.common.threads)?;
@@ -48,18 +47,27 @@ pub fn env(args: &EnvBenchArgs) -> Result<()> {
     for _ in 0..10 {
         env.step(&actions);
     }
-    let mut raw = RawPhysics::new(&env);
-    let window = args.seconds / (2 * args.rounds.max(1)) as f64;
+    // Env steps and bare-physics passes alternate step by step, each timed on its own, so load
+    // that comes and goes on a shared machine hits both sides alike; each round gives a ratio.
+    let window = args.seconds / args.rounds.max(1) as f64;
     let (mut env_rates, mut raw_rates, mut ratios) = (Vec::new(), Vec::new(), Vec::new());
     for _ in 0..args.rounds.max(1) {
-        let start = Instant::now();
-        let mut steps = 0u64;
-        while start.elapsed().as_secs_f64() < window {
+        // Bare copies start each round from the env's current states, so both sides simulate
+        // the same situations (standing, fallen, pushed) throughout.
+        let mut raw = RawPhysics::new(&env);
+        let round = Instant::now();
+        let (mut env_t, mut raw_t, mut env_steps, mut raw_steps) = (0.0, 0.0, 0u64, 0u64);
+        while round.elapsed().as_secs_f64() < window {
+            let t = Instant::now();
             env.step(&actions);
-            steps += spec.num_envs as u64;
+            env_t += t.elapsed().as_secs_f64();
+            env_steps += spec.num_envs as u64;
+            let t = Instant::now();
+            raw_steps += raw.pass();
+            raw_t += t.elapsed().as_secs_f64();
         }
-        let env_rate = steps as f64 / start.elapsed().as_secs_f64();
-        let raw_rate = raw.steps_per_s(window);
+        let env_rate = env_steps as f64 / env_t;
+        let raw_rate = raw_steps as f64 / raw_t;
         ratios.push(env_rate * cfg.env.decimation as f64 / raw_rate);
         env_rates.push(env_rate);
         raw_rates.push(raw_rate);
@@ -167,6 +175,41 @@ pub fn iteration(args: &IterationBenchArgs) -> Result<()> {
             median(&collect),
             median(&update),
             steps / median(&total)
+        );
+    }
+    Ok(())
+}
+
+/// Options of `dppo bench learn`.
+#[derive(Args)]
+pub struct LearnBenchArgs {
+    /// Timed PPO updates (after one warm-up); the median is reported.
+    #[arg(long, default_value_t = 3)]
+    updates: usize,
+    /// Timed inference passes (after one warm-up); the median is reported.
+    #[arg(long, default_value_t = 10)]
+    inferences: usize,
+    /// Worker threads (default: RAYON_NUM_THREADS, else all cores).
+    #[arg(long)]
+    threads: Option<usize>,
+    /// Print one JSON object.
+    #[arg(long)]
+    json: bool,
+}
+
+/// The paper's actor and critic on the locomotion layout: one full PPO update of 1024 × 24
+/// transitions (5 epochs × 4 minibatches) and actor inference at batch 4096.
+pub fn learn(args: &LearnBenchArgs) -> Result<()> {
+    dppo_rl::memory::keep_freed_memory();
+    runtime::init_threads(args.threads)?;
+    let cfg = dppo_rl::bench::LearnBenchConfig { update_runs: args.updates.max(1), inference_runs: args.inferences.max(1), ..Default::default() };
+    let r = dppo_rl::bench::learn_benchmark(&cfg)?;
+    if args.json {
+        println!("{}", serde_json::to_string(&r)?);
+    } else {
+        println!(
+            "learn: update {:.0} samples/s, inference {:.0} samples/s ({} threads, {} parameters)",
+            r.update_samples_per_s, r.inference_samples_per_s, r.threads, r.parameters
         );
     }
     Ok(())

@@ -52,6 +52,8 @@ enum BenchWhat {
     Env(bench::EnvBenchArgs),
     /// One full PPO iteration on the locomotion env (collect, then update).
     Iteration(bench::IterationBenchArgs),
+    /// The PPO update and actor inference of the paper's networks.
+    Learn(bench::LearnBenchArgs),
 }
 
 /// Options every command that builds an env takes.
@@ -118,5 +120,6 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Demo(args) => demo::run(&args.common, args.envs, args.seconds),
         Command::Bench { what: BenchWhat::Env(args) } => bench::env(&args),
         Command::Bench { what: BenchWhat::Iteration(args) } => bench::iteration(&args),
+        Command::Bench { what: BenchWhat::Learn(args) } => bench::learn(&args),
     }
 }

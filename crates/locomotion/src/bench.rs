@@ -5,6 +5,7 @@ use std::time::Instant;
 use rayon::prelude::*;
 
 use crate::env::{Data, LocomotionEnv};
+use crate::robot::Drive;
 
 /// Copies of every env's current `MjData`, to be stepped bare with their controls held.
 pub struct RawPhysics {
@@ -13,24 +14,45 @@ pub struct RawPhysics {
 }
 
 impl RawPhysics {
-    /// Snapshots the env's data.
+    /// Snapshots the env's data. Position actuators are set to track the default pose (what the
+    /// env does under zero actions), so the bare robots stand as the env's do; a motor's torque
+    /// is held as it was.
     pub fn new(env: &LocomotionEnv) -> Self {
-        Self { datas: env.envs().iter().map(|e| e.data().clone()).collect(), decimation: env.world().cfg.decimation }
+        let index = &env.world().index;
+        let datas = env
+            .envs()
+            .iter()
+            .map(|e| {
+                let mut d = e.data().clone();
+                for j in index.joints.iter().chain(&index.held) {
+                    if let Drive::Position { actuator } = j.drive {
+                        d.ctrl_mut()[actuator] = j.default;
+                    }
+                }
+                d
+            })
+            .collect();
+        Self { datas, decimation: env.world().cfg.decimation }
     }
 
-    /// Physics steps per second of bare `mj_step`, stepped in parallel on the current rayon pool
-    /// (one parallel pass per `decimation` steps, as the env does) for about `seconds`.
-    pub fn steps_per_s(&mut self, seconds: f64) -> f64 {
+    /// One parallel pass of `decimation` bare `mj_step`s over every copy (what one env step
+    /// does, without the env); returns the physics steps taken.
+    pub fn pass(&mut self) -> u64 {
         let chunk = self.decimation;
+        self.datas.par_iter_mut().for_each(|d| {
+            for _ in 0..chunk {
+                d.step();
+            }
+        });
+        (self.datas.len() * chunk) as u64
+    }
+
+    /// Physics steps per second of bare `mj_step` over about `seconds`.
+    pub fn steps_per_s(&mut self, seconds: f64) -> f64 {
         let start = Instant::now();
         let mut steps = 0u64;
         while start.elapsed().as_secs_f64() < seconds {
-            self.datas.par_iter_mut().for_each(|d| {
-                for _ in 0..chunk {
-                    d.step();
-                }
-            });
-            steps += (self.datas.len() * chunk) as u64;
+            steps += self.pass();
         }
         steps as f64 / start.elapsed().as_secs_f64()
     }

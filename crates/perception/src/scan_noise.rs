@@ -6,7 +6,7 @@
 //! and outliers (a dot reads a large spurious height, like a reflection).
 
 use rand::Rng;
-use rand_distr::{Distribution, Normal};
+use rand_distr::{Distribution, Normal, StandardNormal};
 use serde::{Deserialize, Serialize};
 
 /// Parameters of the scan noise model.
@@ -57,17 +57,31 @@ impl ScanNoise {
 
     /// Writes the perceived readings of `clean` into `out`.
     pub fn apply<R: Rng>(&self, cfg: &ScanNoiseConfig, clean: &[f32], out: &mut [f32], rng: &mut R) {
-        let s = cfg.scale;
-        let (p_drop, p_out) = ((cfg.dropout_prob * s).min(1.0), (cfg.outlier_prob * s).min(1.0));
+        let s = cfg.scale as f32;
+        if s == 0.0 {
+            out.copy_from_slice(clean);
+            return;
+        }
+        // One u32 per dot decides dropout / outlier; f32 Gaussians: this runs on 441 dots per env
+        // step, so it is a measurable part of the env's cost.
+        let p_drop = (cfg.dropout_prob * cfg.scale).min(1.0);
+        let p_out = (cfg.outlier_prob * cfg.scale).min(1.0 - p_drop);
+        let drop_below = (p_drop * u32::MAX as f64) as u32;
+        let out_below = ((p_drop + p_out) * u32::MAX as f64) as u32;
+        let (offset, std, outlier_std) = (self.offset as f32, cfg.gaussian_std as f32 * s, cfg.outlier_std as f32);
         for (o, &c) in out.iter_mut().zip(clean) {
-            let mut v = c as f64 + self.offset + normal(rng) * cfg.gaussian_std * s;
-            let u: f64 = rng.random();
-            if u < p_drop {
-                v = cfg.dropout_value;
-            } else if u < p_drop + p_out {
-                v += normal(rng) * cfg.outlier_std;
-            }
-            *o = v as f32;
+            let u = rng.next_u32();
+            *o = if u < drop_below {
+                cfg.dropout_value as f32
+            } else {
+                let z: f32 = rng.sample(StandardNormal);
+                let mut v = c + offset + z * std;
+                if u < out_below {
+                    let w: f32 = rng.sample(StandardNormal);
+                    v += w * outlier_std;
+                }
+                v
+            };
         }
     }
 

@@ -5,7 +5,10 @@
 
 fn main() -> dppo_rl::Result<()> {
     dppo_rl::memory::keep_freed_memory();
-    let args: Vec<usize> = std::env::args().skip(1).filter_map(|s| s.parse().ok()).collect();
+    let args: Vec<usize> = std::env::args()
+        .skip(1)
+        .filter_map(|s| s.parse().ok())
+        .collect();
     let mut cfg = dppo_rl::bench::LearnBenchConfig::default();
     if let Some(&n) = args.first() {
         cfg.update_runs = n;
@@ -14,6 +17,9 @@ fn main() -> dppo_rl::Result<()> {
         cfg.inference_runs = n;
     }
     let r = dppo_rl::bench::learn_benchmark(&cfg)?;
-    println!("{}", serde_json::to_string_pretty(&r).expect("serialisable"));
+    println!(
+        "{}",
+        serde_json::to_string_pretty(&r).expect("serialisable")
+    );
     Ok(())
 }

@@ -37,7 +37,11 @@ fn time_layer(
 ) -> dppo_rl::Result<(f64, f64)> {
     let x = randn(x_shape)?;
     let var = Var::from_tensor(&x)?;
-    let x = if grad_input { var.as_tensor().clone() } else { x };
+    let x = if grad_input {
+        var.as_tensor().clone()
+    } else {
+        x
+    };
     let probe = randn(f(&x)?.dims())?;
     let (mut fwd, mut bwd) = (Vec::new(), Vec::new());
     for _ in 0..reps + 1 {
@@ -70,45 +74,111 @@ fn main() -> dppo_rl::Result<()> {
 
     println!("history encoder (50 × 70 → 32):");
     let embed = Linear::new(&mut store, "e", 70, 30, &mut rng)?;
-    time_layer("embed Linear 70→30 + ELU (n·50 rows)", &[n * 50, 70], false, reps, |x| {
-        elu.apply(&embed.forward(x)?)
-    })?;
+    time_layer(
+        "embed Linear 70→30 + ELU (n·50 rows)",
+        &[n * 50, 70],
+        false,
+        reps,
+        |x| elu.apply(&embed.forward(x)?),
+    )?;
     let c0 = Conv1d::new(&mut store, "c0", 30, 20, 8, 4, 50, &mut rng)?;
-    time_layer("conv 30→20 k8 s4, 50→11, + ELU", &[n, 50, 30], true, reps, |x| {
-        elu.apply(&c0.forward(x)?)
-    })?;
+    time_layer(
+        "conv 30→20 k8 s4, 50→11, + ELU",
+        &[n, 50, 30],
+        true,
+        reps,
+        |x| c0.forward_act(x, elu),
+    )?;
+    time_layer(
+        "embed + conv 30→20 as one op (what runs)",
+        &[n, 50, 70],
+        false,
+        reps,
+        |x| {
+            Ok(dppo_rl::kernels::embed_conv1d(
+                x,
+                (embed.weight(), embed.bias()),
+                (c0.weight(), c0.bias()),
+                4,
+                elu,
+            )?)
+        },
+    )?;
     let c1 = Conv1d::new(&mut store, "c1", 20, 10, 5, 1, 11, &mut rng)?;
-    time_layer("conv 20→10 k5 s1, 11→7, + ELU", &[n, 11, 20], true, reps, |x| {
-        elu.apply(&c1.forward(x)?)
-    })?;
+    time_layer(
+        "conv 20→10 k5 s1, 11→7, + ELU",
+        &[n, 11, 20],
+        true,
+        reps,
+        |x| c1.forward_act(x, elu),
+    )?;
     let c2 = Conv1d::new(&mut store, "c2", 10, 10, 5, 1, 7, &mut rng)?;
-    time_layer("conv 10→10 k5 s1, 7→3, + ELU", &[n, 7, 10], true, reps, |x| {
-        elu.apply(&c2.forward(x)?)
+    time_layer(
+        "conv 10→10 k5 s1, 7→3, + ELU",
+        &[n, 7, 10],
+        true,
+        reps,
+        |x| c2.forward_act(x, elu),
+    )?;
+    let hist = HistoryEncoder::new(
+        &mut store,
+        "h",
+        3500,
+        &HistoryEncoderConfig::default(),
+        &mut rng,
+    )?;
+    time_layer("whole history encoder", &[n, 3500], false, reps, |x| {
+        hist.forward(x)
     })?;
-    let hist = HistoryEncoder::new(&mut store, "h", 3500, &HistoryEncoderConfig::default(), &mut rng)?;
-    time_layer("whole history encoder", &[n, 3500], false, reps, |x| hist.forward(x))?;
+
+    let y = randn(&[n, 512])?;
+    time_layer("ELU alone on n × 512", &[n, 512], true, reps, |x| {
+        elu.apply(&(x + &y)?)
+    })?;
 
     println!("scan encoder (441 → 32):");
     let s0 = Conv1d::new(&mut store, "s0", 1, 16, 21, 21, 441, &mut rng)?;
-    time_layer("conv 1→16 k21 s21, 441→21, + ELU", &[n, 441, 1], false, reps, |x| {
-        elu.apply(&s0.forward(x)?)
-    })?;
+    time_layer(
+        "conv 1→16 k21 s21, 441→21, + ELU",
+        &[n, 441, 1],
+        false,
+        reps,
+        |x| s0.forward_act(x, elu),
+    )?;
     let s1 = Conv1d::new(&mut store, "s1", 16, 16, 3, 2, 21, &mut rng)?;
-    time_layer("conv 16→16 k3 s2, 21→10, + ELU", &[n, 21, 16], true, reps, |x| {
-        elu.apply(&s1.forward(x)?)
+    time_layer(
+        "conv 16→16 k3 s2, 21→10, + ELU",
+        &[n, 21, 16],
+        true,
+        reps,
+        |x| s1.forward_act(x, elu),
+    )?;
+    let scan = ScanEncoder::new(
+        &mut store,
+        "s",
+        441,
+        &ScanEncoderConfig::default(),
+        &mut rng,
+    )?;
+    time_layer("whole scan encoder", &[n, 441], false, reps, |x| {
+        scan.forward(x)
     })?;
-    let scan = ScanEncoder::new(&mut store, "s", 441, &ScanEncoderConfig::default(), &mut rng)?;
-    time_layer("whole scan encoder", &[n, 441], false, reps, |x| scan.forward(x))?;
 
     println!("MLP (134 → 512 → 256 → 128 → 18, ELU):");
     for (i, (a, b)) in [(134, 512), (512, 256), (256, 128)].into_iter().enumerate() {
         let l = Linear::new(&mut store, &format!("m{i}"), a, b, &mut rng)?;
-        time_layer(&format!("Linear {a}→{b} + ELU"), &[n, a], true, reps, |x| {
-            elu.apply(&l.forward(x)?)
-        })?;
+        time_layer(
+            &format!("Linear {a}→{b} + ELU"),
+            &[n, a],
+            true,
+            reps,
+            |x| l.forward_act(x, elu),
+        )?;
     }
     let last = Linear::new(&mut store, "m3", 128, 18, &mut rng)?;
-    time_layer("Linear 128→18", &[n, 128], true, reps, |x| last.forward(x))?;
+    time_layer("Linear 128→18", &[n, 128], true, reps, |x| {
+        last.forward(x)
+    })?;
     let mlp = Mlp::new(&mut store, "mlp", 134, &[512, 256, 128], 18, elu, &mut rng)?;
     time_layer("whole MLP", &[n, 134], true, reps, |x| mlp.forward(x))?;
 

@@ -16,10 +16,10 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
+use crate::Result;
 use crate::algorithms::{Ppo, PpoConfig};
 use crate::modules::{ActorCritic, ActorCriticConfig};
 use crate::storage::RolloutStorage;
-use crate::Result;
 
 /// What to time.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -217,7 +217,11 @@ mod tests {
         assert_eq!(r.update_runs_s.len(), 2);
         assert_eq!(r.inference_runs_s.len(), 3);
         assert!(r.update_samples_per_s > 0.0 && r.inference_samples_per_s > 0.0);
-        assert!(serde_json::to_string(&r).unwrap().contains("update_samples_per_s"));
+        assert!(
+            serde_json::to_string(&r)
+                .unwrap()
+                .contains("update_samples_per_s")
+        );
     }
 
     #[test]

@@ -7,7 +7,7 @@
 //! named after the algorithm's nouns: [`modules`] (layers, encoders, actor-critic, normaliser),
 //! [`storage`] (rollout buffer, GAE), [`algorithms`] (PPO), [`optim`] (Adam),
 //! [`runner`] (collect + update), [`checkpoint`], [`tasks`] and [`config`]; [`bench`] times
-//! learning on the paper's networks.
+//! learning on the paper's networks and [`kernels`] holds the fused CPU ops the layers run on.
 //!
 //! ```no_run
 //! dppo_rl::memory::keep_freed_memory();
@@ -25,6 +25,7 @@ pub mod bench;
 pub mod checkpoint;
 pub mod config;
 pub mod error;
+pub mod kernels;
 pub mod memory;
 pub mod modules;
 pub mod optim;

@@ -18,6 +18,9 @@ pub struct Heightfield {
     nx: usize,
     ny: usize,
     scale: f64,
+    /// `1 / scale`: height queries run 441 times per env step, and a multiply is cheaper than
+    /// a divide.
+    inv_scale: f64,
     min_height: f64,
     max_height: f64,
 }
@@ -72,6 +75,7 @@ impl Heightfield {
             nx,
             ny,
             scale: horizontal_scale,
+            inv_scale: 1.0 / horizontal_scale,
             min_height: f64::from(min),
             max_height: f64::from(max),
         })
@@ -131,6 +135,7 @@ impl Heightfield {
 
     /// Surface height at world `(x, y)` (m), interpolated on the cell's triangles. Outside the
     /// footprint the point is clamped onto it, so the edge heights extend outward.
+    #[inline]
     pub fn height_at(&self, x: f64, y: f64) -> f64 {
         let (ix, u) = self.locate(x, self.nx);
         let (iy, v) = self.locate(y, self.ny);
@@ -155,13 +160,15 @@ impl Heightfield {
 
     /// Cell index along one axis holding world coordinate `x` (clamped onto the grid), and the
     /// position inside that cell in `[0, 1]`.
+    #[inline(always)]
     fn locate(&self, x: f64, n: usize) -> (usize, f64) {
-        let g = (x / self.scale).clamp(0.0, (n - 1) as f64);
+        let g = (x * self.inv_scale).clamp(0.0, (n - 1) as f64);
         let i = (g as usize).min(n - 2);
         (i, g - i as f64)
     }
 
     /// The cell whose lower corner is vertex `(ix, iy)`.
+    #[inline(always)]
     pub(crate) fn cell(&self, ix: usize, iy: usize) -> Cell {
         let row = iy * self.nx + ix;
         let h = |i: usize| f64::from(self.heights[i]);
@@ -189,11 +196,13 @@ pub(crate) struct Cell {
 impl Cell {
     /// Which triangle `(u, v)` is in: an affine function, ≥ 0 on the first triangle
     /// (`(0,0), (1,0), (1,1)`), < 0 on the second (`(0,0), (0,1), (1,1)`).
+    #[inline(always)]
     pub(crate) fn side(u: f64, v: f64) -> f64 {
         u - v
     }
 
     /// Plane `[c, cu, cv]`, `z = c + cu·u + cv·v`, of the first or the second triangle.
+    #[inline(always)]
     pub(crate) fn plane(&self, first: bool) -> [f64; 3] {
         if first {
             [self.h00, self.h10 - self.h00, self.h11 - self.h10]
@@ -203,6 +212,7 @@ impl Cell {
     }
 
     /// Surface height at cell coordinates `(u, v)`.
+    #[inline(always)]
     pub(crate) fn height(&self, u: f64, v: f64) -> f64 {
         let [c, cu, cv] = self.plane(Self::side(u, v) >= 0.0);
         c + cu * u + cv * v

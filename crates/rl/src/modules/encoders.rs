@@ -17,7 +17,7 @@
 //! is the group width / 50.
 //!
 //! Both use ELU after every layer (including the latent, as the published encoders do). The
-//! convolutions are [`Conv1d`] (unfold + one matmul), channels-last; flattening uses PyTorch's
+//! convolutions are [`Conv1d`] (one fused unfold + `gemm` op), channels-last; flattening uses PyTorch's
 //! channels-first order so that an identical PyTorch module loads the weights as they are.
 
 use candle_core::Tensor;
@@ -26,7 +26,7 @@ use serde::{Deserialize, Serialize};
 
 use super::layers::{Activation, Conv1d, Linear, flatten_channels_first};
 use super::params::ParamStore;
-use crate::{Error, Result};
+use crate::{Error, Result, kernels};
 
 /// One convolution layer of an encoder.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -142,7 +142,7 @@ impl ConvStack {
     fn forward(&self, x: &Tensor, act: Activation) -> Result<Tensor> {
         let mut h = x.clone();
         for layer in &self.layers {
-            h = act.apply(&layer.forward(&h)?)?;
+            h = layer.forward_act(&h, act)?;
         }
         Ok(h)
     }
@@ -188,7 +188,7 @@ impl ScanEncoder {
         let n = scan.dims2()?.0;
         let x = scan.reshape((n, self.dots, 1))?;
         let h = flatten_channels_first(&self.conv.forward(&x, self.activation)?)?;
-        self.activation.apply(&self.out.forward(&h)?)
+        self.out.forward_act(&h, self.activation)
     }
 }
 
@@ -262,13 +262,33 @@ impl HistoryEncoder {
     }
 
     /// `[n, frames · frame_dim] → [n, latent_dim]`.
+    ///
+    /// The frame embedding and the first convolution run as one op
+    /// ([`kernels::embed_conv1d`]): their intermediate is the largest tensor of the networks.
     pub fn forward(&self, history: &Tensor) -> Result<Tensor> {
         let n = history.dims2()?.0;
-        let frames = history.reshape((n * self.frames, self.frame_dim))?;
-        let e = self.activation.apply(&self.embed.forward(&frames)?)?;
-        let e = e.reshape((n, self.frames, self.embed.out_dim()))?;
-        let h = flatten_channels_first(&self.conv.forward(&e, self.activation)?)?;
-        self.activation.apply(&self.out.forward(&h)?)
+        let act = self.activation;
+        let frames = history.reshape((n, self.frames, self.frame_dim))?;
+        let h = match self.conv.layers.split_first() {
+            Some((first, rest)) => {
+                let mut h = kernels::embed_conv1d(
+                    &frames,
+                    (self.embed.weight(), self.embed.bias()),
+                    (first.weight(), first.bias()),
+                    first.stride(),
+                    act,
+                )?;
+                for layer in rest {
+                    h = layer.forward_act(&h, act)?;
+                }
+                h
+            }
+            None => self
+                .embed
+                .forward_act(&frames.reshape((n * self.frames, self.frame_dim))?, act)?
+                .reshape((n, self.frames, self.embed.out_dim()))?,
+        };
+        self.out.forward_act(&flatten_channels_first(&h)?, act)
     }
 }
 

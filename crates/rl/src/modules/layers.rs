@@ -6,18 +6,17 @@
 //! numbered as `nn.Sequential` would number them (`0`, `2`, `4`, … with the activations in
 //! between), so `load_state_dict` on the matching `nn.Sequential` works without renaming.
 //!
-//! Convolutions run **channels-last** (`[batch, length, channels]`) and are computed by
-//! [`conv1d_unfold`]: gather every window into a row, then one matmul. candle's own `conv1d`
-//! goes through a slow CPU im2col, and channels-last needs no transposes between layers. The
-//! whole convolution sits behind that one function so that a faster kernel (a `CustomOp` with a
-//! hand-written backward) can replace it without touching the encoders.
+//! Convolutions run **channels-last** (`[batch, length, channels]`): every window is a row of
+//! consecutive values, and channels-last needs no transposes between layers. Each layer with
+//! its activation is one fused op of [`kernels`](crate::kernels) (one `gemm` plus one point-wise
+//! pass forward, a hand-written backward), which is where the CPU time of the networks goes.
 
-use candle_core::{D, Device, Tensor};
+use candle_core::{D, Tensor};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use super::params::{ParamStore, torch_default_bound};
-use crate::Result;
+use crate::{Result, kernels};
 
 /// A point-wise non-linearity.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
@@ -37,12 +36,7 @@ pub enum Activation {
 impl Activation {
     /// Applies the activation.
     pub fn apply(self, x: &Tensor) -> Result<Tensor> {
-        Ok(match self {
-            Activation::Elu => x.elu(1.0)?,
-            Activation::Relu => x.relu()?,
-            Activation::Tanh => x.tanh()?,
-            Activation::Identity => x.clone(),
-        })
+        Ok(kernels::activation(x, self)?)
     }
 }
 
@@ -74,6 +68,16 @@ impl Linear {
         Self { weight, bias }
     }
 
+    /// The weight, `[out, in]`.
+    pub fn weight(&self) -> &Tensor {
+        &self.weight
+    }
+
+    /// The bias, `[out]`.
+    pub fn bias(&self) -> &Tensor {
+        &self.bias
+    }
+
     /// Input width.
     pub fn in_dim(&self) -> usize {
         self.weight.dims()[1]
@@ -86,7 +90,12 @@ impl Linear {
 
     /// `[n, in] → [n, out]`.
     pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        Ok(x.matmul(&self.weight.t()?)?.broadcast_add(&self.bias)?)
+        self.forward_act(x, Activation::Identity)
+    }
+
+    /// `act(x Wᵀ + b)`, `[n, in] → [n, out]`, as one fused op.
+    pub fn forward_act(&self, x: &Tensor, act: Activation) -> Result<Tensor> {
+        Ok(kernels::linear(x, &self.weight, &self.bias, act)?)
     }
 }
 
@@ -133,10 +142,12 @@ impl Mlp {
         let mut h = x.clone();
         let last = self.layers.len() - 1;
         for (i, layer) in self.layers.iter().enumerate() {
-            h = layer.forward(&h)?;
-            if i < last {
-                h = self.activation.apply(&h)?;
-            }
+            let act = if i < last {
+                self.activation
+            } else {
+                Activation::Identity
+            };
+            h = layer.forward_act(&h, act)?;
         }
         Ok(h)
     }
@@ -147,60 +158,15 @@ pub fn conv1d_out_len(len: usize, kernel: usize, stride: usize) -> Option<usize>
     (kernel >= 1 && stride >= 1 && len >= kernel).then(|| (len - kernel) / stride + 1)
 }
 
-/// Window positions of an unfolded convolution: row `j` of the result gathers input positions
-/// `j·stride … j·stride + kernel − 1`.
-pub fn unfold_indices(len: usize, kernel: usize, stride: usize, device: &Device) -> Result<Tensor> {
-    let l_out = conv1d_out_len(len, kernel, stride).unwrap_or(0);
-    let idx: Vec<u32> = (0..l_out)
-        .flat_map(|j| (0..kernel).map(move |k| (j * stride + k) as u32))
-        .collect();
-    Ok(Tensor::from_vec(idx, l_out * kernel, device)?)
-}
-
-/// A valid, strided 1-D convolution, channels-last: `x` is `[batch, len, c_in]`, `weight` is
-/// PyTorch's `[c_out, c_in, kernel]`, `bias` is `[c_out]`; returns `[batch, l_out, c_out]`.
-///
-/// Computed as one matmul over unfolded windows: `x` is gathered into `[batch·l_out,
-/// kernel·c_in]` (a plain reshape when `kernel == stride` and the windows tile the input) and
-/// multiplied by the weight rearranged to `[kernel·c_in, c_out]`. `indices` is what
-/// [`unfold_indices`] returns for this layer (built once, at construction).
-pub fn conv1d_unfold(
-    x: &Tensor,
-    weight: &Tensor,
-    bias: &Tensor,
-    stride: usize,
-    indices: &Tensor,
-) -> Result<Tensor> {
-    let (b, len, c_in) = x.dims3()?;
-    let (c_out, w_c_in, kernel) = weight.dims3()?;
-    if w_c_in != c_in {
-        return Err(crate::Error::Config(format!(
-            "conv1d: input has {c_in} channels, weight expects {w_c_in}"
-        )));
-    }
-    let l_out = conv1d_out_len(len, kernel, stride).ok_or_else(|| {
-        crate::Error::Config(format!("conv1d: kernel {kernel} longer than input {len}"))
-    })?;
-    let cols = if kernel == stride && l_out * kernel == len {
-        x.reshape((b * l_out, kernel * c_in))?
-    } else {
-        x.index_select(indices, 1)?
-            .reshape((b * l_out, kernel * c_in))?
-    };
-    // w2[o, k·c_in + c] = weight[o, c, k]
-    let w2 = weight.permute((0, 2, 1))?.reshape((c_out, kernel * c_in))?;
-    let y = cols.matmul(&w2.t()?)?.broadcast_add(bias)?;
-    Ok(y.reshape((b, l_out, c_out))?)
-}
-
-/// One convolution layer (see [`conv1d_unfold`]), channels-last.
+/// A valid, strided 1-D convolution layer, channels-last: `[batch, in_len, c_in] →
+/// [batch, out_len, c_out]` with PyTorch's weight layout `[c_out, c_in, kernel]` (see
+/// [`kernels::conv1d`]).
 #[derive(Clone, Debug)]
 pub struct Conv1d {
     weight: Tensor,
     bias: Tensor,
     stride: usize,
     in_len: usize,
-    indices: Tensor,
 }
 
 impl Conv1d {
@@ -230,13 +196,11 @@ impl Conv1d {
             rng,
         )?;
         let bias = store.add_uniform(&format!("{prefix}.bias"), &[c_out], bound, rng)?;
-        let indices = unfold_indices(in_len, kernel, stride, store.device())?;
         Ok(Self {
             weight,
             bias,
             stride,
             in_len,
-            indices,
         })
     }
 
@@ -248,6 +212,21 @@ impl Conv1d {
             bias: bias.clone(),
             ..self.clone()
         }
+    }
+
+    /// The weight, `[c_out, c_in, kernel]`.
+    pub fn weight(&self) -> &Tensor {
+        &self.weight
+    }
+
+    /// The bias, `[c_out]`.
+    pub fn bias(&self) -> &Tensor {
+        &self.bias
+    }
+
+    /// The stride.
+    pub fn stride(&self) -> usize {
+        self.stride
     }
 
     /// Output length.
@@ -262,7 +241,18 @@ impl Conv1d {
 
     /// `[batch, in_len, c_in] → [batch, out_len, c_out]`.
     pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        conv1d_unfold(x, &self.weight, &self.bias, self.stride, &self.indices)
+        self.forward_act(x, Activation::Identity)
+    }
+
+    /// The convolution followed by `act`, as one fused op.
+    pub fn forward_act(&self, x: &Tensor, act: Activation) -> Result<Tensor> {
+        Ok(kernels::conv1d(
+            x,
+            &self.weight,
+            &self.bias,
+            self.stride,
+            act,
+        )?)
     }
 }
 
@@ -285,60 +275,8 @@ pub fn concat_features(parts: &[Tensor]) -> Result<Tensor> {
 mod tests {
     use super::*;
     use crate::modules::testing::{assert_grads_match_fd, random_tensor};
-    use candle_core::DType;
+    use candle_core::{DType, Device};
     use rand::SeedableRng;
-
-    #[test]
-    fn unfold_conv_equals_candle_conv1d() {
-        let mut rng = ChaCha8Rng::seed_from_u64(3);
-        for &(b, c_in, len, c_out, k, s) in &[
-            (3, 2, 17, 4, 5, 2),
-            (2, 1, 441, 8, 21, 21),
-            (4, 30, 50, 20, 8, 4),
-            (2, 5, 9, 3, 2, 1),
-            (1, 3, 10, 2, 3, 3),
-        ] {
-            let x = random_tensor(&[b, len, c_in], DType::F64, &mut rng);
-            let w = random_tensor(&[c_out, c_in, k], DType::F64, &mut rng);
-            let bias = random_tensor(&[c_out], DType::F64, &mut rng);
-            let idx = unfold_indices(len, k, s, &Device::Cpu).unwrap();
-            let ours = conv1d_unfold(&x, &w, &bias, s, &idx).unwrap();
-            let theirs = x
-                .transpose(1, 2)
-                .unwrap()
-                .contiguous()
-                .unwrap()
-                .conv1d(&w, 0, s, 1, 1)
-                .unwrap()
-                .broadcast_add(&bias.reshape((1, c_out, 1)).unwrap())
-                .unwrap()
-                .transpose(1, 2)
-                .unwrap();
-            assert_eq!(ours.dims(), theirs.dims());
-            let diff = (ours - theirs).unwrap().abs().unwrap().max_all().unwrap();
-            assert!(
-                diff.to_scalar::<f64>().unwrap() < 1e-12,
-                "case {b} {c_in} {len} {c_out} {k} {s}"
-            );
-        }
-    }
-
-    #[test]
-    fn unfold_conv_gradients_match_finite_differences() {
-        let mut rng = ChaCha8Rng::seed_from_u64(4);
-        for &(b, c_in, len, c_out, k, s) in &[(2, 3, 11, 4, 3, 2), (2, 2, 12, 3, 4, 4)] {
-            let x = random_tensor(&[b, len, c_in], DType::F64, &mut rng);
-            let w = random_tensor(&[c_out, c_in, k], DType::F64, &mut rng);
-            let bias = random_tensor(&[c_out], DType::F64, &mut rng);
-            let idx = unfold_indices(len, k, s, &Device::Cpu).unwrap();
-            let l_out = conv1d_out_len(len, k, s).unwrap();
-            let probe = random_tensor(&[b, l_out, c_out], DType::F64, &mut rng);
-            assert_grads_match_fd(&[x, w, bias], |v| {
-                let y = conv1d_unfold(&v[0], &v[1], &v[2], s, &idx)?;
-                Ok((y * &probe)?.sum_all()?)
-            });
-        }
-    }
 
     #[test]
     fn mlp_gradients_match_finite_differences() {

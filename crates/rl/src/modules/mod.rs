@@ -18,6 +18,6 @@ pub use actor_critic::{
 pub use encoders::{
     ConvLayerConfig, HistoryEncoder, HistoryEncoderConfig, ScanEncoder, ScanEncoderConfig,
 };
-pub use layers::{Activation, Conv1d, Linear, Mlp, conv1d_unfold};
+pub use layers::{Activation, Conv1d, Linear, Mlp};
 pub use normalizer::{NormalizerConfig, NormalizerState, ObsNormalizer, RunningMeanStd};
 pub use params::ParamStore;

@@ -62,3 +62,29 @@ pub fn assert_grads_match_fd(inputs: &[Tensor], f: impl Fn(&[Tensor]) -> Result<
         }
     }
 }
+
+/// Asserts that `a` and `b` have the same shape and agree element by element within
+/// `tol · (1 + |b|)`.
+pub fn assert_close(a: &Tensor, b: &Tensor, tol: f64, what: &str) {
+    assert_eq!(a.dims(), b.dims(), "{what}");
+    let a = a
+        .to_dtype(DType::F64)
+        .unwrap()
+        .flatten_all()
+        .unwrap()
+        .to_vec1::<f64>()
+        .unwrap();
+    let b = b
+        .to_dtype(DType::F64)
+        .unwrap()
+        .flatten_all()
+        .unwrap()
+        .to_vec1::<f64>()
+        .unwrap();
+    for (i, (x, y)) in a.iter().zip(&b).enumerate() {
+        assert!(
+            (x - y).abs() <= tol * (1.0 + y.abs()),
+            "{what}: element {i}: {x} vs {y}"
+        );
+    }
+}

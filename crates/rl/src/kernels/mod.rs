@@ -1,0 +1,365 @@
+//! Fused CPU kernels for the layers of the networks, as candle custom ops with hand-written
+//! backward passes.
+//!
+//! candle's CPU backend runs each elementary op as its own pass over memory, some of them
+//! scalar: `elu` runs at about 0.15 G elements/s (its `exp` is scalar), bias gradients
+//! (`sum_keepdim(0)`) at 0.3 G elements/s, and the backward of the unfold convolutions
+//! (`index_select` → `index_add`) took 4–5× their forward. Its `gemm`, on the other hand, is
+//! close to the machine's peak. So every layer here is one op
+//! whose forward is one `gemm` plus one fused pass (bias + activation) and whose backward is
+//! one fused pass (activation derivative × incoming gradient, with the bias gradient summed on
+//! the way) plus the two `gemm`s of the input and weight gradients:
+//!
+//! * [`activation`]: a point-wise activation (ELU with a branch-free polynomial `exp`),
+//! * [`linear`]: `act(x Wᵀ + b)`,
+//! * [`conv1d`]: a strided, channels-last 1-D convolution + bias + activation, unfolded into
+//!   one buffer and multiplied by `gemm`,
+//! * [`embed_conv1d`]: a per-frame linear embedding followed by such a convolution (the front
+//!   of the history encoder), block by block so that its large intermediate stays in cache.
+//!
+//! Every op works in f32 (training) and f64 (the gradient tests); the point-wise passes are
+//! plain Rust over rows, compiled three times (baseline x86-64, AVX2, AVX-512) and chosen at
+//! run time, so the binary runs on any x86-64 CPU. Work is split into fixed-size row blocks
+//! (reductions sum the blocks' partial sums in block order), so results do not depend on the
+//! number of threads or on scheduling.
+
+mod activation;
+mod conv1d;
+mod embed_conv1d;
+mod linear;
+mod rows;
+
+pub use activation::activation;
+pub use conv1d::conv1d;
+pub use embed_conv1d::embed_conv1d;
+pub use linear::linear;
+
+use candle_core::{CpuStorage, DType, Layout, Storage, Tensor, WithDType};
+
+use crate::modules::Activation;
+
+/// The element types the kernels run on (f32 for training, f64 for gradient checks).
+pub(crate) trait Float:
+    WithDType + num_like::Arith + Copy + Send + Sync + PartialOrd + 'static
+{
+    /// `0`.
+    const ZERO: Self;
+    /// `1`.
+    const ONE: Self;
+    /// `exp(x) − 1` for `x ≤ 0` (any value, NaN included, for other `x` as long as the result
+    /// is not used).
+    fn expm1_nonpos(x: Self) -> Self;
+    /// `tanh`.
+    fn tanh(x: Self) -> Self;
+}
+
+/// The arithmetic the kernels need, without a numeric-traits dependency.
+mod num_like {
+    use std::ops::{Add, AddAssign, Mul, MulAssign, Sub};
+    pub trait Arith:
+        Add<Output = Self> + Sub<Output = Self> + Mul<Output = Self> + AddAssign + MulAssign + Sized
+    {
+    }
+    impl Arith for f32 {}
+    impl Arith for f64 {}
+}
+
+impl Float for f32 {
+    const ZERO: Self = 0.0;
+    const ONE: Self = 1.0;
+
+    /// Branch-free `exp(x) − 1` on `[−87, 0]` (clamped below; NaN propagates): `x = n·ln 2 + r`
+    /// with `|r| ≤ ln 2 / 2`, `eʳ − 1` by its Taylor series to `r⁷` (error < 2 ulp of the
+    /// result), then `2ⁿ(eʳ − 1) + (2ⁿ − 1)`, which keeps full relative precision near 0.
+    #[inline(always)]
+    fn expm1_nonpos(x: f32) -> f32 {
+        const LOG2E: f32 = std::f32::consts::LOG2_E;
+        const LN2_HI: f32 = 0.693_359_4;
+        const LN2_LO: f32 = -2.121_944_4e-4;
+        // 1.5 · 2²³: adding it rounds to an integer kept in the low mantissa bits.
+        const MAGIC: f32 = 12_582_912.0;
+        let x = if x < -87.0 { -87.0 } else { x };
+        let x = if x > 0.0 { 0.0 } else { x };
+        let t = x * LOG2E + MAGIC;
+        let n = t - MAGIC;
+        let r = (x - n * LN2_HI) - n * LN2_LO;
+        let p = 1.0 / 5040.0;
+        let p = p * r + 1.0 / 720.0;
+        let p = p * r + 1.0 / 120.0;
+        let p = p * r + 1.0 / 24.0;
+        let p = p * r + 1.0 / 6.0;
+        let p = p * r + 0.5;
+        let q = r + r * r * p;
+        // 2ⁿ from the integer in t's mantissa: n + 127 in the exponent field.
+        let bits = (t.to_bits() as i32)
+            .wrapping_sub(0x4B40_0000)
+            .wrapping_add(127);
+        let two_n = f32::from_bits((bits as u32).wrapping_shl(23));
+        two_n * q + (two_n - 1.0)
+    }
+
+    #[inline(always)]
+    fn tanh(x: f32) -> f32 {
+        x.tanh()
+    }
+}
+
+impl Float for f64 {
+    const ZERO: Self = 0.0;
+    const ONE: Self = 1.0;
+
+    #[inline(always)]
+    fn expm1_nonpos(x: f64) -> f64 {
+        x.exp_m1()
+    }
+
+    #[inline(always)]
+    fn tanh(x: f64) -> f64 {
+        x.tanh()
+    }
+}
+
+/// The activation of a pre-activation value.
+#[inline(always)]
+pub(crate) fn act_value<T: Float>(act: Activation, x: T) -> T {
+    match act {
+        Activation::Elu => {
+            let e = T::expm1_nonpos(x);
+            if x > T::ZERO { x } else { e }
+        }
+        // `x < 0` rather than `x > 0` so that NaN stays NaN.
+        Activation::Relu => {
+            if x < T::ZERO {
+                T::ZERO
+            } else {
+                x
+            }
+        }
+        Activation::Tanh => T::tanh(x),
+        Activation::Identity => x,
+    }
+}
+
+/// The activation's derivative, from its output `y`.
+#[inline(always)]
+pub(crate) fn act_grad<T: Float>(act: Activation, y: T) -> T {
+    match act {
+        Activation::Elu => {
+            if y > T::ZERO {
+                T::ONE
+            } else {
+                y + T::ONE
+            }
+        }
+        Activation::Relu => {
+            if y > T::ZERO {
+                T::ONE
+            } else {
+                T::ZERO
+            }
+        }
+        Activation::Tanh => T::ONE - y * y,
+        Activation::Identity => T::ONE,
+    }
+}
+
+/// A strided matrix view for [`matmul`]: element `(r, c)` is `data[r·rs + c·cs]`.
+#[derive(Clone, Copy)]
+pub(crate) struct MatRef<'a, T> {
+    pub data: &'a [T],
+    pub rs: usize,
+    pub cs: usize,
+}
+
+impl<'a, T> MatRef<'a, T> {
+    /// A row-major `[rows, cols]` matrix.
+    pub fn rows(data: &'a [T], cols: usize) -> Self {
+        Self {
+            data,
+            rs: cols,
+            cs: 1,
+        }
+    }
+
+    /// The transpose of a row-major matrix with `cols` columns.
+    pub fn transposed(data: &'a [T], cols: usize) -> Self {
+        Self {
+            data,
+            rs: 1,
+            cs: cols,
+        }
+    }
+
+    fn fits(&self, rows: usize, cols: usize) -> bool {
+        rows == 0 || cols == 0 || (rows - 1) * self.rs + (cols - 1) * self.cs < self.data.len()
+    }
+}
+
+/// `dst[m × n] (+)= lhs[m × k] · rhs[k × n]` (row-major `dst`; added to it when `accumulate`),
+/// through the `gemm` crate candle uses, on candle's thread count.
+pub(crate) fn matmul<T: Float>(
+    shape: (usize, usize, usize),
+    dst: &mut [T],
+    accumulate: bool,
+    lhs: MatRef<'_, T>,
+    rhs: MatRef<'_, T>,
+) {
+    let threads = candle_core::utils::get_num_threads();
+    matmul_on(threads, shape, dst, accumulate, lhs, rhs)
+}
+
+/// [`matmul`] on the calling thread alone (for kernels that parallelise over row blocks).
+pub(crate) fn matmul_serial<T: Float>(
+    shape: (usize, usize, usize),
+    dst: &mut [T],
+    accumulate: bool,
+    lhs: MatRef<'_, T>,
+    rhs: MatRef<'_, T>,
+) {
+    matmul_on(1, shape, dst, accumulate, lhs, rhs)
+}
+
+fn matmul_on<T: Float>(
+    threads: usize,
+    (m, n, k): (usize, usize, usize),
+    dst: &mut [T],
+    accumulate: bool,
+    lhs: MatRef<'_, T>,
+    rhs: MatRef<'_, T>,
+) {
+    assert!(
+        dst.len() >= m * n && lhs.fits(m, k) && rhs.fits(k, n),
+        "matmul: out of bounds"
+    );
+    if m == 0 || n == 0 {
+        return;
+    }
+    if k == 0 {
+        if !accumulate {
+            dst[..m * n].fill(T::ZERO);
+        }
+        return;
+    }
+    let parallelism = if threads > 1 {
+        gemm::Parallelism::Rayon(threads)
+    } else {
+        gemm::Parallelism::None
+    };
+    // SAFETY: the bounds of all three matrices were checked above, `dst` is borrowed mutably
+    // and cannot alias the shared `lhs` / `rhs`.
+    unsafe {
+        gemm::gemm(
+            m,
+            n,
+            k,
+            dst.as_mut_ptr(),
+            1,
+            n as isize,
+            accumulate,
+            lhs.data.as_ptr(),
+            lhs.cs as isize,
+            lhs.rs as isize,
+            rhs.data.as_ptr(),
+            rhs.cs as isize,
+            rhs.rs as isize,
+            T::ONE,
+            T::ONE,
+            false,
+            false,
+            false,
+            parallelism,
+        );
+    }
+}
+
+/// The values of a CPU storage as `T` (an error for another element type).
+pub(crate) fn cpu_slice<T: Float>(s: &CpuStorage) -> candle_core::Result<&[T]> {
+    s.as_slice::<T>()
+}
+
+/// Calls `f` with the values of the CPU tensor `t` (from its start offset) and its layout.
+pub(crate) fn with_tensor<T: Float, R>(
+    t: &Tensor,
+    f: impl FnOnce(&[T], &Layout) -> candle_core::Result<R>,
+) -> candle_core::Result<R> {
+    let (storage, layout) = t.storage_and_layout();
+    match &*storage {
+        Storage::Cpu(cpu) => f(&cpu_slice::<T>(cpu)?[layout.start_offset()..], layout),
+        _ => candle_core::bail!("dppo-rl kernels run on the CPU only"),
+    }
+}
+
+/// A CPU tensor of `shape` holding `v`.
+pub(crate) fn tensor_from<T: Float>(v: Vec<T>, shape: &[usize]) -> candle_core::Result<Tensor> {
+    Tensor::from_vec(v, shape, &candle_core::Device::Cpu)
+}
+
+/// The dtype every argument of a kernel must share (f32 or f64).
+pub(crate) fn float_dtype(ts: &[&Tensor]) -> candle_core::Result<DType> {
+    let d = ts[0].dtype();
+    if ts.iter().any(|t| t.dtype() != d) || !matches!(d, DType::F32 | DType::F64) {
+        candle_core::bail!("dppo-rl kernels take f32 or f64 arguments of one dtype");
+    }
+    Ok(d)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn polynomial_expm1_is_accurate_over_the_negative_range() {
+        let mut worst = 0.0f64;
+        let mut x = -90.0f32;
+        while x <= 0.0 {
+            let want = (x as f64).exp_m1();
+            let got = f32::expm1_nonpos(x) as f64;
+            worst = worst.max((got - want).abs() / (want.abs().max(1e-30)));
+            x += 1.0e-3;
+        }
+        assert!(worst < 3e-7, "worst relative error {worst}");
+        assert_eq!(f32::expm1_nonpos(0.0), 0.0);
+        assert_eq!(f32::expm1_nonpos(-1.0e-20), -1.0e-20);
+        assert!(f32::expm1_nonpos(f32::NAN).is_nan());
+        assert_eq!(
+            f32::expm1_nonpos(f32::NEG_INFINITY),
+            (-87.0f64).exp_m1() as f32
+        );
+    }
+
+    #[test]
+    fn activations_keep_nan() {
+        for act in [
+            Activation::Elu,
+            Activation::Relu,
+            Activation::Tanh,
+            Activation::Identity,
+        ] {
+            assert!(act_value(act, f32::NAN).is_nan(), "{act:?}");
+            assert!((f32::NAN * act_grad(act, f32::NAN)).is_nan(), "{act:?}");
+        }
+    }
+
+    #[test]
+    fn matmul_handles_transposed_views_and_accumulation() {
+        // a = [[1, 2, 3], [4, 5, 6]]; b = aᵀ; a·aᵀ = [[14, 32], [32, 77]]
+        let a = [1.0f64, 2., 3., 4., 5., 6.];
+        let mut c = vec![1.0f64; 4];
+        matmul(
+            (2, 2, 3),
+            &mut c,
+            true,
+            MatRef::rows(&a, 3),
+            MatRef::transposed(&a, 3),
+        );
+        assert_eq!(c, [15.0, 33.0, 33.0, 78.0]);
+        matmul(
+            (2, 2, 3),
+            &mut c,
+            false,
+            MatRef::rows(&a, 3),
+            MatRef::transposed(&a, 3),
+        );
+        assert_eq!(c, [14.0, 32.0, 32.0, 77.0]);
+    }
+}
