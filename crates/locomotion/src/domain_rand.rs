@@ -30,7 +30,7 @@ pub fn build_variants(base: MjModel, base_body: usize, cfg: &DomainRandConfig, s
     if !cfg.enabled {
         return Ok(vec![Variant { model: Arc::new(base), friction: 1.0, added_mass: 0.0 }]);
     }
-    let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x5eed_d0_a1);
+    let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x5eed_d0a1);
     let mut out = Vec::with_capacity(cfg.num_variants);
     for _ in 0..cfg.num_variants {
         let mut m = base.clone();

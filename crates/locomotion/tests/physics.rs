@@ -126,7 +126,7 @@ fn an_unstable_simulation_is_reset_and_its_step_marked_invalid() {
     let mut env = common::env(common::quiet_config(2), &common::flat_terrain(), 6);
     env.reset();
     env.envs_mut()[1].data_mut().qvel_mut()[0] = f64::NAN;
-    let out = env.step(&vec![0.0; 2 * 18]);
+    let out = env.step(&[0.0; 2 * 18]);
     assert_eq!(out.invalid, &[false, true]);
     assert!(!out.terminated[1] && !out.truncated[1]);
     assert_eq!(out.episodes.len(), 1);
@@ -134,7 +134,7 @@ fn an_unstable_simulation_is_reset_and_its_step_marked_invalid() {
     assert!(out.obs.buffers.iter().all(|b| b.iter().all(|v| v.is_finite())), "no NaN reaches the learner");
     assert_eq!(env.counters().unstable_resets, 1);
     // The env was reset and steps normally again.
-    let out = env.step(&vec![0.0; 2 * 18]);
+    let out = env.step(&[0.0; 2 * 18]);
     assert_eq!(out.invalid, &[false, false]);
 }
 

@@ -1,5 +1,8 @@
 //! The default humanoid matches the Tien Kung figures and stands under PD control.
 
+// 0.5236 is the published ankle limit, not an approximation of π/6.
+#![allow(clippy::approx_constant)]
+
 mod common;
 
 use dppo_locomotion::robot::{build_model, Drive, HeightfieldInput, RobotDescription, SimSettings};

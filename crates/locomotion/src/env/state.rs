@@ -492,7 +492,7 @@ impl EnvState {
     }
 }
 
-/// Layout-free helper so tests can size rows.
+/// Row widths of the five observation groups, in buffer order.
 pub fn row_dims(layout: &ObsLayout) -> [usize; 5] {
     [layout.proprio(), layout.history(), layout.dots, layout.dots, layout.privileged()]
 }

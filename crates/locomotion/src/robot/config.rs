@@ -153,11 +153,10 @@ impl RobotConfig {
             if !(j.kp >= 0.0 && j.kd >= 0.0 && j.kp.is_finite() && j.kd.is_finite()) {
                 return Err(format!("joint `{}`: kp and kd must be finite and ≥ 0", j.name));
             }
-            if let Some(t) = j.torque_limit {
-                if !(t > 0.0 && t.is_finite()) {
+            if let Some(t) = j.torque_limit
+                && !(t > 0.0 && t.is_finite()) {
                     return Err(format!("joint `{}`: torque_limit must be > 0", j.name));
                 }
-            }
         }
         for a in &self.arm_joints {
             if !self.joints.iter().any(|j| &j.name == a) {

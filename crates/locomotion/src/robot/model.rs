@@ -340,12 +340,11 @@ fn model_torque_limit(model: &MjModel, j: &JointIndex) -> Option<f64> {
             let r = model.actuator_forcerange()[a];
             return Some(r[0].abs().max(r[1].abs()));
         }
-        if let Drive::Motor { gear, .. } = j.drive {
-            if model.actuator_ctrllimited()[a] {
+        if let Drive::Motor { gear, .. } = j.drive
+            && model.actuator_ctrllimited()[a] {
                 let r = model.actuator_ctrlrange()[a];
                 return Some(r[0].abs().max(r[1].abs()) * gear.abs());
             }
-        }
     }
     if model.jnt_actfrclimited()[j.id] {
         let r = model.jnt_actfrcrange()[j.id];
