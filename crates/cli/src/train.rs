@@ -98,7 +98,9 @@ pub fn run(args: &TrainArgs) -> Result<()> {
         out.display()
     );
     let mut tb = TensorBoardWriter::create(out)?;
-    let mut csv = CsvWriter::open(&out.join("progress.csv"), &COLUMNS)?;
+    let csv_path = out.join("progress.csv");
+    drop_rows_after(&csv_path, start)?;
+    let mut csv = CsvWriter::open(&csv_path, &COLUMNS)?;
     let bar = ProgressBar::new(total).with_position(start);
     bar.set_style(ProgressStyle::with_template("{bar:40} {pos}/{len} iterations, {elapsed} elapsed, ETA {eta}").expect("valid template"));
     let mut log = EpisodeLog::new(&mut env);
@@ -264,6 +266,21 @@ fn check_same_run(out: &Path, cfg: &crate::config::Config) -> Result<()> {
             out.display(),
             diff.unwrap_or_else(|| "sections differ".into())
         );
+    }
+    Ok(())
+}
+
+/// A resumed run repeats the iterations after its checkpoint: drop their old CSV rows first.
+fn drop_rows_after(csv: &Path, iteration: u64) -> Result<()> {
+    let Ok(text) = std::fs::read_to_string(csv) else { return Ok(()) };
+    let keep: Vec<&str> = text
+        .lines()
+        .enumerate()
+        .filter(|(i, l)| *i == 0 || l.split(',').next().and_then(|v| v.parse::<f64>().ok()).is_some_and(|v| v <= iteration as f64))
+        .map(|(_, l)| l)
+        .collect();
+    if keep.len() < text.lines().count() {
+        write_atomic(csv, (keep.join("\n") + "\n").as_bytes())?;
     }
     Ok(())
 }

@@ -53,6 +53,10 @@ fn a_killed_and_resumed_run_matches_a_straight_run_bit_for_bit() {
     assert_eq!(events.len(), 1);
     let scalars = dppo_metrics::read_scalars(&events[0].path()).unwrap();
     assert!(scalars.iter().any(|(step, tag, _)| *step == 6 && tag == "Loss/value_function"));
+    // The killed run's CSV has each iteration once, though iterations after its checkpoint ran twice.
+    let csv_b = std::fs::read_to_string(b.join("progress.csv")).unwrap();
+    let iters: Vec<&str> = csv_b.lines().skip(1).map(|l| l.split(',').next().unwrap()).collect();
+    assert_eq!(iters, ["1", "2", "3", "4", "5", "6"], "{csv_b}");
     // The resumed run refuses to start over an existing run without --resume.
     let again = train(&b, &[]);
     assert!(!again.status.success());
