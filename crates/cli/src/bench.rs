@@ -5,12 +5,12 @@ use std::time::Instant;
 
 use anyhow::Result;
 use clap::Args;
-use dppo_locomotion::{bench::RawPhysics, LocomotionEnv};
+use dppo_locomotion::{LocomotionEnv, bench::RawPhysics};
 use dppo_rl::OnPolicyRunner;
 use dppo_vecenv::VecEnv;
 use serde_json::json;
 
-use crate::{runtime, CommonArgs};
+use crate::{CommonArgs, runtime};
 
 /// Options of `dppo bench env`.
 #[derive(Args)]
@@ -39,7 +39,13 @@ pub fn env(args: &EnvBenchArgs) -> Result<()> {
     let mut cfg = args.common.config()?;
     cfg.env.num_envs = args.envs;
     let robot = runtime::robot(&args.common)?;
-    let mut env = LocomotionEnv::new(cfg.env.clone(), &cfg.terrain, &cfg.curriculum, &robot, cfg.seed)?;
+    let mut env = LocomotionEnv::new(
+        cfg.env.clone(),
+        &cfg.terrain,
+        &cfg.curriculum,
+        &robot,
+        cfg.seed,
+    )?;
     let spec = env.spec().clone();
     env.reset();
     let actions = vec![0.0f32; spec.num_envs * spec.action_dim];
@@ -111,7 +117,11 @@ pub fn median(v: &[f64]) -> f64 {
     let mut s = v.to_vec();
     s.sort_by(|a, b| a.total_cmp(b));
     let n = s.len();
-    if n % 2 == 1 { s[n / 2] } else { 0.5 * (s[n / 2 - 1] + s[n / 2]) }
+    if n % 2 == 1 {
+        s[n / 2]
+    } else {
+        0.5 * (s[n / 2 - 1] + s[n / 2])
+    }
 }
 
 /// Options of `dppo bench iteration`.
@@ -139,7 +149,13 @@ pub fn iteration(args: &IterationBenchArgs) -> Result<()> {
     cfg.env.num_envs = args.envs;
     cfg.train.seed = cfg.seed;
     let robot = runtime::robot(&args.common)?;
-    let mut env = LocomotionEnv::new(cfg.env.clone(), &cfg.terrain, &cfg.curriculum, &robot, cfg.seed)?;
+    let mut env = LocomotionEnv::new(
+        cfg.env.clone(),
+        &cfg.terrain,
+        &cfg.curriculum,
+        &robot,
+        cfg.seed,
+    )?;
     let mut runner = OnPolicyRunner::new(env.spec(), cfg.train.clone())?;
     let (mut collect, mut update, mut total) = (Vec::new(), Vec::new(), Vec::new());
     for i in 0..=args.iterations.max(1) {
@@ -202,7 +218,11 @@ pub struct LearnBenchArgs {
 pub fn learn(args: &LearnBenchArgs) -> Result<()> {
     dppo_rl::memory::keep_freed_memory();
     runtime::init_threads(args.threads)?;
-    let cfg = dppo_rl::bench::LearnBenchConfig { update_runs: args.updates.max(1), inference_runs: args.inferences.max(1), ..Default::default() };
+    let cfg = dppo_rl::bench::LearnBenchConfig {
+        update_runs: args.updates.max(1),
+        inference_runs: args.inferences.max(1),
+        ..Default::default()
+    };
     let r = dppo_rl::bench::learn_benchmark(&cfg)?;
     if args.json {
         println!("{}", serde_json::to_string(&r)?);

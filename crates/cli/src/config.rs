@@ -5,9 +5,9 @@
 
 use std::path::Path;
 
-use anyhow::{bail, Context, Result};
-use dppo_locomotion::error::one_line;
+use anyhow::{Context, Result, bail};
 use dppo_locomotion::EnvConfig;
+use dppo_locomotion::error::one_line;
 use dppo_rl::TrainConfig;
 use dppo_terrain::{CurriculumConfig, TerrainConfig};
 use serde::{Deserialize, Serialize};
@@ -45,7 +45,10 @@ pub struct RunnerConfig {
 
 impl Default for RunnerConfig {
     fn default() -> Self {
-        Self { iterations: 1500, save_interval: 50 }
+        Self {
+            iterations: 1500,
+            save_interval: 50,
+        }
     }
 }
 
@@ -54,26 +57,41 @@ impl Config {
     pub fn load(file: Option<&Path>, sets: &[String]) -> Result<Self> {
         let mut tree = Value::try_from(Config::default()).context("serialising the defaults")?;
         if let Some(path) = file {
-            let text = std::fs::read_to_string(path).with_context(|| format!("cannot read config {}", path.display()))?;
-            let table: Table = text
-                .parse()
-                .map_err(|e: toml::de::Error| anyhow::anyhow!("{}: {}", path.display(), one_line(&e.to_string())))?;
+            let text = std::fs::read_to_string(path)
+                .with_context(|| format!("cannot read config {}", path.display()))?;
+            let table: Table = text.parse().map_err(|e: toml::de::Error| {
+                anyhow::anyhow!("{}: {}", path.display(), one_line(&e.to_string()))
+            })?;
             merge(&mut tree, Value::Table(table));
         }
         for set in sets {
             apply_set(&mut tree, set)?;
         }
         let config: Config = tree.try_into().map_err(|e: toml::de::Error| {
-            let origin = file.map(|p| p.display().to_string()).unwrap_or_else(|| "--set".into());
+            let origin = file
+                .map(|p| p.display().to_string())
+                .unwrap_or_else(|| "--set".into());
             anyhow::anyhow!("invalid config ({origin}): {}", one_line(&e.to_string()))
         })?;
-        config.env.validate().map_err(|e| anyhow::anyhow!("invalid config: {e}"))?;
-        config.train.validate().map_err(|e| anyhow::anyhow!("invalid config: train: {e}"))?;
+        config
+            .env
+            .validate()
+            .map_err(|e| anyhow::anyhow!("invalid config: {e}"))?;
+        config
+            .train
+            .validate()
+            .map_err(|e| anyhow::anyhow!("invalid config: train: {e}"))?;
         if config.runner.save_interval == 0 {
             bail!("invalid config: runner.save_interval must be ≥ 1");
         }
-        config.terrain.validate().map_err(|e| anyhow::anyhow!("invalid config: terrain: {e}"))?;
-        config.curriculum.validate(&config.terrain).map_err(|e| anyhow::anyhow!("invalid config: curriculum: {e}"))?;
+        config
+            .terrain
+            .validate()
+            .map_err(|e| anyhow::anyhow!("invalid config: terrain: {e}"))?;
+        config
+            .curriculum
+            .validate(&config.terrain)
+            .map_err(|e| anyhow::anyhow!("invalid config: curriculum: {e}"))?;
         Ok(config)
     }
 
@@ -123,7 +141,9 @@ fn apply_set(tree: &mut Value, set: &str) -> Result<()> {
             t.insert(part.to_string(), value);
             return Ok(());
         }
-        node = t.entry(part.to_string()).or_insert_with(|| Value::Table(Table::new()));
+        node = t
+            .entry(part.to_string())
+            .or_insert_with(|| Value::Table(Table::new()));
     }
     unreachable!("the key has at least one part")
 }
@@ -141,7 +161,15 @@ mod tests {
 
     #[test]
     fn set_overrides_nested_values() {
-        let c = Config::load(None, &["env.num_envs=7".into(), "env.commands.lin_vel_x=[0.0, 0.5]".into(), "seed=3".into()]).unwrap();
+        let c = Config::load(
+            None,
+            &[
+                "env.num_envs=7".into(),
+                "env.commands.lin_vel_x=[0.0, 0.5]".into(),
+                "seed=3".into(),
+            ],
+        )
+        .unwrap();
         assert_eq!(c.env.num_envs, 7);
         assert_eq!(c.env.commands.lin_vel_x, [0.0, 0.5]);
         assert_eq!(c.seed, 3);
@@ -149,9 +177,13 @@ mod tests {
 
     #[test]
     fn unknown_keys_are_named() {
-        let err = Config::load(None, &["env.num_env=7".into()]).unwrap_err().to_string();
+        let err = Config::load(None, &["env.num_env=7".into()])
+            .unwrap_err()
+            .to_string();
         assert!(err.contains("num_env"), "{err}");
-        let err = Config::load(None, &["env.num_envs=lots".into()]).unwrap_err().to_string();
+        let err = Config::load(None, &["env.num_envs=lots".into()])
+            .unwrap_err()
+            .to_string();
         assert!(err.contains("num_envs"), "{err}");
     }
 
@@ -166,12 +198,19 @@ mod tests {
         let err = Config::load(Some(&p), &[]).unwrap_err().to_string();
         assert!(err.contains("decimaton") && err.contains("c.toml"), "{err}");
         std::fs::write(&p, "[env\n").unwrap();
-        assert!(Config::load(Some(&p), &[]).unwrap_err().to_string().contains("c.toml"));
+        assert!(
+            Config::load(Some(&p), &[])
+                .unwrap_err()
+                .to_string()
+                .contains("c.toml")
+        );
     }
 
     #[test]
     fn invalid_values_are_named() {
-        let err = Config::load(None, &["env.sim_dt=-1.0".into()]).unwrap_err().to_string();
+        let err = Config::load(None, &["env.sim_dt=-1.0".into()])
+            .unwrap_err()
+            .to_string();
         assert!(err.contains("env.sim_dt"), "{err}");
     }
 }

@@ -8,7 +8,7 @@ use anyhow::Result;
 use dppo_locomotion::LocomotionEnv;
 use dppo_vecenv::VecEnv;
 
-use crate::{runtime, CommonArgs};
+use crate::{CommonArgs, runtime};
 
 pub fn run(common: &CommonArgs, envs: usize, seconds: f64) -> Result<()> {
     runtime::check_mujoco()?;
@@ -17,14 +17,24 @@ pub fn run(common: &CommonArgs, envs: usize, seconds: f64) -> Result<()> {
     cfg.env.num_envs = envs;
     let robot = runtime::robot(common)?;
     let t0 = Instant::now();
-    let mut env = LocomotionEnv::new(cfg.env.clone(), &cfg.terrain, &cfg.curriculum, &robot, cfg.seed)?;
+    let mut env = LocomotionEnv::new(
+        cfg.env.clone(),
+        &cfg.terrain,
+        &cfg.curriculum,
+        &robot,
+        cfg.seed,
+    )?;
     let spec = env.spec().clone();
     println!(
         "demo: {} envs, {} threads, {} actions, obs {}, built in {:.2} s",
         spec.num_envs,
         threads,
         spec.action_dim,
-        spec.obs_groups.iter().map(|g| format!("{}={}", g.name, g.dim)).collect::<Vec<_>>().join(" "),
+        spec.obs_groups
+            .iter()
+            .map(|g| format!("{}={}", g.name, g.dim))
+            .collect::<Vec<_>>()
+            .join(" "),
         t0.elapsed().as_secs_f64()
     );
     env.reset();

@@ -13,7 +13,11 @@ pub struct EpisodeLog<'a, E: VecEnv> {
 impl<'a, E: VecEnv> EpisodeLog<'a, E> {
     /// Wraps `env`.
     pub fn new(env: &'a mut E) -> Self {
-        Self { env, sums: Vec::new(), count: 0 }
+        Self {
+            env,
+            sums: Vec::new(),
+            count: 0,
+        }
     }
 
     /// The wrapped env.
@@ -29,7 +33,11 @@ impl<'a, E: VecEnv> EpisodeLog<'a, E> {
     /// Means of every extra over the episodes since the last call; empty if none ended.
     pub fn take(&mut self) -> Vec<(String, f64)> {
         let n = self.count.max(1) as f64;
-        let out = if self.count == 0 { Vec::new() } else { self.sums.iter().map(|(k, s)| (k.clone(), s / n)).collect() };
+        let out = if self.count == 0 {
+            Vec::new()
+        } else {
+            self.sums.iter().map(|(k, s)| (k.clone(), s / n)).collect()
+        };
         self.sums.iter_mut().for_each(|(_, s)| *s = 0.0);
         self.count = 0;
         out

@@ -16,7 +16,11 @@ use clap::{Args, Parser, Subcommand};
 use config::Config;
 
 #[derive(Parser)]
-#[command(name = "dppo", version, about = "Two-stage Distillation-PPO training of perceptive humanoid locomotion")]
+#[command(
+    name = "dppo",
+    version,
+    about = "Two-stage Distillation-PPO training of perceptive humanoid locomotion"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -112,14 +116,22 @@ fn main() -> ExitCode {
 
 fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
-        Command::Config { action: ConfigAction::Show(common) } => {
+        Command::Config {
+            action: ConfigAction::Show(common),
+        } => {
             print!("{}", common.config()?.to_toml());
             Ok(())
         }
         Command::Train(args) => train::run(&args),
         Command::Demo(args) => demo::run(&args.common, args.envs, args.seconds),
-        Command::Bench { what: BenchWhat::Env(args) } => bench::env(&args),
-        Command::Bench { what: BenchWhat::Iteration(args) } => bench::iteration(&args),
-        Command::Bench { what: BenchWhat::Learn(args) } => bench::learn(&args),
+        Command::Bench {
+            what: BenchWhat::Env(args),
+        } => bench::env(&args),
+        Command::Bench {
+            what: BenchWhat::Iteration(args),
+        } => bench::iteration(&args),
+        Command::Bench {
+            what: BenchWhat::Learn(args),
+        } => bench::learn(&args),
     }
 }

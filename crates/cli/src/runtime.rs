@@ -1,10 +1,9 @@
 //! Process-level set-up shared by the commands: MuJoCo check, thread pool, robot loading, errors.
 
-use anyhow::{bail, Context, Result};
+use anyhow::{Context, Result, bail};
 use dppo_locomotion::RobotDescription;
 
 use crate::CommonArgs;
-
 
 /// Fails with a one-line hint unless the loaded libmujoco is the version dppo was built for, and
 /// routes MuJoCo's messages: warnings are dropped (the env detects instability from MuJoCo's
@@ -16,7 +15,12 @@ pub fn check_mujoco() -> Result<()> {
     let v = unsafe { mujoco_rs::mujoco_c::mj_version() };
     // Encoded as major·10⁶ + minor·10³ + patch; the bindings were generated for 3.17.0.
     if v != mujoco_rs::mujoco_c::mjVERSION_HEADER as i32 {
-        bail!("libmujoco.so is MuJoCo {}.{}.{}, dppo needs 3.17.0: run scripts/setup", v / 1_000_000, v / 1000 % 1000, v % 1000);
+        bail!(
+            "libmujoco.so is MuJoCo {}.{}.{}, dppo needs 3.17.0: run scripts/setup",
+            v / 1_000_000,
+            v / 1000 % 1000,
+            v % 1000
+        );
     }
     Ok(())
 }
@@ -46,7 +50,13 @@ pub fn robot(common: &CommonArgs) -> Result<RobotDescription> {
 pub fn one_line_error(e: &anyhow::Error) -> String {
     let mut parts: Vec<String> = Vec::new();
     for cause in e.chain() {
-        let s = cause.to_string().lines().map(str::trim).filter(|l| !l.is_empty()).collect::<Vec<_>>().join(" ");
+        let s = cause
+            .to_string()
+            .lines()
+            .map(str::trim)
+            .filter(|l| !l.is_empty())
+            .collect::<Vec<_>>()
+            .join(" ");
         if !parts.iter().any(|p| p.contains(&s)) {
             parts.push(s);
         }

@@ -9,17 +9,17 @@
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use anyhow::{bail, Context, Result};
+use anyhow::{Context, Result, bail};
 use clap::{Args, ValueEnum};
 use dppo_locomotion::LocomotionEnv;
 use dppo_metrics::{CsvWriter, TensorBoardWriter};
-use dppo_rl::{checkpoint, IterationStats, OnPolicyRunner};
+use dppo_rl::{IterationStats, OnPolicyRunner, checkpoint};
 use dppo_terrain::Curriculum;
 use dppo_vecenv::VecEnv;
 use indicatif::{ProgressBar, ProgressStyle};
 
 use crate::episode_log::EpisodeLog;
-use crate::{runtime, CommonArgs};
+use crate::{CommonArgs, runtime};
 
 /// Which stage to train.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
@@ -72,18 +72,28 @@ pub fn run(args: &TrainArgs) -> Result<()> {
     std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
     let newest = newest_checkpoint(out)?;
 
-    let mut env = LocomotionEnv::new(cfg.env.clone(), &cfg.terrain, &cfg.curriculum, &robot, cfg.seed)?;
+    let mut env = LocomotionEnv::new(
+        cfg.env.clone(),
+        &cfg.terrain,
+        &cfg.curriculum,
+        &robot,
+        cfg.seed,
+    )?;
     let spec = env.spec().clone();
     let resume = args.resume || (args.resume_or_start && newest.is_some());
     let mut runner = match (&newest, resume) {
         (Some((_, stem)), true) => {
             check_same_run(out, &cfg)?;
-            let runner = checkpoint::load(stem, &spec).with_context(|| format!("cannot resume from {}", stem.display()))?;
+            let runner = checkpoint::load(stem, &spec)
+                .with_context(|| format!("cannot resume from {}", stem.display()))?;
             env.set_curriculum(read_curriculum(stem)?)?;
             runner
         }
         (None, true) => bail!("--resume: no checkpoint in {}", out.display()),
-        (Some(_), false) => bail!("{} already holds a run: pass --resume to continue it, or choose another --out", out.display()),
+        (Some(_), false) => bail!(
+            "{} already holds a run: pass --resume to continue it, or choose another --out",
+            out.display()
+        ),
         (None, false) => OnPolicyRunner::new(&spec, cfg.train.clone())?,
     };
     write_atomic(&out.join(CONFIG_FILE), comparable(&cfg).as_bytes())?;
@@ -102,7 +112,12 @@ pub fn run(args: &TrainArgs) -> Result<()> {
     drop_rows_after(&csv_path, start)?;
     let mut csv = CsvWriter::open(&csv_path, &COLUMNS)?;
     let bar = ProgressBar::new(total).with_position(start);
-    bar.set_style(ProgressStyle::with_template("{bar:40} {pos}/{len} iterations, {elapsed} elapsed, ETA {eta}").expect("valid template"));
+    bar.set_style(
+        ProgressStyle::with_template(
+            "{bar:40} {pos}/{len} iterations, {elapsed} elapsed, ETA {eta}",
+        )
+        .expect("valid template"),
+    );
     let mut log = EpisodeLog::new(&mut env);
     let t0 = Instant::now();
     while runner.iteration() < total {
@@ -116,8 +131,22 @@ pub fn run(args: &TrainArgs) -> Result<()> {
         let episodes = log.take();
         let level = log.inner().curriculum().mean_level();
         let row = scalars(&stats, level, &episodes);
-        tb.scalars(stats.iteration as i64, &row.iter().map(|(k, v)| (k.as_str(), *v)).collect::<Vec<_>>())?;
-        csv.row(&COLUMNS.iter().map(|c| row.iter().find(|(k, _)| k == c).map_or(f64::NAN, |(_, v)| *v)).collect::<Vec<_>>())?;
+        tb.scalars(
+            stats.iteration as i64,
+            &row.iter()
+                .map(|(k, v)| (k.as_str(), *v))
+                .collect::<Vec<_>>(),
+        )?;
+        csv.row(
+            &COLUMNS
+                .iter()
+                .map(|c| {
+                    row.iter()
+                        .find(|(k, _)| k == c)
+                        .map_or(f64::NAN, |(_, v)| *v)
+                })
+                .collect::<Vec<_>>(),
+        )?;
         // Without a terminal the bar is hidden and would swallow the line.
         if bar.is_hidden() {
             println!("{}", line(&stats, total, level));
@@ -202,7 +231,14 @@ fn line(s: &IterationStats, total: u64, level: f64) -> String {
         u.kl,
         u.learning_rate,
         s.action_std,
-        if u.skipped_minibatches > 0 { format!(" | skipped {} non-finite minibatches", u.skipped_minibatches) } else { String::new() }
+        if u.skipped_minibatches > 0 {
+            format!(
+                " | skipped {} non-finite minibatches",
+                u.skipped_minibatches
+            )
+        } else {
+            String::new()
+        }
     )
 }
 
@@ -217,7 +253,8 @@ fn save(out: &Path, runner: &OnPolicyRunner, curriculum: &Curriculum) -> Result<
     let stem = out.join(format!("model_{}", runner.iteration()));
     let json = serde_json::to_vec(curriculum).context("serialising the curriculum")?;
     write_atomic(&curriculum_path(&stem), &json)?;
-    checkpoint::save(runner, &stem).with_context(|| format!("cannot write checkpoint {}", stem.display()))?;
+    checkpoint::save(runner, &stem)
+        .with_context(|| format!("cannot write checkpoint {}", stem.display()))?;
     Ok(())
 }
 
@@ -228,17 +265,26 @@ fn curriculum_path(stem: &Path) -> PathBuf {
 fn read_curriculum(stem: &Path) -> Result<Curriculum> {
     let p = curriculum_path(stem);
     let bytes = std::fs::read(&p).with_context(|| format!("cannot read {}", p.display()))?;
-    serde_json::from_slice(&bytes).with_context(|| format!("{} is not a curriculum state", p.display()))
+    serde_json::from_slice(&bytes)
+        .with_context(|| format!("{} is not a curriculum state", p.display()))
 }
 
 /// The newest complete checkpoint `model_N` in `dir`: `(N, stem)`.
 pub fn newest_checkpoint(dir: &Path) -> Result<Option<(u64, PathBuf)>> {
-    let Ok(entries) = std::fs::read_dir(dir) else { return Ok(None) };
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return Ok(None);
+    };
     let mut best: Option<(u64, PathBuf)> = None;
     for e in entries {
-        let name = e.with_context(|| format!("cannot list {}", dir.display()))?.file_name();
+        let name = e
+            .with_context(|| format!("cannot list {}", dir.display()))?
+            .file_name();
         let name = name.to_string_lossy();
-        let Some(n) = name.strip_prefix("model_").and_then(|r| r.strip_suffix(".json")).and_then(|n| n.parse::<u64>().ok()) else {
+        let Some(n) = name
+            .strip_prefix("model_")
+            .and_then(|r| r.strip_suffix(".json"))
+            .and_then(|n| n.parse::<u64>().ok())
+        else {
             continue;
         };
         if best.as_ref().is_none_or(|(b, _)| n > *b) {
@@ -257,10 +303,16 @@ fn comparable(cfg: &crate::config::Config) -> String {
 
 fn check_same_run(out: &Path, cfg: &crate::config::Config) -> Result<()> {
     let p = out.join(CONFIG_FILE);
-    let Ok(saved) = std::fs::read_to_string(&p) else { return Ok(()) };
+    let Ok(saved) = std::fs::read_to_string(&p) else {
+        return Ok(());
+    };
     let now = comparable(cfg);
     if saved != now {
-        let diff = saved.lines().zip(now.lines()).find(|(a, b)| a != b).map(|(a, b)| format!("`{a}` became `{b}`"));
+        let diff = saved
+            .lines()
+            .zip(now.lines())
+            .find(|(a, b)| a != b)
+            .map(|(a, b)| format!("`{a}` became `{b}`"));
         bail!(
             "--resume with a different config than the run in {} ({}); resume with the same options",
             out.display(),
@@ -272,11 +324,19 @@ fn check_same_run(out: &Path, cfg: &crate::config::Config) -> Result<()> {
 
 /// A resumed run repeats the iterations after its checkpoint: drop their old CSV rows first.
 fn drop_rows_after(csv: &Path, iteration: u64) -> Result<()> {
-    let Ok(text) = std::fs::read_to_string(csv) else { return Ok(()) };
+    let Ok(text) = std::fs::read_to_string(csv) else {
+        return Ok(());
+    };
     let keep: Vec<&str> = text
         .lines()
         .enumerate()
-        .filter(|(i, l)| *i == 0 || l.split(',').next().and_then(|v| v.parse::<f64>().ok()).is_some_and(|v| v <= iteration as f64))
+        .filter(|(i, l)| {
+            *i == 0
+                || l.split(',')
+                    .next()
+                    .and_then(|v| v.parse::<f64>().ok())
+                    .is_some_and(|v| v <= iteration as f64)
+        })
         .map(|(_, l)| l)
         .collect();
     if keep.len() < text.lines().count() {
@@ -289,8 +349,11 @@ fn drop_rows_after(csv: &Path, iteration: u64) -> Result<()> {
 fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     use std::io::Write;
     let tmp = path.with_extension("tmp");
-    let mut f = std::fs::File::create(&tmp).with_context(|| format!("cannot write {}", tmp.display()))?;
-    f.write_all(bytes).and_then(|_| f.sync_all()).with_context(|| format!("cannot write {}", tmp.display()))?;
+    let mut f =
+        std::fs::File::create(&tmp).with_context(|| format!("cannot write {}", tmp.display()))?;
+    f.write_all(bytes)
+        .and_then(|_| f.sync_all())
+        .with_context(|| format!("cannot write {}", tmp.display()))?;
     std::fs::rename(&tmp, path).with_context(|| format!("cannot write {}", path.display()))?;
     Ok(())
 }

@@ -10,13 +10,27 @@ fn dppo() -> Command {
 }
 
 const SMALL: [&str; 10] = [
-    "--envs", "4", "--iterations", "6", "--threads", "2",
-    "--set", "runner.save_interval=2",
-    "--set", "train.num_steps_per_env=8",
+    "--envs",
+    "4",
+    "--iterations",
+    "6",
+    "--threads",
+    "2",
+    "--set",
+    "runner.save_interval=2",
+    "--set",
+    "train.num_steps_per_env=8",
 ];
 
 fn train(out: &Path, extra: &[&str]) -> std::process::Output {
-    dppo().arg("train").args(SMALL).arg("--out").arg(out).args(extra).output().unwrap()
+    dppo()
+        .arg("train")
+        .args(SMALL)
+        .arg("--out")
+        .arg(out)
+        .args(extra)
+        .output()
+        .unwrap()
 }
 
 #[test]
@@ -24,38 +38,82 @@ fn a_killed_and_resumed_run_matches_a_straight_run_bit_for_bit() {
     let dir = tempfile::tempdir().unwrap();
     let (a, b) = (dir.path().join("straight"), dir.path().join("killed"));
     let straight = train(&a, &[]);
-    assert!(straight.status.success(), "{}", String::from_utf8_lossy(&straight.stderr));
+    assert!(
+        straight.status.success(),
+        "{}",
+        String::from_utf8_lossy(&straight.stderr)
+    );
 
     // Kill -9 the second run as soon as its first checkpoint is complete.
-    let mut child = dppo().arg("train").args(SMALL).arg("--out").arg(&b).stdout(Stdio::null()).spawn().unwrap();
+    let mut child = dppo()
+        .arg("train")
+        .args(SMALL)
+        .arg("--out")
+        .arg(&b)
+        .stdout(Stdio::null())
+        .spawn()
+        .unwrap();
     let t = Instant::now();
     while !b.join("model_2.json").exists() {
-        assert!(t.elapsed() < Duration::from_secs(120), "no checkpoint appeared");
+        assert!(
+            t.elapsed() < Duration::from_secs(120),
+            "no checkpoint appeared"
+        );
         std::thread::sleep(Duration::from_millis(20));
     }
     child.kill().unwrap();
     child.wait().unwrap();
     let resumed = train(&b, &["--resume"]);
-    assert!(resumed.status.success(), "{}", String::from_utf8_lossy(&resumed.stderr));
+    assert!(
+        resumed.status.success(),
+        "{}",
+        String::from_utf8_lossy(&resumed.stderr)
+    );
 
-    for file in ["model_6.safetensors", "model_6.optim.safetensors", "model_6.curriculum.json"] {
+    for file in [
+        "model_6.safetensors",
+        "model_6.optim.safetensors",
+        "model_6.curriculum.json",
+    ] {
         let x = std::fs::read(a.join(file)).unwrap();
         let y = std::fs::read(b.join(file)).unwrap();
-        assert!(x == y, "{file} differs between the straight and the resumed run");
+        assert!(
+            x == y,
+            "{file} differs between the straight and the resumed run"
+        );
     }
     // The learner's sidecars agree too (apart from nothing: they hold no wall-clock data).
-    assert_eq!(std::fs::read(a.join("model_6.json")).unwrap(), std::fs::read(b.join("model_6.json")).unwrap());
+    assert_eq!(
+        std::fs::read(a.join("model_6.json")).unwrap(),
+        std::fs::read(b.join("model_6.json")).unwrap()
+    );
 
     // Logs: one CSV row per iteration in the straight run, TensorBoard events present.
     let csv = std::fs::read_to_string(a.join("progress.csv")).unwrap();
     assert_eq!(csv.lines().count(), 7, "{csv}");
-    let events: Vec<_> = std::fs::read_dir(&a).unwrap().filter_map(|e| e.ok()).filter(|e| e.file_name().to_string_lossy().starts_with("events.out.tfevents")).collect();
+    let events: Vec<_> = std::fs::read_dir(&a)
+        .unwrap()
+        .filter_map(|e| e.ok())
+        .filter(|e| {
+            e.file_name()
+                .to_string_lossy()
+                .starts_with("events.out.tfevents")
+        })
+        .collect();
     assert_eq!(events.len(), 1);
     let scalars = dppo_metrics::read_scalars(&events[0].path()).unwrap();
-    assert!(scalars.iter().any(|(step, tag, _)| *step == 6 && tag == "Loss/value_function"));
+    assert!(
+        scalars
+            .iter()
+            .any(|(step, tag, _)| *step == 6 && tag == "Loss/value_function")
+    );
     // The killed run's CSV has each iteration once, though iterations after its checkpoint ran twice.
     let csv_b = std::fs::read_to_string(b.join("progress.csv")).unwrap();
-    let iters: Vec<&str> = csv_b.lines().skip(1).map(|l| l.split(',').next().unwrap()).collect();
+    let iters: Vec<&str> = csv_b
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').next().unwrap())
+        .collect();
     assert_eq!(iters, ["1", "2", "3", "4", "5", "6"], "{csv_b}");
     // The resumed run refuses to start over an existing run without --resume.
     let again = train(&b, &[]);
@@ -82,8 +140,14 @@ fn bad_input_is_a_one_line_error() {
 
 #[test]
 fn config_show_prints_the_effective_config() {
-    let out = dppo().args(["config", "show", "--set", "env.num_envs=7", "--seed", "5"]).output().unwrap();
+    let out = dppo()
+        .args(["config", "show", "--set", "env.num_envs=7", "--seed", "5"])
+        .output()
+        .unwrap();
     assert!(out.status.success());
     let text = String::from_utf8(out.stdout).unwrap();
-    assert!(text.contains("num_envs = 7") && text.starts_with("seed = 5"), "{text}");
+    assert!(
+        text.contains("num_envs = 7") && text.starts_with("seed = 5"),
+        "{text}"
+    );
 }

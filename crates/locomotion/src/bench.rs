@@ -32,7 +32,10 @@ impl RawPhysics {
                 d
             })
             .collect();
-        Self { datas, decimation: env.world().cfg.decimation }
+        Self {
+            datas,
+            decimation: env.world().cfg.decimation,
+        }
     }
 
     /// One parallel pass of `decimation` bare `mj_step`s over every copy (what one env step

@@ -7,7 +7,11 @@ use crate::config::CommandConfig;
 
 /// Draws one command.
 pub fn sample<R: Rng>(cfg: &CommandConfig, rng: &mut R) -> [f64; 3] {
-    let mut c = [uniform(rng, cfg.lin_vel_x), uniform(rng, cfg.lin_vel_y), uniform(rng, cfg.ang_vel_yaw)];
+    let mut c = [
+        uniform(rng, cfg.lin_vel_x),
+        uniform(rng, cfg.lin_vel_y),
+        uniform(rng, cfg.ang_vel_yaw),
+    ];
     if rng.random::<f64>() < cfg.standing_fraction {
         return [0.0; 3];
     }
@@ -20,7 +24,11 @@ pub fn sample<R: Rng>(cfg: &CommandConfig, rng: &mut R) -> [f64; 3] {
 
 /// Uniform draw from `[lo, hi]` (exactly `lo` when the range is a point).
 pub fn uniform<R: Rng>(rng: &mut R, [lo, hi]: [f64; 2]) -> f64 {
-    if hi > lo { rng.random_range(lo..=hi) } else { lo }
+    if hi > lo {
+        rng.random_range(lo..=hi)
+    } else {
+        lo
+    }
 }
 
 #[cfg(test)]

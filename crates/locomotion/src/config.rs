@@ -76,7 +76,10 @@ impl EnvConfig {
         let positive = [
             ("env.sim_dt", self.sim_dt),
             ("env.episode_length_s", self.episode_length_s),
-            ("env.commands.resample_time_s", self.commands.resample_time_s),
+            (
+                "env.commands.resample_time_s",
+                self.commands.resample_time_s,
+            ),
             ("env.gait.kappa", self.gait.kappa),
             ("env.scan.spacing", self.scan.spacing),
         ];
@@ -102,12 +105,20 @@ impl EnvConfig {
             ("env.gait.swing_ratio", self.gait.swing_ratio),
             ("env.domain_rand.friction", self.domain_rand.friction),
             ("env.domain_rand.added_mass", self.domain_rand.added_mass),
-            ("env.domain_rand.motor_strength", self.domain_rand.motor_strength),
-            ("env.domain_rand.push_interval_s", self.domain_rand.push_interval_s),
+            (
+                "env.domain_rand.motor_strength",
+                self.domain_rand.motor_strength,
+            ),
+            (
+                "env.domain_rand.push_interval_s",
+                self.domain_rand.push_interval_s,
+            ),
         ];
         for (name, [lo, hi]) in ranges {
             if !(lo <= hi && lo.is_finite() && hi.is_finite()) {
-                return Err(format!("{name} must be [lo, hi] with lo ≤ hi (got [{lo}, {hi}])"));
+                return Err(format!(
+                    "{name} must be [lo, hi] with lo ≤ hi (got [{lo}, {hi}])"
+                ));
             }
         }
         let [lo, hi] = self.gait.swing_ratio;
@@ -180,7 +191,12 @@ pub struct GaitConfig {
 
 impl Default for GaitConfig {
     fn default() -> Self {
-        Self { cycle_time: [0.7, 0.9], swing_ratio: [0.35, 0.45], leg_offsets: vec![0.0, 0.5], kappa: 50.0 }
+        Self {
+            cycle_time: [0.7, 0.9],
+            swing_ratio: [0.35, 0.45],
+            leg_offsets: vec![0.0, 0.5],
+            kappa: 50.0,
+        }
     }
 }
 
@@ -199,7 +215,11 @@ pub struct Term {
 impl Term {
     /// Weighted value of the term for the raw quantity `x`.
     pub fn eval(&self, x: f64) -> f64 {
-        if self.k > 0.0 { self.weight * (-self.k * x).exp() } else { self.weight * x }
+        if self.k > 0.0 {
+            self.weight * (-self.k * x).exp()
+        } else {
+            self.weight * x
+        }
     }
 }
 
@@ -301,7 +321,11 @@ pub struct TerminationConfig {
 
 impl Default for TerminationConfig {
     fn default() -> Self {
-        Self { max_tilt: 1.0, min_base_height: 0.45, contact_force: 1.0 }
+        Self {
+            max_tilt: 1.0,
+            min_base_height: 0.45,
+            contact_force: 1.0,
+        }
     }
 }
 
@@ -407,7 +431,8 @@ mod tests {
 
     #[test]
     fn unknown_key_is_rejected_by_name() {
-        let err = toml::from_str::<EnvConfig>("[rewards]\nactoin_rate = { weight = 1.0 }\n").unwrap_err();
+        let err =
+            toml::from_str::<EnvConfig>("[rewards]\nactoin_rate = { weight = 1.0 }\n").unwrap_err();
         assert!(err.to_string().contains("actoin_rate"), "{err}");
     }
 
@@ -415,7 +440,11 @@ mod tests {
     fn reversed_range_is_named() {
         let mut cfg = EnvConfig::default();
         cfg.commands.lin_vel_x = [1.0, -1.0];
-        assert!(cfg.validate().unwrap_err().contains("env.commands.lin_vel_x"));
+        assert!(
+            cfg.validate()
+                .unwrap_err()
+                .contains("env.commands.lin_vel_x")
+        );
     }
 
     #[test]

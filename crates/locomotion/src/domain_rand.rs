@@ -26,9 +26,18 @@ pub struct Variant {
 }
 
 /// Builds the variants. Without randomisation there is one, the model as it is.
-pub fn build_variants(base: MjModel, base_body: usize, cfg: &DomainRandConfig, seed: u64) -> Result<Vec<Variant>> {
+pub fn build_variants(
+    base: MjModel,
+    base_body: usize,
+    cfg: &DomainRandConfig,
+    seed: u64,
+) -> Result<Vec<Variant>> {
     if !cfg.enabled {
-        return Ok(vec![Variant { model: Arc::new(base), friction: 1.0, added_mass: 0.0 }]);
+        return Ok(vec![Variant {
+            model: Arc::new(base),
+            friction: 1.0,
+            added_mass: 0.0,
+        }]);
     }
     let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x5eed_d0a1);
     let mut out = Vec::with_capacity(cfg.num_variants);
@@ -41,7 +50,11 @@ pub fn build_variants(base: MjModel, base_body: usize, cfg: &DomainRandConfig, s
             f[0] = friction;
         }
         m.body_mass_mut()[base_body] += added_mass;
-        out.push(Variant { model: Arc::new(m), friction, added_mass });
+        out.push(Variant {
+            model: Arc::new(m),
+            friction,
+            added_mass,
+        });
     }
     Ok(out)
 }
@@ -60,13 +73,26 @@ pub struct EpisodeDraw {
 }
 
 /// Draws an episode's randomisation.
-pub fn draw<R: Rng>(cfg: &DomainRandConfig, num_variants: usize, num_joints: usize, step_dt: f64, rng: &mut R) -> EpisodeDraw {
+pub fn draw<R: Rng>(
+    cfg: &DomainRandConfig,
+    num_variants: usize,
+    num_joints: usize,
+    step_dt: f64,
+    rng: &mut R,
+) -> EpisodeDraw {
     if !cfg.enabled {
-        return EpisodeDraw { variant: 0, motor_strength: vec![1.0; num_joints], latency_steps: 0, steps_to_push: usize::MAX };
+        return EpisodeDraw {
+            variant: 0,
+            motor_strength: vec![1.0; num_joints],
+            latency_steps: 0,
+            steps_to_push: usize::MAX,
+        };
     }
     EpisodeDraw {
         variant: rng.random_range(0..num_variants),
-        motor_strength: (0..num_joints).map(|_| uniform(rng, cfg.motor_strength)).collect(),
+        motor_strength: (0..num_joints)
+            .map(|_| uniform(rng, cfg.motor_strength))
+            .collect(),
         latency_steps: rng.random_range(cfg.action_latency_steps[0]..=cfg.action_latency_steps[1]),
         steps_to_push: push_interval(cfg, step_dt, rng),
     }
@@ -79,7 +105,10 @@ pub fn push_interval<R: Rng>(cfg: &DomainRandConfig, step_dt: f64, rng: &mut R) 
 
 /// A push: a random planar velocity change of the base (m/s).
 pub fn push<R: Rng>(cfg: &DomainRandConfig, rng: &mut R) -> [f64; 2] {
-    [uniform(rng, [-cfg.push_vel_xy, cfg.push_vel_xy]), uniform(rng, [-cfg.push_vel_xy, cfg.push_vel_xy])]
+    [
+        uniform(rng, [-cfg.push_vel_xy, cfg.push_vel_xy]),
+        uniform(rng, [-cfg.push_vel_xy, cfg.push_vel_xy]),
+    ]
 }
 
 #[cfg(test)]
@@ -93,8 +122,15 @@ mod tests {
         for _ in 0..2000 {
             let d = draw(&cfg, 8, 18, 0.02, &mut rng);
             assert!(d.variant < 8);
-            assert!(d.motor_strength.iter().all(|s| (cfg.motor_strength[0]..=cfg.motor_strength[1]).contains(s)));
-            assert!((cfg.action_latency_steps[0]..=cfg.action_latency_steps[1]).contains(&d.latency_steps));
+            assert!(
+                d.motor_strength
+                    .iter()
+                    .all(|s| (cfg.motor_strength[0]..=cfg.motor_strength[1]).contains(s))
+            );
+            assert!(
+                (cfg.action_latency_steps[0]..=cfg.action_latency_steps[1])
+                    .contains(&d.latency_steps)
+            );
             let secs = d.steps_to_push as f64 * 0.02;
             assert!(secs >= cfg.push_interval_s[0] - 0.01 && secs <= cfg.push_interval_s[1] + 0.01);
             let p = push(&cfg, &mut rng);
@@ -104,9 +140,20 @@ mod tests {
 
     #[test]
     fn disabled_randomisation_is_nominal() {
-        let cfg = DomainRandConfig { enabled: false, ..Default::default() };
+        let cfg = DomainRandConfig {
+            enabled: false,
+            ..Default::default()
+        };
         let mut rng = ChaCha8Rng::seed_from_u64(4);
         let d = draw(&cfg, 1, 3, 0.02, &mut rng);
-        assert_eq!(d, EpisodeDraw { variant: 0, motor_strength: vec![1.0; 3], latency_steps: 0, steps_to_push: usize::MAX });
+        assert_eq!(
+            d,
+            EpisodeDraw {
+                variant: 0,
+                motor_strength: vec![1.0; 3],
+                latency_steps: 0,
+                steps_to_push: usize::MAX
+            }
+        );
     }
 }

@@ -54,8 +54,13 @@ pub fn one_line(msg: &str) -> String {
 mod tests {
     #[test]
     fn toml_errors_become_one_line_naming_the_key() {
-        let err = toml::from_str::<std::collections::BTreeMap<String, f64>>("a = 1.0\nscale = \"big\"\n").unwrap_err();
+        let err =
+            toml::from_str::<std::collections::BTreeMap<String, f64>>("a = 1.0\nscale = \"big\"\n")
+                .unwrap_err();
         let line = super::one_line(&err.to_string());
-        assert!(!line.contains('\n') && line.contains("scale = \"big\""), "{line}");
+        assert!(
+            !line.contains('\n') && line.contains("scale = \"big\""),
+            "{line}"
+        );
     }
 }

@@ -24,7 +24,10 @@ pub struct VonMisesCdf {
 impl VonMisesCdf {
     /// Prepares the series for concentration `kappa` (> 0).
     pub fn new(kappa: f64) -> Self {
-        assert!(kappa > 0.0 && kappa.is_finite(), "von Mises concentration must be > 0");
+        assert!(
+            kappa > 0.0 && kappa.is_finite(),
+            "von Mises concentration must be > 0"
+        );
         // Terms decay like exp(-j²/2κ); this many keeps the tail below 1e-16.
         let n = (12.0 + 9.0 * kappa.sqrt()).ceil() as usize;
         // Backward recurrence for r_j = I_j / I_{j-1}: r_j = 1 / (2j/κ + r_{j+1}), started well
@@ -141,11 +144,71 @@ mod tests {
     /// normal approximation (off by ~3e-6), so those rows are adaptive quadrature of the density
     /// (scipy.integrate.quad, tolerance 1e-14).
     const REFERENCE: &[(f64, [f64; 8])] = &[
-        (0.5, [0.012873844040111484, 0.2715226591251791, 0.45081600211939094, 0.5, 0.5123343484814336, 0.5734725265508168, 0.8161419605668438, 0.9962240918325633]),
-        (2.0, [0.0013468622889360217, 0.11042226304496744, 0.3981795881553854, 0.5, 0.5257727941692231, 0.6502649331069944, 0.9571668483410242, 0.9996067738234797]),
-        (10.0, [3.758492475580688e-10, 0.0014108017064097256, 0.2666172824250117, 0.5, 0.5619925766537855, 0.8244824362995906, 0.9999884638831653, 0.9999999998929506]),
-        (50.0, [1.7715594808454923e-44, 6.869235154586902e-12, 0.0795243160683771, 0.5, 0.6378150493683008, 0.9824837518194318, 1.0, 1.0]),
-        (200.0, [3.6198768164335594e-174, 3.93637277741182e-42, 0.0023867214501500627, 0.5, 0.760089384814429, 0.9999880035826068, 1.0, 1.0]),
+        (
+            0.5,
+            [
+                0.012873844040111484,
+                0.2715226591251791,
+                0.45081600211939094,
+                0.5,
+                0.5123343484814336,
+                0.5734725265508168,
+                0.8161419605668438,
+                0.9962240918325633,
+            ],
+        ),
+        (
+            2.0,
+            [
+                0.0013468622889360217,
+                0.11042226304496744,
+                0.3981795881553854,
+                0.5,
+                0.5257727941692231,
+                0.6502649331069944,
+                0.9571668483410242,
+                0.9996067738234797,
+            ],
+        ),
+        (
+            10.0,
+            [
+                3.758492475580688e-10,
+                0.0014108017064097256,
+                0.2666172824250117,
+                0.5,
+                0.5619925766537855,
+                0.8244824362995906,
+                0.9999884638831653,
+                0.9999999998929506,
+            ],
+        ),
+        (
+            50.0,
+            [
+                1.7715594808454923e-44,
+                6.869235154586902e-12,
+                0.0795243160683771,
+                0.5,
+                0.6378150493683008,
+                0.9824837518194318,
+                1.0,
+                1.0,
+            ],
+        ),
+        (
+            200.0,
+            [
+                3.6198768164335594e-174,
+                3.93637277741182e-42,
+                0.0023867214501500627,
+                0.5,
+                0.760089384814429,
+                0.9999880035826068,
+                1.0,
+                1.0,
+            ],
+        ),
     ];
     const XS: [f64; 8] = [-3.0, -1.0, -0.2, 0.0, 0.05, 0.3, 1.5, 3.1];
 
@@ -155,7 +218,10 @@ mod tests {
             let vm = VonMisesCdf::new(*kappa);
             for (x, want) in XS.iter().zip(values) {
                 let got = vm.cdf(*x);
-                assert!((got - want).abs() < 1e-6, "κ={kappa} x={x}: {got} vs {want}");
+                assert!(
+                    (got - want).abs() < 1e-6,
+                    "κ={kappa} x={x}: {got} vs {want}"
+                );
             }
         }
     }
@@ -176,7 +242,10 @@ mod tests {
     #[test]
     fn indicators_follow_the_swing_window() {
         let vm = VonMisesCdf::new(50.0);
-        let mut clock = GaitClock::new(GaitParams { cycle_time: 0.8, swing_ratio: 0.4 });
+        let mut clock = GaitClock::new(GaitParams {
+            cycle_time: 0.8,
+            swing_ratio: 0.4,
+        });
         clock.phase = 0.2; // middle of swing for offset 0
         let (sw, st) = clock.expected_indicators(&vm, 0.0);
         assert!(sw > 0.99 && st < 0.01, "{sw} {st}");
@@ -196,19 +265,35 @@ mod tests {
     #[test]
     fn long_swing_arcs_are_handled() {
         let vm = VonMisesCdf::new(50.0);
-        let clock = GaitClock { params: GaitParams { cycle_time: 0.5, swing_ratio: 0.7 }, phase: 0.35 };
+        let clock = GaitClock {
+            params: GaitParams {
+                cycle_time: 0.5,
+                swing_ratio: 0.7,
+            },
+            phase: 0.35,
+        };
         let (sw, _) = clock.expected_indicators(&vm, 0.0);
         assert!(sw > 0.99, "{sw}");
-        let clock = GaitClock { phase: 0.85, ..clock };
+        let clock = GaitClock {
+            phase: 0.85,
+            ..clock
+        };
         assert!(clock.expected_indicators(&vm, 0.0).0 < 0.01);
     }
 
     #[test]
     fn clock_advances_by_cycle_fraction() {
-        let mut clock = GaitClock::new(GaitParams { cycle_time: 0.8, swing_ratio: 0.4 });
+        let mut clock = GaitClock::new(GaitParams {
+            cycle_time: 0.8,
+            swing_ratio: 0.4,
+        });
         for _ in 0..40 {
             clock.advance(0.02);
         }
-        assert!(clock.phase.abs() < 1e-9 || (1.0 - clock.phase) < 1e-9, "{}", clock.phase);
+        assert!(
+            clock.phase.abs() < 1e-9 || (1.0 - clock.phase) < 1e-9,
+            "{}",
+            clock.phase
+        );
     }
 }

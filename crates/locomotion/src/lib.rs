@@ -9,14 +9,14 @@ pub mod error;
 pub mod robot;
 
 pub use error::{Error, Result};
-pub mod config;
-pub mod gait;
-pub mod rewards;
 pub mod commands;
+pub mod config;
 pub mod domain_rand;
 pub mod env;
+pub mod gait;
 pub mod math;
 pub mod observations;
+pub mod rewards;
 
 pub use config::EnvConfig;
 pub use env::LocomotionEnv;

@@ -64,8 +64,21 @@ impl ObsLayout {
     }
     /// Group specs in buffer order.
     pub fn groups(&self) -> Vec<ObsGroupSpec> {
-        let dims = [self.proprio(), self.history(), self.dots, self.dots, self.privileged()];
-        GROUPS.iter().zip(dims).map(|(n, d)| ObsGroupSpec { name: n.to_string(), dim: d }).collect()
+        let dims = [
+            self.proprio(),
+            self.history(),
+            self.dots,
+            self.dots,
+            self.privileged(),
+        ];
+        GROUPS
+            .iter()
+            .zip(dims)
+            .map(|(n, d)| ObsGroupSpec {
+                name: n.to_string(),
+                dim: d,
+            })
+            .collect()
     }
 }
 
@@ -95,14 +108,24 @@ pub struct ProprioInputs<'a> {
 
 /// Writes one `proprio` frame into `out` (length [`ObsLayout::proprio`]).
 pub fn write_proprio(cfg: &ObservationConfig, p: &ProprioInputs<'_>, out: &mut [f32]) {
-    let mut w = Writer { out, at: 0, clip: cfg.clip };
+    let mut w = Writer {
+        out,
+        at: 0,
+        clip: cfg.clip,
+    };
     w.put3(p.ang_vel, cfg.ang_vel_scale);
     w.put3(p.gravity, 1.0);
-    w.put3s(p.command, [cfg.lin_vel_scale, cfg.lin_vel_scale, cfg.ang_vel_scale]);
+    w.put3s(
+        p.command,
+        [cfg.lin_vel_scale, cfg.lin_vel_scale, cfg.ang_vel_scale],
+    );
     w.put(p.dq, cfg.dof_pos_scale);
     w.put(p.qd, cfg.dof_vel_scale);
     w.put(p.action, 1.0);
-    w.put3s(p.avg_vel, [cfg.lin_vel_scale, cfg.lin_vel_scale, cfg.ang_vel_scale]);
+    w.put3s(
+        p.avg_vel,
+        [cfg.lin_vel_scale, cfg.lin_vel_scale, cfg.ang_vel_scale],
+    );
     let (s, c) = (2.0 * std::f64::consts::PI * p.phase).sin_cos();
     w.put(&[s, c, p.swing_ratio, p.cycle_time], 1.0);
     debug_assert_eq!(w.at, w.out.len());
@@ -130,12 +153,24 @@ pub struct PrivilegedInputs<'a> {
 
 /// Writes the `privileged` group into `out`.
 pub fn write_privileged(cfg: &ObservationConfig, p: &PrivilegedInputs<'_>, out: &mut [f32]) {
-    let mut w = Writer { out, at: 0, clip: cfg.clip };
+    let mut w = Writer {
+        out,
+        at: 0,
+        clip: cfg.clip,
+    };
     w.put3(p.lin_vel, cfg.lin_vel_scale);
     w.put(&[p.friction, p.added_mass], 1.0);
     w.put(p.motor_strength, 1.0);
     w.put(p.foot_force, 1.0);
-    w.put(&[p.push[0], p.push[1], (p.since_push / 10.0).min(1.0), p.base_height], 1.0);
+    w.put(
+        &[
+            p.push[0],
+            p.push[1],
+            (p.since_push / 10.0).min(1.0),
+            p.base_height,
+        ],
+        1.0,
+    );
     debug_assert_eq!(w.at, w.out.len());
 }
 
@@ -189,7 +224,11 @@ mod tests {
 
     #[test]
     fn default_layout_matches_the_design() {
-        let l = ObsLayout { joints: 18, feet: 2, dots: 441 };
+        let l = ObsLayout {
+            joints: 18,
+            feet: 2,
+            dots: 441,
+        };
         assert_eq!(l.proprio(), 70);
         assert_eq!(l.history(), 3500);
         let names: Vec<_> = l.groups().into_iter().map(|g| (g.name, g.dim)).collect();

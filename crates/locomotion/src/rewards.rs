@@ -103,7 +103,12 @@ impl RewardTerms {
 pub fn compute(cfg: &RewardConfig, vm: &VonMisesCdf, s: &RewardState<'_>) -> RewardTerms {
     let mut v = [0.0; NUM_TERMS];
     for i in 0..3 {
-        v[i] = tracking(cfg.tracking_weights[i], cfg.tracking_sharpness[i], s.command[i], s.velocity[i]);
+        v[i] = tracking(
+            cfg.tracking_weights[i],
+            cfg.tracking_sharpness[i],
+            s.command[i],
+            s.velocity[i],
+        );
     }
     let (swing, stance) = periodic(cfg, vm, s);
     v[3] = swing;
@@ -112,13 +117,24 @@ pub fn compute(cfg: &RewardConfig, vm: &VonMisesCdf, s: &RewardState<'_>) -> Rew
     v[6] = cfg.dof_limits.eval(limit_violation(s.q, s.soft_limits));
     v[7] = cfg.dof_vel.eval(sq_norm(s.qd));
     v[8] = cfg.dof_acc.eval(dof_acc_sq(s.qd, s.last_qd, s.dt));
-    v[9] = cfg.arm_dof.eval(s.arm_joints.iter().map(|&j| (s.q[j] - s.q_default[j]).abs()).sum());
-    v[10] = cfg.orientation.eval(s.roll_pitch[0].powi(2) + s.roll_pitch[1].powi(2));
+    v[9] = cfg.arm_dof.eval(
+        s.arm_joints
+            .iter()
+            .map(|&j| (s.q[j] - s.q_default[j]).abs())
+            .sum(),
+    );
+    v[10] = cfg
+        .orientation
+        .eval(s.roll_pitch[0].powi(2) + s.roll_pitch[1].powi(2));
     v[11] = cfg.torso_yaw.eval(s.torso_yaw.abs());
     v[12] = cfg.torques.eval(sq_norm(s.torques).sqrt());
     v[13] = cfg.lin_vel_z.eval(s.lin_vel_z.powi(2));
-    v[14] = cfg.ang_vel_xy.eval(s.ang_vel_xy[0].powi(2) + s.ang_vel_xy[1].powi(2));
-    v[15] = cfg.base_height.eval((s.base_height - cfg.base_height_target).powi(2));
+    v[14] = cfg
+        .ang_vel_xy
+        .eval(s.ang_vel_xy[0].powi(2) + s.ang_vel_xy[1].powi(2));
+    v[15] = cfg
+        .base_height
+        .eval((s.base_height - cfg.base_height_target).powi(2));
     v[16] = cfg.collision.eval(s.collisions as f64);
     RewardTerms { values: v }
 }
@@ -133,20 +149,30 @@ pub fn periodic(cfg: &RewardConfig, vm: &VonMisesCdf, s: &RewardState<'_>) -> (f
     let (mut swing, mut stance) = (0.0, 0.0);
     for (f, &offset) in s.leg_offsets.iter().enumerate() {
         let (e_swing, e_stance) = s.gait.expected_indicators(vm, offset);
-        swing += cfg.swing_force_weight * e_swing * (-cfg.swing_force_lambda * s.foot_force[f].powi(2)).exp();
-        stance += cfg.stance_speed_weight * e_stance * (-cfg.stance_speed_lambda * s.foot_speed[f].powi(2)).exp();
+        swing += cfg.swing_force_weight
+            * e_swing
+            * (-cfg.swing_force_lambda * s.foot_force[f].powi(2)).exp();
+        stance += cfg.stance_speed_weight
+            * e_stance
+            * (-cfg.stance_speed_lambda * s.foot_speed[f].powi(2)).exp();
     }
     (swing, stance)
 }
 
 /// Total distance of joint positions outside their soft limits (rad).
 pub fn limit_violation(q: &[f64], soft: &[[f64; 2]]) -> f64 {
-    q.iter().zip(soft).map(|(&q, &[lo, hi])| (lo - q).max(0.0) + (q - hi).max(0.0)).sum()
+    q.iter()
+        .zip(soft)
+        .map(|(&q, &[lo, hi])| (lo - q).max(0.0) + (q - hi).max(0.0))
+        .sum()
 }
 
 /// `‖q̈‖²` from two velocity samples one policy step apart.
 pub fn dof_acc_sq(qd: &[f64], last_qd: &[f64], dt: f64) -> f64 {
-    qd.iter().zip(last_qd).map(|(a, b)| ((a - b) / dt).powi(2)).sum()
+    qd.iter()
+        .zip(last_qd)
+        .map(|(a, b)| ((a - b) / dt).powi(2))
+        .sum()
 }
 
 fn sq_norm(x: &[f64]) -> f64 {
@@ -154,7 +180,11 @@ fn sq_norm(x: &[f64]) -> f64 {
 }
 
 fn norm_diff(a: &[f64], b: &[f64]) -> f64 {
-    a.iter().zip(b).map(|(x, y)| (x - y).powi(2)).sum::<f64>().sqrt()
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| (x - y).powi(2))
+        .sum::<f64>()
+        .sqrt()
 }
 
 #[cfg(test)]
@@ -178,7 +208,13 @@ mod tests {
                 q: vec![0.0; 4],
                 zeros: vec![0.0; 4],
                 limits: vec![[-1.0, 1.0]; 4],
-                gait: GaitClock { params: GaitParams { cycle_time: 0.8, swing_ratio: 0.4 }, phase: 0.2 },
+                gait: GaitClock {
+                    params: GaitParams {
+                        cycle_time: 0.8,
+                        swing_ratio: 0.4,
+                    },
+                    phase: 0.2,
+                },
                 force: vec![0.0, 1.0],
                 speed: vec![0.0, 0.0],
                 action: vec![0.0; 4],
@@ -213,7 +249,11 @@ mod tests {
     }
 
     fn terms(f: &Fixture) -> RewardTerms {
-        compute(&RewardConfig::default(), &VonMisesCdf::new(50.0), &f.state())
+        compute(
+            &RewardConfig::default(),
+            &VonMisesCdf::new(50.0),
+            &f.state(),
+        )
     }
 
     fn idx(name: &str) -> usize {
@@ -291,10 +331,22 @@ mod tests {
             mutate(&mut s);
             let i = idx(name);
             let v = compute(&cfg, &vm, &s).values[i];
-            assert!(v < calm.values[i], "{name}: restless {v} vs calm {}", calm.values[i]);
+            assert!(
+                v < calm.values[i],
+                "{name}: restless {v} vs calm {}",
+                calm.values[i]
+            );
             // No other term moved, except dof_acc which also sees q̇.
-            for (j, (a, b)) in compute(&cfg, &vm, &s).values.iter().zip(&calm.values).enumerate() {
-                if j != i && !(name == "dof_vel" && TERM_NAMES[j] == "dof_acc") && !(name == "dof_acc" && TERM_NAMES[j] == "dof_vel") {
+            for (j, (a, b)) in compute(&cfg, &vm, &s)
+                .values
+                .iter()
+                .zip(&calm.values)
+                .enumerate()
+            {
+                if j != i
+                    && !(name == "dof_vel" && TERM_NAMES[j] == "dof_acc")
+                    && !(name == "dof_acc" && TERM_NAMES[j] == "dof_vel")
+                {
                     assert_eq!(a, b, "{name} changed {}", TERM_NAMES[j]);
                 }
             }
@@ -317,7 +369,10 @@ mod tests {
         t.values[1] = -3.0;
         let cfg = RewardConfig::default();
         assert_eq!(t.total(&cfg, 0.02), 0.0);
-        let cfg = RewardConfig { only_positive: false, ..cfg };
+        let cfg = RewardConfig {
+            only_positive: false,
+            ..cfg
+        };
         assert!((t.total(&cfg, 0.02) + 0.04).abs() < 1e-12);
     }
 }

@@ -7,7 +7,10 @@ use dppo_vecenv::VecEnv;
 
 #[test]
 fn model_variants_carry_friction_and_mass_in_range() {
-    let cfg = EnvConfig { num_envs: 16, ..Default::default() };
+    let cfg = EnvConfig {
+        num_envs: 16,
+        ..Default::default()
+    };
     let dr = cfg.domain_rand.clone();
     let mut env = common::env(cfg, &common::flat_terrain(), 9);
     env.reset();
@@ -28,7 +31,10 @@ fn model_variants_carry_friction_and_mass_in_range() {
     // Every env simulates with the variant it drew, and reports it to the critic.
     for (i, e) in env.envs().iter().enumerate() {
         let v = &world.variants[e.draw().variant];
-        assert_eq!(e.data().model().body_mass()[base], v.model.body_mass()[base]);
+        assert_eq!(
+            e.data().model().body_mass()[base],
+            v.model.body_mass()[base]
+        );
         let privileged = env.observations().row("privileged", i).unwrap();
         assert!((privileged[3] as f64 - v.friction).abs() < 1e-6);
         assert!((privileged[4] as f64 - v.added_mass).abs() < 1e-6);

@@ -3,7 +3,7 @@
 
 mod common;
 
-use dppo_locomotion::observations::{group, HISTORY_LEN};
+use dppo_locomotion::observations::{HISTORY_LEN, group};
 use dppo_terrain::{TerrainConfig, TerrainType};
 use dppo_vecenv::VecEnv;
 
@@ -16,7 +16,10 @@ fn history_starts_filled_with_the_first_frame_and_runs_oldest_to_newest() {
         let first = obs.row("proprio", e).unwrap().to_vec();
         let hist = obs.row("history", e).unwrap();
         assert_eq!(hist.len(), HISTORY_LEN * d);
-        assert!(hist.chunks(d).all(|f| f == first.as_slice()), "every frame is the first frame at reset");
+        assert!(
+            hist.chunks(d).all(|f| f == first.as_slice()),
+            "every frame is the first frame at reset"
+        );
     }
     let mut frames = vec![obs.row("proprio", 0).unwrap().to_vec()];
     let actions = vec![0.1f32; 2 * 18];
@@ -27,7 +30,11 @@ fn history_starts_filled_with_the_first_frame_and_runs_oldest_to_newest() {
     let hist = env.observations().row("history", 0).unwrap();
     let n = HISTORY_LEN;
     for (k, f) in frames.iter().rev().enumerate() {
-        assert_eq!(&hist[(n - 1 - k) * d..(n - k) * d], f.as_slice(), "frame {k} from the end");
+        assert_eq!(
+            &hist[(n - 1 - k) * d..(n - k) * d],
+            f.as_slice(),
+            "frame {k} from the end"
+        );
     }
     // Before the reset frame, the history still holds copies of the first frame.
     assert_eq!(&hist[(n - 5) * d..(n - 4) * d], frames[0].as_slice());
@@ -40,12 +47,20 @@ fn flat_ground_scan_reads_the_base_height() {
     env.step(&vec![0.0; 3 * 18]);
     for (e, state) in env.envs().iter().enumerate() {
         let z = state.data().qpos()[2];
-        let ground = env.world().terrain.field().height_at(state.data().qpos()[0], state.data().qpos()[1]);
+        let ground = env
+            .world()
+            .terrain
+            .field()
+            .height_at(state.data().qpos()[0], state.data().qpos()[1]);
         for (name, tol) in [("scan_clean", 1e-5), ("scan", 1e-5)] {
             let row = env.observations().row(name, e).unwrap();
             assert_eq!(row.len(), 441);
             for &v in row {
-                assert!((v as f64 - (z - ground)).abs() < tol, "{name}: {v} vs {}", z - ground);
+                assert!(
+                    (v as f64 - (z - ground)).abs() < tol,
+                    "{name}: {v} vs {}",
+                    z - ground
+                );
             }
         }
     }
@@ -88,7 +103,9 @@ fn scan_dots_over_a_step_read_its_height() {
     assert!((x - placed[0]).abs() < 0.01 && (y - placed[1]).abs() < 0.01);
     let scan = env.observations().row("scan_clean", 0).unwrap();
     let params = world.terrain.tile_params(4, 0);
-    let dppo_terrain::TileParams::Stairs { step_height, .. } = params else { panic!("stairs expected") };
+    let dppo_terrain::TileParams::Stairs { step_height, .. } = params else {
+        panic!("stairs expected")
+    };
     let mut checked = 0;
     for iy in 0..21 {
         for ix in 0..21 {
@@ -100,16 +117,28 @@ fn scan_dots_over_a_step_read_its_height() {
                 continue;
             }
             let read = z - scan[iy * 21 + ix] as f64;
-            assert!((read - truth).abs() < 0.01, "dot ({ix},{iy}) reads {read}, tread at {truth}");
+            assert!(
+                (read - truth).abs() < 0.01,
+                "dot ({ix},{iy}) reads {read}, tread at {truth}"
+            );
             // Treads sit a whole number of steps above the tile's edge (height 0).
             let k = (read / step_height.abs()).round();
-            assert!((read - k * step_height.abs()).abs() < 0.01, "dot ({ix},{iy}) reads {read}: not on a tread");
+            assert!(
+                (read - k * step_height.abs()).abs() < 0.01,
+                "dot ({ix},{iy}) reads {read}: not on a tread"
+            );
             checked += 1;
         }
     }
     // The patch spans several treads: readings differ by whole steps.
     let reads: Vec<f64> = scan.iter().map(|&s| z - s as f64).collect();
-    let (lo, hi) = reads.iter().fold((f64::MAX, f64::MIN), |(a, b), &v| (a.min(v), b.max(v)));
-    assert!(hi - lo > 2.0 * step_height.abs() - 0.01, "patch covers {} m of height", hi - lo);
+    let (lo, hi) = reads
+        .iter()
+        .fold((f64::MAX, f64::MIN), |(a, b), &v| (a.min(v), b.max(v)));
+    assert!(
+        hi - lo > 2.0 * step_height.abs() - 0.01,
+        "patch covers {} m of height",
+        hi - lo
+    );
     assert!(checked > 150, "{checked} dots checked");
 }

@@ -19,19 +19,35 @@ fn mujoco_heightfield_is_the_surface_the_scan_reads() {
     let mut rng = ChaCha8Rng::seed_from_u64(11);
     let mut probes = Vec::new();
     for _ in 0..3000 {
-        probes.push([rng.random_range(0.5..ex - 0.5), rng.random_range(0.5..ey - 0.5)]);
+        probes.push([
+            rng.random_range(0.5..ex - 0.5),
+            rng.random_range(0.5..ey - 0.5),
+        ]);
     }
-    let heights: Vec<f64> = probes.iter().map(|p| env.world().terrain.field().height_at(p[0], p[1])).collect();
+    let heights: Vec<f64> = probes
+        .iter()
+        .map(|p| env.world().terrain.field().height_at(p[0], p[1]))
+        .collect();
     let data = env.envs_mut()[0].data_mut();
     let top = field_max + 10.0;
     let mut worst: f64 = 0.0;
     for (p, h) in probes.iter().zip(&heights) {
         // Straight down; the robot stands elsewhere, so only the terrain can be hit.
-        let (geom, dist) = data.ray(&[p[0], p[1], top], &[0.0, 0.0, -1.0], None, true, Some(1), None);
+        let (geom, dist) = data.ray(
+            &[p[0], p[1], top],
+            &[0.0, 0.0, -1.0],
+            None,
+            true,
+            Some(1),
+            None,
+        );
         assert_eq!(geom, Some(terrain_geom), "ray at {p:?} hit {geom:?}");
         worst = worst.max(((top - dist) - h).abs());
     }
-    assert!(worst < 1e-4, "largest difference between MuJoCo's surface and height_at: {worst} m");
+    assert!(
+        worst < 1e-4,
+        "largest difference between MuJoCo's surface and height_at: {worst} m"
+    );
 }
 
 fn random_actions(rng: &mut ChaCha8Rng, n: usize, scale: f32) -> Vec<f32> {
@@ -39,9 +55,15 @@ fn random_actions(rng: &mut ChaCha8Rng, n: usize, scale: f32) -> Vec<f32> {
 }
 
 fn rollout(threads: usize, seed: u64, steps: usize) -> (Vec<f32>, Vec<f32>) {
-    let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .unwrap();
     pool.install(|| {
-        let cfg = dppo_locomotion::EnvConfig { num_envs: 8, ..Default::default() };
+        let cfg = dppo_locomotion::EnvConfig {
+            num_envs: 8,
+            ..Default::default()
+        };
         let mut env = common::env(cfg, &TerrainConfig::default(), seed);
         env.reset();
         let mut rng = ChaCha8Rng::seed_from_u64(99);
@@ -66,7 +88,10 @@ fn same_seed_gives_identical_runs_on_one_and_two_threads() {
     let c = rollout(1, 7, 200);
     assert!(a == c, "1 and 2 threads differ");
     let d = rollout(2, 8, 20);
-    assert!(a.1[..d.1.len()] != d.1[..], "a different seed gives the same rewards");
+    assert!(
+        a.1[..d.1.len()] != d.1[..],
+        "a different seed gives the same rewards"
+    );
 }
 
 #[test]
@@ -83,7 +108,10 @@ fn time_outs_and_falls_are_reported_apart() {
         if step < 25 {
             assert!(out.truncated.iter().all(|t| !t));
         } else {
-            assert!(out.truncated.iter().all(|&t| t), "all envs time out at 0.5 s");
+            assert!(
+                out.truncated.iter().all(|&t| t),
+                "all envs time out at 0.5 s"
+            );
             assert!(out.terminated.iter().all(|&t| !t));
             for ep in out.episodes {
                 assert_eq!(ep.end, EpisodeEnd::TimeOut);
@@ -95,7 +123,10 @@ fn time_outs_and_falls_are_reported_apart() {
             let first = out.obs.row("history", 0).unwrap();
             assert_ne!(last, first);
             let d = out.obs.dims[0];
-            assert!(first.chunks(d).all(|f| f == &first[..d]), "the new history is all first frame");
+            assert!(
+                first.chunks(d).all(|f| f == &first[..d]),
+                "the new history is all first frame"
+            );
         }
     }
     assert_eq!(time_outs, 4);
@@ -112,7 +143,10 @@ fn time_outs_and_falls_are_reported_apart() {
         let out = env.step(&random_actions(&mut rng, 4 * 18, 8.0));
         for (i, ep) in out.episodes.iter().enumerate() {
             assert_eq!(ep.end, EpisodeEnd::Terminated);
-            assert!(out.terminated[ep.env] && !out.truncated[ep.env], "episode {i}");
+            assert!(
+                out.terminated[ep.env] && !out.truncated[ep.env],
+                "episode {i}"
+            );
             falls += 1;
         }
     }
@@ -131,7 +165,13 @@ fn an_unstable_simulation_is_reset_and_its_step_marked_invalid() {
     assert!(!out.terminated[1] && !out.truncated[1]);
     assert_eq!(out.episodes.len(), 1);
     assert_eq!(out.episodes[0].end, EpisodeEnd::Unstable);
-    assert!(out.obs.buffers.iter().all(|b| b.iter().all(|v| v.is_finite())), "no NaN reaches the learner");
+    assert!(
+        out.obs
+            .buffers
+            .iter()
+            .all(|b| b.iter().all(|v| v.is_finite())),
+        "no NaN reaches the learner"
+    );
     assert_eq!(env.counters().unstable_resets, 1);
     // The env was reset and steps normally again.
     let out = env.step(&[0.0; 2 * 18]);
@@ -140,7 +180,10 @@ fn an_unstable_simulation_is_reset_and_its_step_marked_invalid() {
 
 #[test]
 fn restart_depends_only_on_the_seed_and_the_curriculum() {
-    let cfg = dppo_locomotion::EnvConfig { num_envs: 4, ..Default::default() };
+    let cfg = dppo_locomotion::EnvConfig {
+        num_envs: 4,
+        ..Default::default()
+    };
     let mut a = common::env(cfg.clone(), &TerrainConfig::default(), 3);
     let mut b = common::env(cfg, &TerrainConfig::default(), 3);
     a.reset();

@@ -5,7 +5,7 @@
 
 mod common;
 
-use dppo_locomotion::robot::{build_model, Drive, HeightfieldInput, RobotDescription, SimSettings};
+use dppo_locomotion::robot::{Drive, HeightfieldInput, RobotDescription, SimSettings, build_model};
 use dppo_vecenv::VecEnv;
 
 /// (joint, lower, upper, effort limit) from the robot facts (Tien Kung 2 Lite, 18-joint reduction).
@@ -36,23 +36,53 @@ const TOTAL_MASS: f64 = 61.760;
 #[test]
 fn joint_ranges_torque_limits_and_mass_match_the_facts() {
     let heights = vec![0.0f32; 21 * 21];
-    let hf = HeightfieldInput { heights: &heights, nx: 21, ny: 21, scale: 0.1 };
+    let hf = HeightfieldInput {
+        heights: &heights,
+        nx: 21,
+        ny: 21,
+        scale: 0.1,
+    };
     let robot = RobotDescription::default_humanoid();
-    let (model, index) = build_model(&robot, &hf, SimSettings { dt: 0.005, memory_bytes: 1 << 20 }).unwrap();
+    let (model, index) = build_model(
+        &robot,
+        &hf,
+        SimSettings {
+            dt: 0.005,
+            memory_bytes: 1 << 20,
+        },
+    )
+    .unwrap();
     assert_eq!(index.joints.len(), 18);
     assert!(index.held.is_empty());
     for (j, (name, lo, hi, tau)) in index.joints.iter().zip(FACTS) {
-        assert_eq!(robot.config.joints[index.joints.iter().position(|k| k == j).unwrap()].name, name);
-        assert!((j.range[0] - lo).abs() < 1e-9 && (j.range[1] - hi).abs() < 1e-9, "{name} range {:?}", j.range);
-        assert!((j.torque_limit - tau).abs() < 1e-9, "{name} torque {}", j.torque_limit);
-        let Drive::Position { actuator } = j.drive else { panic!("{name} is not position-driven") };
+        assert_eq!(
+            robot.config.joints[index.joints.iter().position(|k| k == j).unwrap()].name,
+            name
+        );
+        assert!(
+            (j.range[0] - lo).abs() < 1e-9 && (j.range[1] - hi).abs() < 1e-9,
+            "{name} range {:?}",
+            j.range
+        );
+        assert!(
+            (j.torque_limit - tau).abs() < 1e-9,
+            "{name} torque {}",
+            j.torque_limit
+        );
+        let Drive::Position { actuator } = j.drive else {
+            panic!("{name} is not position-driven")
+        };
         // The limit is enforced by MuJoCo itself: actuator forcerange and joint actuatorfrcrange.
         assert!(model.actuator_forcelimited()[actuator]);
         assert_eq!(model.actuator_forcerange()[actuator], [-tau, tau]);
         assert!(model.jnt_actfrclimited()[j.id]);
         assert_eq!(model.jnt_actfrcrange()[j.id], [-tau, tau]);
     }
-    assert!((index.total_mass - TOTAL_MASS).abs() < 0.01, "mass {}", index.total_mass);
+    assert!(
+        (index.total_mass - TOTAL_MASS).abs() < 0.01,
+        "mass {}",
+        index.total_mass
+    );
 }
 
 #[test]

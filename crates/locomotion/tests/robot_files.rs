@@ -5,8 +5,8 @@ mod common;
 
 use std::path::Path;
 
-use dppo_locomotion::robot::config::{DEFAULT_MJCF, DEFAULT_ROBOT_TOML};
 use dppo_locomotion::robot::Drive;
+use dppo_locomotion::robot::config::{DEFAULT_MJCF, DEFAULT_ROBOT_TOML};
 use dppo_locomotion::{LocomotionEnv, RobotDescription};
 use dppo_terrain::CurriculumConfig;
 use dppo_vecenv::VecEnv;
@@ -18,7 +18,13 @@ fn motor_humanoid_mjcf() -> String {
     for line in DEFAULT_MJCF.lines() {
         let t = line.trim_start();
         if t.starts_with("<position ") && t.contains("joint=") {
-            let attr = |name: &str| t.split(&format!("{name}=\"")).nth(1).and_then(|r| r.split('"').next()).unwrap().to_string();
+            let attr = |name: &str| {
+                t.split(&format!("{name}=\""))
+                    .nth(1)
+                    .and_then(|r| r.split('"').next())
+                    .unwrap()
+                    .to_string()
+            };
             let range = attr("forcerange");
             xml.push_str(&format!(
                 "    <motor name=\"{}\" joint=\"{}\" ctrlrange=\"{}\"/>\n",
@@ -44,14 +50,24 @@ fn write_robot(dir: &Path, xml: &str, toml: &str) -> std::path::PathBuf {
     std::fs::create_dir_all(dir.join("mjcf")).unwrap();
     std::fs::write(dir.join("mjcf/robot.xml"), xml).unwrap();
     let p = dir.join("robot.toml");
-    std::fs::write(&p, toml.replace("mjcf = \"tienkung18.xml\"", "mjcf = \"mjcf/robot.xml\"")).unwrap();
+    std::fs::write(
+        &p,
+        toml.replace("mjcf = \"tienkung18.xml\"", "mjcf = \"mjcf/robot.xml\""),
+    )
+    .unwrap();
     p
 }
 
 fn build(path: &Path, envs: usize) -> Result<LocomotionEnv, String> {
     let robot = RobotDescription::from_file(path).map_err(|e| e.to_string())?;
-    LocomotionEnv::new(common::quiet_config(envs), &common::flat_terrain(), &CurriculumConfig::default(), &robot, 0)
-        .map_err(|e| e.to_string())
+    LocomotionEnv::new(
+        common::quiet_config(envs),
+        &common::flat_terrain(),
+        &CurriculumConfig::default(),
+        &robot,
+        0,
+    )
+    .map_err(|e| e.to_string())
 }
 
 #[test]
@@ -60,7 +76,11 @@ fn torque_motor_robot_from_a_file_stands_and_holds_extra_joints() {
     let path = write_robot(dir.path(), &motor_humanoid_mjcf(), DEFAULT_ROBOT_TOML);
     let mut env = build(&path, 2).unwrap();
     let idx = &env.world().index;
-    assert!(idx.joints.iter().all(|j| matches!(j.drive, Drive::Motor { .. })));
+    assert!(
+        idx.joints
+            .iter()
+            .all(|j| matches!(j.drive, Drive::Motor { .. }))
+    );
     assert_eq!(idx.held.len(), 1, "head_yaw is held");
     let head = idx.held[0];
     let torque_limits: Vec<f64> = idx.joints.iter().map(|j| j.torque_limit).collect();
@@ -111,24 +131,37 @@ fn bad_robot_descriptions_give_one_line_errors() {
         assert!(e.contains(needle), "error {e:?} does not name {needle:?}");
         assert!(!e.contains('\n'), "error is not one line: {e:?}");
     }
-    let missing = RobotDescription::from_file(Path::new("/nonexistent/robot.toml")).unwrap_err().to_string();
+    let missing = RobotDescription::from_file(Path::new("/nonexistent/robot.toml"))
+        .unwrap_err()
+        .to_string();
     assert!(missing.contains("/nonexistent/robot.toml"));
     let dir = tempfile::tempdir().unwrap();
     let p = dir.path().join("robot.toml");
     std::fs::write(&p, DEFAULT_ROBOT_TOML).unwrap();
-    assert!(RobotDescription::from_file(&p).unwrap_err().to_string().contains("tienkung18.xml"));
+    assert!(
+        RobotDescription::from_file(&p)
+            .unwrap_err()
+            .to_string()
+            .contains("tienkung18.xml")
+    );
 }
 
 /// A binary STL of an axis-aligned box with half-sizes `h`.
 fn box_stl(h: [f32; 3]) -> Vec<u8> {
     let v = |x: f32, y: f32, z: f32| [x * h[0], y * h[1], z * h[2]];
     let faces: [[[f32; 3]; 3]; 12] = [
-        [v(-1., -1., -1.), v(1., 1., -1.), v(1., -1., -1.)], [v(-1., -1., -1.), v(-1., 1., -1.), v(1., 1., -1.)],
-        [v(-1., -1., 1.), v(1., -1., 1.), v(1., 1., 1.)], [v(-1., -1., 1.), v(1., 1., 1.), v(-1., 1., 1.)],
-        [v(-1., -1., -1.), v(1., -1., -1.), v(1., -1., 1.)], [v(-1., -1., -1.), v(1., -1., 1.), v(-1., -1., 1.)],
-        [v(-1., 1., -1.), v(1., 1., 1.), v(1., 1., -1.)], [v(-1., 1., -1.), v(-1., 1., 1.), v(1., 1., 1.)],
-        [v(-1., -1., -1.), v(-1., 1., 1.), v(-1., 1., -1.)], [v(-1., -1., -1.), v(-1., -1., 1.), v(-1., 1., 1.)],
-        [v(1., -1., -1.), v(1., 1., -1.), v(1., 1., 1.)], [v(1., -1., -1.), v(1., 1., 1.), v(1., -1., 1.)],
+        [v(-1., -1., -1.), v(1., 1., -1.), v(1., -1., -1.)],
+        [v(-1., -1., -1.), v(-1., 1., -1.), v(1., 1., -1.)],
+        [v(-1., -1., 1.), v(1., -1., 1.), v(1., 1., 1.)],
+        [v(-1., -1., 1.), v(1., 1., 1.), v(-1., 1., 1.)],
+        [v(-1., -1., -1.), v(1., -1., -1.), v(1., -1., 1.)],
+        [v(-1., -1., -1.), v(1., -1., 1.), v(-1., -1., 1.)],
+        [v(-1., 1., -1.), v(1., 1., 1.), v(1., 1., -1.)],
+        [v(-1., 1., -1.), v(-1., 1., 1.), v(1., 1., 1.)],
+        [v(-1., -1., -1.), v(-1., 1., 1.), v(-1., 1., -1.)],
+        [v(-1., -1., -1.), v(-1., -1., 1.), v(-1., 1., 1.)],
+        [v(1., -1., -1.), v(1., 1., -1.), v(1., 1., 1.)],
+        [v(1., -1., -1.), v(1., 1., 1.), v(1., -1., 1.)],
     ];
     let mut out = vec![0u8; 80];
     out.extend_from_slice(&(faces.len() as u32).to_le_bytes());
@@ -148,7 +181,11 @@ fn box_stl(h: [f32; 3]) -> Vec<u8> {
 fn meshes_resolve_relative_to_the_mjcf() {
     let dir = tempfile::tempdir().unwrap();
     std::fs::create_dir_all(dir.path().join("mjcf/meshes")).unwrap();
-    std::fs::write(dir.path().join("mjcf/meshes/torso.stl"), box_stl([0.13, 0.15, 0.2])).unwrap();
+    std::fs::write(
+        dir.path().join("mjcf/meshes/torso.stl"),
+        box_stl([0.13, 0.15, 0.2]),
+    )
+    .unwrap();
     let xml = DEFAULT_MJCF
         .replace("<compiler angle=\"radian\" autolimits=\"true\"/>", "<compiler angle=\"radian\" autolimits=\"true\" meshdir=\"meshes\"/>\n  <asset><mesh name=\"torso\" file=\"torso.stl\"/></asset>")
         .replace("<geom name=\"torso\" type=\"box\" size=\"0.13 0.15 0.2\" pos=\"0.005 0 0.25\"/>", "<geom name=\"torso\" type=\"mesh\" mesh=\"torso\" pos=\"0.005 0 0.25\"/>");

@@ -23,7 +23,11 @@ impl CsvWriter {
         loop {
             match File::open(&target) {
                 Ok(f) => {
-                    let first = BufReader::new(f).lines().next().transpose().map_err(|e| io(&target, e))?;
+                    let first = BufReader::new(f)
+                        .lines()
+                        .next()
+                        .transpose()
+                        .map_err(|e| io(&target, e))?;
                     if first.as_deref() == Some(header.as_str()) {
                         break;
                     }
@@ -34,11 +38,19 @@ impl CsvWriter {
             }
         }
         let fresh = !target.exists();
-        let mut file = OpenOptions::new().create(true).append(true).open(&target).map_err(|e| io(&target, e))?;
+        let mut file = OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(&target)
+            .map_err(|e| io(&target, e))?;
         if fresh {
             writeln!(file, "{header}").map_err(|e| io(&target, e))?;
         }
-        Ok(Self { path: target, file, columns: columns.iter().map(|c| c.to_string()).collect() })
+        Ok(Self {
+            path: target,
+            file,
+            columns: columns.iter().map(|c| c.to_string()).collect(),
+        })
     }
 
     /// The file written.
@@ -49,9 +61,15 @@ impl CsvWriter {
     /// Appends one row; `values` follow the column order.
     pub fn row(&mut self, values: &[f64]) -> Result<()> {
         assert_eq!(values.len(), self.columns.len(), "one value per column");
-        let line = values.iter().map(|v| format!("{v}")).collect::<Vec<_>>().join(",");
+        let line = values
+            .iter()
+            .map(|v| format!("{v}"))
+            .collect::<Vec<_>>()
+            .join(",");
         let path = self.path.clone();
-        writeln!(self.file, "{line}").and_then(|_| self.file.flush()).map_err(|e| io(&path, e))
+        writeln!(self.file, "{line}")
+            .and_then(|_| self.file.flush())
+            .map_err(|e| io(&path, e))
     }
 }
 
@@ -61,7 +79,10 @@ fn numbered(path: &Path, n: usize) -> PathBuf {
 }
 
 fn io(path: &Path, source: std::io::Error) -> Error {
-    Error::Io { path: path.to_path_buf(), source }
+    Error::Io {
+        path: path.to_path_buf(),
+        source,
+    }
 }
 
 #[cfg(test)]
@@ -72,9 +93,18 @@ mod tests {
     fn appends_and_keeps_one_header() {
         let dir = tempfile::tempdir().unwrap();
         let p = dir.path().join("log.csv");
-        CsvWriter::open(&p, &["iteration", "loss"]).unwrap().row(&[0.0, 1.5]).unwrap();
-        CsvWriter::open(&p, &["iteration", "loss"]).unwrap().row(&[1.0, 0.5]).unwrap();
-        assert_eq!(std::fs::read_to_string(&p).unwrap(), "iteration,loss\n0,1.5\n1,0.5\n");
+        CsvWriter::open(&p, &["iteration", "loss"])
+            .unwrap()
+            .row(&[0.0, 1.5])
+            .unwrap();
+        CsvWriter::open(&p, &["iteration", "loss"])
+            .unwrap()
+            .row(&[1.0, 0.5])
+            .unwrap();
+        assert_eq!(
+            std::fs::read_to_string(&p).unwrap(),
+            "iteration,loss\n0,1.5\n1,0.5\n"
+        );
         let other = CsvWriter::open(&p, &["iteration", "kl"]).unwrap();
         assert_eq!(other.path(), dir.path().join("log.1.csv"));
     }

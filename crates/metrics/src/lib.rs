@@ -9,7 +9,7 @@ mod csv;
 mod tensorboard;
 
 pub use csv::CsvWriter;
-pub use tensorboard::{read_scalars, TensorBoardWriter};
+pub use tensorboard::{TensorBoardWriter, read_scalars};
 
 /// Errors of the log writers.
 #[derive(Debug, thiserror::Error)]

@@ -21,15 +21,25 @@ impl TensorBoardWriter {
     /// expects; it reads every event file in the folder) and writes the file-version record.
     pub fn create(dir: &Path) -> Result<Self> {
         std::fs::create_dir_all(dir).map_err(|e| io(dir, e))?;
-        let secs = SystemTime::now().duration_since(UNIX_EPOCH).map(|d| d.as_secs()).unwrap_or(0);
+        let secs = SystemTime::now()
+            .duration_since(UNIX_EPOCH)
+            .map(|d| d.as_secs())
+            .unwrap_or(0);
         let mut path = dir.join(format!("events.out.tfevents.{secs}.dppo"));
         let mut n = 1;
         while path.exists() {
             path = dir.join(format!("events.out.tfevents.{secs}.dppo.{n}"));
             n += 1;
         }
-        let file = OpenOptions::new().create_new(true).append(true).open(&path).map_err(|e| io(&path, e))?;
-        let mut w = Self { path, out: BufWriter::new(file) };
+        let file = OpenOptions::new()
+            .create_new(true)
+            .append(true)
+            .open(&path)
+            .map_err(|e| io(&path, e))?;
+        let mut w = Self {
+            path,
+            out: BufWriter::new(file),
+        };
         let mut event = Vec::new();
         put_f64(&mut event, 1, wall_time());
         put_bytes(&mut event, 3, b"brain.Event:2");
@@ -66,25 +76,41 @@ impl TensorBoardWriter {
         buf.extend_from_slice(payload);
         buf.extend_from_slice(&masked_crc(payload).to_le_bytes());
         let path = self.path.clone();
-        self.out.write_all(&buf).and_then(|_| self.out.flush()).map_err(|e| io(&path, e))
+        self.out
+            .write_all(&buf)
+            .and_then(|_| self.out.flush())
+            .map_err(|e| io(&path, e))
     }
 }
 
 /// Reads back every scalar of an event file as `(step, tag, value)`, checking every CRC.
 pub fn read_scalars(path: &Path) -> Result<Vec<(i64, String, f32)>> {
     let mut bytes = Vec::new();
-    File::open(path).and_then(|mut f| f.read_to_end(&mut bytes)).map_err(|e| io(path, e))?;
-    let corrupt = |why: &str| Error::Corrupt { path: path.to_path_buf(), why: why.to_string() };
+    File::open(path)
+        .and_then(|mut f| f.read_to_end(&mut bytes))
+        .map_err(|e| io(path, e))?;
+    let corrupt = |why: &str| Error::Corrupt {
+        path: path.to_path_buf(),
+        why: why.to_string(),
+    };
     let mut out = Vec::new();
     let mut at = 0;
     while at < bytes.len() {
-        let header = bytes.get(at..at + 12).ok_or_else(|| corrupt("truncated record header"))?;
+        let header = bytes
+            .get(at..at + 12)
+            .ok_or_else(|| corrupt("truncated record header"))?;
         let len = u64::from_le_bytes(header[..8].try_into().expect("8 bytes")) as usize;
-        if u32::from_le_bytes(header[8..12].try_into().expect("4 bytes")) != masked_crc(&header[..8]) {
+        if u32::from_le_bytes(header[8..12].try_into().expect("4 bytes"))
+            != masked_crc(&header[..8])
+        {
             return Err(corrupt("bad length checksum"));
         }
-        let payload = bytes.get(at + 12..at + 12 + len).ok_or_else(|| corrupt("truncated record"))?;
-        let crc = bytes.get(at + 12 + len..at + 16 + len).ok_or_else(|| corrupt("truncated checksum"))?;
+        let payload = bytes
+            .get(at + 12..at + 12 + len)
+            .ok_or_else(|| corrupt("truncated record"))?;
+        let crc = bytes
+            .get(at + 12 + len..at + 16 + len)
+            .ok_or_else(|| corrupt("truncated checksum"))?;
         if u32::from_le_bytes(crc.try_into().expect("4 bytes")) != masked_crc(payload) {
             return Err(corrupt("bad payload checksum"));
         }
@@ -226,11 +252,17 @@ fn put_bytes(buf: &mut Vec<u8>, field: u32, b: &[u8]) {
 }
 
 fn wall_time() -> f64 {
-    SystemTime::now().duration_since(UNIX_EPOCH).map(|d| d.as_secs_f64()).unwrap_or(0.0)
+    SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map(|d| d.as_secs_f64())
+        .unwrap_or(0.0)
 }
 
 fn io(path: &Path, source: std::io::Error) -> Error {
-    Error::Io { path: path.to_path_buf(), source }
+    Error::Io {
+        path: path.to_path_buf(),
+        source,
+    }
 }
 
 #[cfg(test)]
@@ -241,19 +273,27 @@ mod tests {
     fn masked_crc_matches_tensorflow() {
         // TFRecord framing of an empty record: crc32c of 8 zero bytes, masked.
         assert_eq!(crc32c::crc32c(b"123456789"), 0xe306_9283);
-        assert_eq!(masked_crc(&0u64.to_le_bytes()), (crc32c::crc32c(&[0; 8]).rotate_right(15)).wrapping_add(0xa282_ead8));
+        assert_eq!(
+            masked_crc(&0u64.to_le_bytes()),
+            (crc32c::crc32c(&[0; 8]).rotate_right(15)).wrapping_add(0xa282_ead8)
+        );
     }
 
     #[test]
     fn scalars_round_trip_with_checksums() {
         let dir = tempfile::tempdir().unwrap();
         let mut w = TensorBoardWriter::create(dir.path()).unwrap();
-        w.scalars(0, &[("Loss/value", 1.5), ("Train/mean_reward", -3.25)]).unwrap();
+        w.scalars(0, &[("Loss/value", 1.5), ("Train/mean_reward", -3.25)])
+            .unwrap();
         w.scalars(7, &[("Loss/value", 0.5)]).unwrap();
         let got = read_scalars(w.path()).unwrap();
         assert_eq!(
             got,
-            vec![(0, "Loss/value".into(), 1.5), (0, "Train/mean_reward".into(), -3.25), (7, "Loss/value".into(), 0.5)]
+            vec![
+                (0, "Loss/value".into(), 1.5),
+                (0, "Train/mean_reward".into(), -3.25),
+                (7, "Loss/value".into(), 0.5)
+            ]
         );
         // A flipped byte is caught.
         let mut bytes = std::fs::read(w.path()).unwrap();

@@ -22,7 +22,12 @@ pub struct ScanGridConfig {
 
 impl Default for ScanGridConfig {
     fn default() -> Self {
-        Self { num_x: 21, num_y: 21, spacing: 0.1, forward_offset: 0.0 }
+        Self {
+            num_x: 21,
+            num_y: 21,
+            spacing: 0.1,
+            forward_offset: 0.0,
+        }
     }
 }
 
@@ -83,14 +88,21 @@ mod tests {
         let g = ScanGrid::new(&ScanGridConfig::default());
         assert_eq!(g.len(), 441);
         let xs: Vec<f64> = g.local().iter().map(|p| p[0]).collect();
-        let (lo, hi) = xs.iter().fold((f64::MAX, f64::MIN), |(a, b), &x| (a.min(x), b.max(x)));
+        let (lo, hi) = xs
+            .iter()
+            .fold((f64::MAX, f64::MIN), |(a, b), &x| (a.min(x), b.max(x)));
         assert!((lo + 1.0).abs() < 1e-12 && (hi - 1.0).abs() < 1e-12);
         assert_eq!(g.local()[220], [0.0, 0.0]); // the centre dot
     }
 
     #[test]
     fn world_points_rotate_with_the_heading() {
-        let g = ScanGrid::new(&ScanGridConfig { num_x: 3, num_y: 1, spacing: 1.0, forward_offset: 0.0 });
+        let g = ScanGrid::new(&ScanGridConfig {
+            num_x: 3,
+            num_y: 1,
+            spacing: 1.0,
+            forward_offset: 0.0,
+        });
         let mut out = [[0.0; 2]; 3];
         g.world_points(10.0, 5.0, std::f64::consts::FRAC_PI_2, &mut out);
         // The dot ahead of the base (local +x) lies along world +y when facing +y.

@@ -56,7 +56,13 @@ impl ScanNoise {
     }
 
     /// Writes the perceived readings of `clean` into `out`.
-    pub fn apply<R: Rng>(&self, cfg: &ScanNoiseConfig, clean: &[f32], out: &mut [f32], rng: &mut R) {
+    pub fn apply<R: Rng>(
+        &self,
+        cfg: &ScanNoiseConfig,
+        clean: &[f32],
+        out: &mut [f32],
+        rng: &mut R,
+    ) {
         let s = cfg.scale as f32;
         if s == 0.0 {
             out.copy_from_slice(clean);
@@ -68,7 +74,11 @@ impl ScanNoise {
         let p_out = (cfg.outlier_prob * cfg.scale).min(1.0 - p_drop);
         let drop_below = (p_drop * u32::MAX as f64) as u32;
         let out_below = ((p_drop + p_out) * u32::MAX as f64) as u32;
-        let (offset, std, outlier_std) = (self.offset as f32, cfg.gaussian_std as f32 * s, cfg.outlier_std as f32);
+        let (offset, std, outlier_std) = (
+            self.offset as f32,
+            cfg.gaussian_std as f32 * s,
+            cfg.outlier_std as f32,
+        );
         for (o, &c) in out.iter_mut().zip(clean) {
             let u = rng.next_u32();
             *o = if u < drop_below {
@@ -103,7 +113,10 @@ mod tests {
 
     #[test]
     fn zero_scale_is_clean() {
-        let cfg = ScanNoiseConfig { scale: 0.0, ..Default::default() };
+        let cfg = ScanNoiseConfig {
+            scale: 0.0,
+            ..Default::default()
+        };
         let mut rng = ChaCha8Rng::seed_from_u64(1);
         let mut n = ScanNoise::default();
         n.reset(&cfg, &mut rng);
@@ -115,7 +128,11 @@ mod tests {
 
     #[test]
     fn statistics_follow_the_config() {
-        let cfg = ScanNoiseConfig { episode_offset_std: 0.0, outlier_prob: 0.0, ..Default::default() };
+        let cfg = ScanNoiseConfig {
+            episode_offset_std: 0.0,
+            outlier_prob: 0.0,
+            ..Default::default()
+        };
         let mut rng = ChaCha8Rng::seed_from_u64(2);
         let n = ScanNoise::default();
         let clean = vec![1.0f32; 100_000];
@@ -123,20 +140,32 @@ mod tests {
         n.apply(&cfg, &clean, &mut out, &mut rng);
         let dropped = out.iter().filter(|&&v| v == 0.0).count() as f64 / out.len() as f64;
         assert!((dropped - cfg.dropout_prob).abs() < 0.003, "{dropped}");
-        let kept: Vec<f64> = out.iter().filter(|&&v| v != 0.0).map(|&v| v as f64 - 1.0).collect();
+        let kept: Vec<f64> = out
+            .iter()
+            .filter(|&&v| v != 0.0)
+            .map(|&v| v as f64 - 1.0)
+            .collect();
         let std = (kept.iter().map(|e| e * e).sum::<f64>() / kept.len() as f64).sqrt();
         assert!((std - cfg.gaussian_std).abs() < 0.001, "{std}");
     }
 
     #[test]
     fn episode_offset_is_shared_by_all_dots() {
-        let cfg = ScanNoiseConfig { gaussian_std: 0.0, dropout_prob: 0.0, outlier_prob: 0.0, ..Default::default() };
+        let cfg = ScanNoiseConfig {
+            gaussian_std: 0.0,
+            dropout_prob: 0.0,
+            outlier_prob: 0.0,
+            ..Default::default()
+        };
         let mut rng = ChaCha8Rng::seed_from_u64(3);
         let mut n = ScanNoise::default();
         n.reset(&cfg, &mut rng);
         let mut out = vec![0.0; 10];
         n.apply(&cfg, &[0.5; 10], &mut out, &mut rng);
-        assert!(out.iter().all(|&v| (v as f64 - 0.5 - n.offset()).abs() < 1e-6));
+        assert!(
+            out.iter()
+                .all(|&v| (v as f64 - 0.5 - n.offset()).abs() < 1e-6)
+        );
         assert!(n.offset() != 0.0);
     }
 }

@@ -1,7 +1,8 @@
 //! Small bridges between candle tensors and plain slices, so that hot loops read network
 //! outputs without allocating a `Vec` per call.
 
-use candle_core::{Storage, Tensor};
+use candle_core::{CpuStorage, InplaceOp1, Layout, Storage, Tensor};
+use rayon::prelude::*;
 
 use crate::{Error, Result};
 
@@ -51,5 +52,97 @@ pub(crate) fn all_finite(t: &Tensor) -> Result<bool> {
             .to_vec1::<f64>()?
             .iter()
             .all(|x| x.is_finite())),
+    }
+}
+
+/// Rows gathered per parallel task by [`gather_rows_into`].
+const GATHER_ROWS: usize = 256;
+
+struct GatherRows<'a> {
+    src: &'a [f32],
+    rows: &'a [u32],
+    width: usize,
+}
+
+impl InplaceOp1 for GatherRows<'_> {
+    fn name(&self) -> &'static str {
+        "gather-rows"
+    }
+
+    fn cpu_fwd(&self, storage: &mut CpuStorage, layout: &Layout) -> candle_core::Result<()> {
+        let CpuStorage::F32(data) = storage else {
+            candle_core::bail!("gather_rows_into: the destination must be f32");
+        };
+        let d = self.width;
+        let n = self.rows.len() * d;
+        if !layout.is_contiguous() || layout.shape().elem_count() != n {
+            candle_core::bail!("gather_rows_into: destination of the wrong shape");
+        }
+        if self
+            .rows
+            .iter()
+            .any(|&i| (i as usize + 1) * d > self.src.len())
+        {
+            candle_core::bail!("gather_rows_into: row index out of range");
+        }
+        let o = layout.start_offset();
+        data[o..o + n]
+            .par_chunks_mut(GATHER_ROWS * d.max(1))
+            .zip(self.rows.par_chunks(GATHER_ROWS))
+            .for_each(|(dst, idx)| {
+                for (out, &i) in dst.chunks_exact_mut(d).zip(idx) {
+                    let i = i as usize;
+                    out.copy_from_slice(&self.src[i * d..(i + 1) * d]);
+                }
+            });
+        Ok(())
+    }
+}
+
+/// Rows `rows` of the row-major `[_, width]` buffer `src`, as an f32 tensor `[rows.len(), width]`
+/// written into `*slot`'s storage, which is kept from call to call (allocated again only when the
+/// shape changes). The tensor must not be held elsewhere while it is overwritten.
+pub(crate) fn gather_rows_into<'a>(
+    slot: &'a mut Option<Tensor>,
+    src: &[f32],
+    rows: &[u32],
+    width: usize,
+) -> Result<&'a Tensor> {
+    let shape = (rows.len(), width);
+    if slot.as_ref().is_none_or(|t| t.dims() != [shape.0, shape.1]) {
+        *slot = Some(Tensor::zeros(
+            shape,
+            candle_core::DType::F32,
+            &candle_core::Device::Cpu,
+        )?);
+    }
+    let t = slot.as_ref().expect("allocated above");
+    t.inplace_op1(&GatherRows { src, rows, width })?;
+    Ok(t)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn gather_rows_into_reuses_the_slot_and_rejects_bad_indices() {
+        let src: Vec<f32> = (0..12).map(|v| v as f32).collect(); // 4 rows of 3
+        let mut slot = None;
+        let t = gather_rows_into(&mut slot, &src, &[2, 0], 3).unwrap().clone();
+        assert_eq!(
+            t.to_vec2::<f32>().unwrap(),
+            [[6.0, 7.0, 8.0], [0.0, 1.0, 2.0]]
+        );
+        // Same shape: written in place into the same storage.
+        gather_rows_into(&mut slot, &src, &[3, 1], 3).unwrap();
+        assert_eq!(
+            t.to_vec2::<f32>().unwrap(),
+            [[9.0, 10.0, 11.0], [3.0, 4.0, 5.0]]
+        );
+        // A new shape gets a new tensor.
+        let u = gather_rows_into(&mut slot, &src, &[1, 1, 0], 3).unwrap();
+        assert_eq!(u.dims(), [3, 3]);
+        assert!(gather_rows_into(&mut slot, &src, &[4, 0, 0], 3).is_err());
     }
 }

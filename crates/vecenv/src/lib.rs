@@ -42,7 +42,10 @@ impl EnvSpec {
 
     /// Width of the group called `name`.
     pub fn group_dim(&self, name: &str) -> Option<usize> {
-        self.obs_groups.iter().find(|g| g.name == name).map(|g| g.dim)
+        self.obs_groups
+            .iter()
+            .find(|g| g.name == name)
+            .map(|g| g.dim)
     }
 }
 
@@ -63,7 +66,11 @@ impl Observations {
         Self {
             names: spec.obs_groups.iter().map(|g| g.name.clone()).collect(),
             dims: spec.obs_groups.iter().map(|g| g.dim).collect(),
-            buffers: spec.obs_groups.iter().map(|g| vec![0.0; g.dim * spec.num_envs]).collect(),
+            buffers: spec
+                .obs_groups
+                .iter()
+                .map(|g| vec![0.0; g.dim * spec.num_envs])
+                .collect(),
         }
     }
 
@@ -156,8 +163,14 @@ mod tests {
             num_envs: 3,
             action_dim: 2,
             obs_groups: vec![
-                ObsGroupSpec { name: "a".into(), dim: 2 },
-                ObsGroupSpec { name: "b".into(), dim: 4 },
+                ObsGroupSpec {
+                    name: "a".into(),
+                    dim: 2,
+                },
+                ObsGroupSpec {
+                    name: "b".into(),
+                    dim: 4,
+                },
             ],
             step_dt: 0.02,
             max_episode_steps: 10,

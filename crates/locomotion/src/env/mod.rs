@@ -25,7 +25,7 @@ use crate::domain_rand::build_variants;
 use crate::error::{Error, Result};
 use crate::gait::VonMisesCdf;
 use crate::observations::ObsLayout;
-use crate::robot::{build_model, HeightfieldInput, RobotDescription, SimSettings};
+use crate::robot::{HeightfieldInput, RobotDescription, SimSettings, build_model};
 
 /// Counters of unusual events since construction.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
@@ -72,16 +72,29 @@ impl LocomotionEnv {
                 robot.config.feet.len()
             )));
         }
-        let terrain = Terrain::generate(terrain_cfg, seed).map_err(|e| Error::Terrain(e.to_string()))?;
+        let terrain =
+            Terrain::generate(terrain_cfg, seed).map_err(|e| Error::Terrain(e.to_string()))?;
         let curriculum = Curriculum::new(curriculum_cfg, terrain_cfg, cfg.num_envs, seed)
             .map_err(|e| Error::Terrain(e.to_string()))?;
         let field = terrain.field();
-        let hf = HeightfieldInput { heights: field.heights(), nx: field.nx(), ny: field.ny(), scale: field.horizontal_scale() };
-        let sim = SimSettings { dt: cfg.sim_dt, memory_bytes: cfg.mujoco_memory_bytes };
+        let hf = HeightfieldInput {
+            heights: field.heights(),
+            nx: field.nx(),
+            ny: field.ny(),
+            scale: field.horizontal_scale(),
+        };
+        let sim = SimSettings {
+            dt: cfg.sim_dt,
+            memory_bytes: cfg.mujoco_memory_bytes,
+        };
         let (model, index) = build_model(robot, &hf, sim)?;
         let roles = sensing::body_roles(&model, &index);
         let variants = build_variants(model, index.base_body, &cfg.domain_rand, seed)?;
-        let layout = ObsLayout { joints: index.joints.len(), feet: index.feet.len(), dots: cfg.scan.num_x * cfg.scan.num_y };
+        let layout = ObsLayout {
+            joints: index.joints.len(),
+            feet: index.feet.len(),
+            dots: cfg.scan.num_x * cfg.scan.num_y,
+        };
         let dt = cfg.step_dt();
         let world = World {
             grid: ScanGrid::new(&cfg.scan),
@@ -187,7 +200,9 @@ impl LocomotionEnv {
         F: Fn(&World, usize, &mut EnvState, Rows<'_>) + Sync,
     {
         let world = &self.world;
-        let [p, h, sc, s, pr] = self.obs.buffers.as_mut_slice() else { unreachable!("five groups") };
+        let [p, h, sc, s, pr] = self.obs.buffers.as_mut_slice() else {
+            unreachable!("five groups")
+        };
         let d = state::row_dims(&world.layout);
         (
             self.envs.par_iter_mut(),
@@ -200,9 +215,22 @@ impl LocomotionEnv {
             .into_par_iter()
             .enumerate()
             .filter(|(i, _)| mask.is_none_or(|m| m[*i]))
-            .for_each(|(i, (env, proprio, history, scan_clean, scan, privileged))| {
-                f(world, i, env, Rows { proprio, history, scan_clean, scan, privileged })
-            });
+            .for_each(
+                |(i, (env, proprio, history, scan_clean, scan, privileged))| {
+                    f(
+                        world,
+                        i,
+                        env,
+                        Rows {
+                            proprio,
+                            history,
+                            scan_clean,
+                            scan,
+                            privileged,
+                        },
+                    )
+                },
+            );
     }
 }
 
@@ -212,14 +240,20 @@ impl VecEnv for LocomotionEnv {
     }
 
     fn reset(&mut self) -> &Observations {
-        let tiles: Vec<_> = (0..self.envs.len()).map(|i| self.curriculum.tile(i)).collect();
+        let tiles: Vec<_> = (0..self.envs.len())
+            .map(|i| self.curriculum.tile(i))
+            .collect();
         self.for_each_env(None, |world, i, env, rows| env.reset(world, tiles[i], rows));
         &self.obs
     }
 
     fn step(&mut self, actions: &[f32]) -> StepOut<'_> {
         let a = self.spec.action_dim;
-        assert_eq!(actions.len(), a * self.envs.len(), "actions must be [num_envs × action_dim]");
+        assert_eq!(
+            actions.len(),
+            a * self.envs.len(),
+            "actions must be [num_envs × action_dim]"
+        );
         // Phase 1: step every env.
         self.for_each_env(None, |world, i, env, rows| {
             env.flags = env.step(world, &actions[i * a..(i + 1) * a], rows);
@@ -242,7 +276,12 @@ impl VecEnv for LocomotionEnv {
             self.counters.terminations += f.terminated as u64;
             self.counters.time_outs += f.truncated as u64;
             if f.truncated {
-                for (dst, (src, &d)) in self.final_obs.buffers.iter_mut().zip(self.obs.buffers.iter().zip(&self.obs.dims)) {
+                for (dst, (src, &d)) in self
+                    .final_obs
+                    .buffers
+                    .iter_mut()
+                    .zip(self.obs.buffers.iter().zip(&self.obs.dims))
+                {
                     dst[i * d..(i + 1) * d].copy_from_slice(&src[i * d..(i + 1) * d]);
                 }
             }
@@ -251,7 +290,8 @@ impl VecEnv for LocomotionEnv {
                 self.episodes.push(info);
             }
             if !f.invalid {
-                self.curriculum.update(i, env.distance_walked, env.commanded_distance);
+                self.curriculum
+                    .update(i, env.distance_walked, env.commanded_distance);
             }
         }
         // Phase 3: reset finished envs (their tiles were just updated by the curriculum).
@@ -259,7 +299,9 @@ impl VecEnv for LocomotionEnv {
             let done = std::mem::take(&mut self.done);
             let curriculum = &self.curriculum;
             let tiles: Vec<_> = (0..self.envs.len()).map(|i| curriculum.tile(i)).collect();
-            self.for_each_env(Some(&done), |world, i, env, rows| env.reset(world, tiles[i], rows));
+            self.for_each_env(Some(&done), |world, i, env, rows| {
+                env.reset(world, tiles[i], rows)
+            });
             self.done = done;
         }
         StepOut {

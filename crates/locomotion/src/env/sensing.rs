@@ -94,7 +94,14 @@ fn normalise(q: [f64; 4]) -> [f64; 4] {
 }
 
 /// Joint positions, velocities and torques in policy order.
-pub fn joint_state(data: &Data, index: &RobotIndex, applied: &[f64], q: &mut [f64], qd: &mut [f64], tau: &mut [f64]) {
+pub fn joint_state(
+    data: &Data,
+    index: &RobotIndex,
+    applied: &[f64],
+    q: &mut [f64],
+    qd: &mut [f64],
+    tau: &mut [f64],
+) {
     let (qpos, qvel, qfrc) = (data.qpos(), data.qvel(), data.qfrc_actuator());
     for (i, j) in index.joints.iter().enumerate() {
         q[i] = qpos[j.qpos];
@@ -118,7 +125,13 @@ pub struct ContactSummary {
 }
 
 /// Sums terrain contact forces per foot and checks forbidden contacts.
-pub fn contacts(data: &Data, index: &RobotIndex, roles: &[BodyRole], threshold: f64, out: &mut ContactSummary) {
+pub fn contacts(
+    data: &Data,
+    index: &RobotIndex,
+    roles: &[BodyRole],
+    threshold: f64,
+    out: &mut ContactSummary,
+) {
     out.foot_force.iter_mut().for_each(|f| *f = 0.0);
     out.terminating = false;
     out.penalised = 0;

@@ -17,7 +17,7 @@ use crate::domain_rand::{self, EpisodeDraw};
 use crate::gait::{GaitClock, GaitParams};
 use crate::math::{wrap_angle, yaw_quat};
 use crate::observations::{self, ObsLayout, PrivilegedInputs, ProprioInputs};
-use crate::rewards::{self, RewardState, NUM_TERMS, TERM_NAMES};
+use crate::rewards::{self, NUM_TERMS, RewardState, TERM_NAMES};
 use crate::robot::{Drive, JointIndex};
 
 /// The observation rows of one env, borrowed from the batch buffers.
@@ -120,7 +120,12 @@ impl EnvState {
             data,
             model_variant: 0,
             rng,
-            draw: EpisodeDraw { variant: 0, motor_strength: vec![1.0; nj], latency_steps: 0, steps_to_push: usize::MAX },
+            draw: EpisodeDraw {
+                variant: 0,
+                motor_strength: vec![1.0; nj],
+                latency_steps: 0,
+                steps_to_push: usize::MAX,
+            },
             tile: (0, 0),
             spawn: [0.0; 2],
             step: 0,
@@ -128,7 +133,10 @@ impl EnvState {
             term_sums: [0.0; NUM_TERMS],
             command: [0.0; 3],
             steps_to_resample: 0,
-            gait: GaitClock::new(GaitParams { cycle_time: 1.0, swing_ratio: 0.4 }),
+            gait: GaitClock::new(GaitParams {
+                cycle_time: 1.0,
+                swing_ratio: 0.4,
+            }),
             action: vec![0.0; nj],
             last_action: vec![0.0; nj],
             target: world.q_default.clone(),
@@ -153,7 +161,10 @@ impl EnvState {
             foot_speed: vec![0.0; nf],
             foot_yaw: vec![0.0; nf],
             foot_force_bw: vec![0.0; nf],
-            contacts: ContactSummary { foot_force: vec![0.0; nf], ..Default::default() },
+            contacts: ContactSummary {
+                foot_force: vec![0.0; nf],
+                ..Default::default()
+            },
             warnings: [0; mjtWarning::mjNWARNING as usize],
             finished: None,
             flags: StepFlags::default(),
@@ -203,23 +214,40 @@ impl EnvState {
     pub fn reset(&mut self, world: &World, tile: (usize, usize), rows: Rows<'_>) {
         let cfg = &world.cfg;
         let nj = world.index.joints.len();
-        self.draw = domain_rand::draw(&cfg.domain_rand, world.variants.len(), nj, world.dt, &mut self.rng);
+        self.draw = domain_rand::draw(
+            &cfg.domain_rand,
+            world.variants.len(),
+            nj,
+            world.dt,
+            &mut self.rng,
+        );
         if self.draw.variant != self.model_variant {
-            self.data.swap_model(world.variants[self.draw.variant].model.clone());
+            self.data
+                .swap_model(world.variants[self.draw.variant].model.clone());
             self.model_variant = self.draw.variant;
         }
         self.data.reset();
         self.tile = tile;
 
         let center = world.terrain.tile_center(tile.0, tile.1);
-        self.spawn = [center[0] + uniform(&mut self.rng, [-0.5, 0.5]), center[1] + uniform(&mut self.rng, [-0.5, 0.5])];
+        self.spawn = [
+            center[0] + uniform(&mut self.rng, [-0.5, 0.5]),
+            center[1] + uniform(&mut self.rng, [-0.5, 0.5]),
+        ];
         let yaw = uniform(&mut self.rng, [-std::f64::consts::PI, std::f64::consts::PI]);
-        let ground = world.terrain.field().height_at(self.spawn[0], self.spawn[1]);
+        let ground = world
+            .terrain
+            .field()
+            .height_at(self.spawn[0], self.spawn[1]);
         {
             let idx = &world.index;
             let qpos = self.data.qpos_mut();
             let a = idx.base_qpos;
-            qpos[a..a + 3].copy_from_slice(&[self.spawn[0], self.spawn[1], ground + world.base_init_height]);
+            qpos[a..a + 3].copy_from_slice(&[
+                self.spawn[0],
+                self.spawn[1],
+                ground + world.base_init_height,
+            ]);
             qpos[a + 3..a + 7].copy_from_slice(&yaw_quat(yaw));
             for (i, j) in idx.joints.iter().enumerate() {
                 let q = world.q_default[i] * uniform(&mut self.rng, [0.9, 1.1]);
@@ -242,7 +270,8 @@ impl EnvState {
             swing_ratio: uniform(&mut self.rng, g.swing_ratio),
         });
         self.gait.phase = self.rng.random::<f64>();
-        self.ring_len = ((self.gait.params.cycle_time / world.dt).round() as usize).clamp(1, self.vel_ring.len());
+        self.ring_len = ((self.gait.params.cycle_time / world.dt).round() as usize)
+            .clamp(1, self.vel_ring.len());
         self.vel_ring.iter_mut().for_each(|v| *v = [0.0; 3]);
         self.ring_pos = 0;
         self.ring_sum = [0.0; 3];
@@ -263,8 +292,21 @@ impl EnvState {
         self.commanded_distance = 0.0;
 
         let base = sensing::base_state(&self.data, &world.index);
-        sensing::joint_state(&self.data, &world.index, &self.applied, &mut self.q, &mut self.qd, &mut self.tau);
-        sensing::contacts(&self.data, &world.index, &world.roles, cfg.termination.contact_force, &mut self.contacts);
+        sensing::joint_state(
+            &self.data,
+            &world.index,
+            &self.applied,
+            &mut self.q,
+            &mut self.qd,
+            &mut self.tau,
+        );
+        sensing::contacts(
+            &self.data,
+            &world.index,
+            &world.roles,
+            cfg.termination.contact_force,
+            &mut self.contacts,
+        );
         self.write_observations(world, &base, rows, true);
     }
 
@@ -286,13 +328,29 @@ impl EnvState {
         }
         if self.unstable() {
             self.finished = Some(self.episode_info(world, EpisodeEnd::Unstable));
-            return StepFlags { invalid: true, ..Default::default() };
+            return StepFlags {
+                invalid: true,
+                ..Default::default()
+            };
         }
 
         let idx = &world.index;
         let base = sensing::base_state(&self.data, idx);
-        sensing::joint_state(&self.data, idx, &self.applied, &mut self.q, &mut self.qd, &mut self.tau);
-        sensing::contacts(&self.data, idx, &world.roles, cfg.termination.contact_force, &mut self.contacts);
+        sensing::joint_state(
+            &self.data,
+            idx,
+            &self.applied,
+            &mut self.q,
+            &mut self.qd,
+            &mut self.tau,
+        );
+        sensing::contacts(
+            &self.data,
+            idx,
+            &world.roles,
+            cfg.termination.contact_force,
+            &mut self.contacts,
+        );
         sensing::feet(&self.data, idx, &mut self.foot_speed, &mut self.foot_yaw);
         for (bw, f) in self.foot_force_bw.iter_mut().zip(&self.contacts.foot_force) {
             *bw = f / world.body_weight;
@@ -361,10 +419,19 @@ impl EnvState {
         self.write_observations(world, &base, rows, false);
         self.last_qd.copy_from_slice(&self.qd);
         if terminated || truncated {
-            let end = if terminated { EpisodeEnd::Terminated } else { EpisodeEnd::TimeOut };
+            let end = if terminated {
+                EpisodeEnd::Terminated
+            } else {
+                EpisodeEnd::TimeOut
+            };
             self.finished = Some(self.episode_info(world, end));
         }
-        StepFlags { reward: reward as f32, terminated, truncated, invalid: false }
+        StepFlags {
+            reward: reward as f32,
+            terminated,
+            truncated,
+            invalid: false,
+        }
     }
 
     /// PD control of every driven joint for physics sub-step `sub` (latency: the first
@@ -373,7 +440,11 @@ impl EnvState {
         let idx = &world.index;
         let delayed = sub < self.draw.latency_steps;
         for (i, j) in idx.joints.iter().enumerate() {
-            let target = if delayed { self.prev_target[i] } else { self.target[i] };
+            let target = if delayed {
+                self.prev_target[i]
+            } else {
+                self.target[i]
+            };
             self.applied[i] = drive(&mut self.data, j, target, self.draw.motor_strength[i]);
         }
         for j in &idx.held {
@@ -420,10 +491,19 @@ impl EnvState {
     /// Per-term sums are reported per second of episode, as legged_gym logs them.
     fn episode_info(&self, world: &World, end: EpisodeEnd) -> EpisodeInfo {
         let secs = (self.step as f64 * world.dt).max(world.dt);
-        let mut extras: Vec<(String, f64)> =
-            TERM_NAMES.iter().zip(&self.term_sums).map(|(n, s)| (format!("rew_{n}"), s / secs)).collect();
+        let mut extras: Vec<(String, f64)> = TERM_NAMES
+            .iter()
+            .zip(&self.term_sums)
+            .map(|(n, s)| (format!("rew_{n}"), s / secs))
+            .collect();
         extras.push(("terrain_level".into(), self.tile.0 as f64));
-        EpisodeInfo { env: self.env_id, return_: self.ret, length: self.step, end, extras }
+        EpisodeInfo {
+            env: self.env_id,
+            return_: self.ret,
+            length: self.step,
+            end,
+            extras,
+        }
     }
 
     fn write_observations(&mut self, world: &World, base: &BaseState, rows: Rows<'_>, reset: bool) {
@@ -434,14 +514,20 @@ impl EnvState {
         let ang_vel = noisy(base.ang_vel_body, cfg.noise_ang_vel);
         let gravity = noisy(base.gravity, cfg.noise_gravity);
         for i in 0..self.q.len() {
-            self.dq[i] = self.q[i] - world.q_default[i] + n * cfg.noise_dof_pos * uniform(&mut self.rng, [-1.0, 1.0]);
+            self.dq[i] = self.q[i] - world.q_default[i]
+                + n * cfg.noise_dof_pos * uniform(&mut self.rng, [-1.0, 1.0]);
         }
         // Noisy q̇ goes into its own buffer: the clean q̇ is needed for the next step's rewards.
         for i in 0..self.qd.len() {
-            self.qd_noisy[i] = self.qd[i] + n * cfg.noise_dof_vel * uniform(&mut self.rng, [-1.0, 1.0]);
+            self.qd_noisy[i] =
+                self.qd[i] + n * cfg.noise_dof_vel * uniform(&mut self.rng, [-1.0, 1.0]);
         }
         let inv = 1.0 / self.ring_len as f64;
-        let avg = [self.ring_sum[0] * inv, self.ring_sum[1] * inv, self.ring_sum[2] * inv];
+        let avg = [
+            self.ring_sum[0] * inv,
+            self.ring_sum[1] * inv,
+            self.ring_sum[2] * inv,
+        ];
         observations::write_proprio(
             cfg,
             &ProprioInputs {
@@ -465,10 +551,20 @@ impl EnvState {
             observations::push_history(rows.history, &self.frame);
         }
 
-        world.grid.world_points(base.pos[0], base.pos[1], base.rpy[2], &mut self.scan_points);
-        world.terrain.field().heights_at(&self.scan_points, &mut self.scan_heights);
+        world
+            .grid
+            .world_points(base.pos[0], base.pos[1], base.rpy[2], &mut self.scan_points);
+        world
+            .terrain
+            .field()
+            .heights_at(&self.scan_points, &mut self.scan_heights);
         observations::write_scan(cfg, base.pos[2], &self.scan_heights, rows.scan_clean);
-        self.scan_noise.apply(&world.cfg.scan_noise, rows.scan_clean, rows.scan, &mut self.rng);
+        self.scan_noise.apply(
+            &world.cfg.scan_noise,
+            rows.scan_clean,
+            rows.scan,
+            &mut self.rng,
+        );
 
         let variant = &world.variants[self.draw.variant];
         for (bw, f) in self.foot_force_bw.iter_mut().zip(&self.contacts.foot_force) {
@@ -494,7 +590,13 @@ impl EnvState {
 
 /// Row widths of the five observation groups, in buffer order.
 pub fn row_dims(layout: &ObsLayout) -> [usize; 5] {
-    [layout.proprio(), layout.history(), layout.dots, layout.dots, layout.privileged()]
+    [
+        layout.proprio(),
+        layout.history(),
+        layout.dots,
+        layout.dots,
+        layout.privileged(),
+    ]
 }
 
 /// Sets the actuator input for joint `j` to track `target`; returns the torque written by the env
@@ -531,6 +633,8 @@ fn resample_steps(world: &World) -> usize {
 }
 
 fn mean_angle(a: &[f64]) -> f64 {
-    let (s, c) = a.iter().fold((0.0, 0.0), |(s, c), x| (s + x.sin(), c + x.cos()));
+    let (s, c) = a
+        .iter()
+        .fold((0.0, 0.0), |(s, c), x| (s + x.sin(), c + x.cos()));
     s.atan2(c)
 }

@@ -7,7 +7,7 @@ use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
-use crate::error::{one_line, Error, Result};
+use crate::error::{Error, Result, one_line};
 
 /// The default robot's MJCF, embedded in the binary.
 pub const DEFAULT_MJCF: &str = include_str!("../../assets/tienkung18/tienkung18.xml");
@@ -108,13 +108,18 @@ impl RobotDescription {
     pub fn default_humanoid() -> Self {
         let config = RobotConfig::from_toml_str(DEFAULT_ROBOT_TOML, "embedded robot config")
             .expect("the embedded robot config is valid");
-        Self { config, mjcf: MjcfSource::Embedded(DEFAULT_MJCF) }
+        Self {
+            config,
+            mjcf: MjcfSource::Embedded(DEFAULT_MJCF),
+        }
     }
 
     /// Reads a robot TOML; its `mjcf` path is resolved from the TOML's folder.
     pub fn from_file(path: &Path) -> Result<Self> {
-        let text = std::fs::read_to_string(path)
-            .map_err(|e| Error::Io { path: path.to_path_buf(), source: e })?;
+        let text = std::fs::read_to_string(path).map_err(|e| Error::Io {
+            path: path.to_path_buf(),
+            source: e,
+        })?;
         let config = RobotConfig::from_toml_str(&text, &path.display().to_string())?;
         let dir = path.parent().unwrap_or(Path::new("."));
         let mjcf = dir.join(&config.mjcf);
@@ -125,7 +130,10 @@ impl RobotDescription {
                 mjcf.display()
             )));
         }
-        Ok(Self { config, mjcf: MjcfSource::File(mjcf) })
+        Ok(Self {
+            config,
+            mjcf: MjcfSource::File(mjcf),
+        })
     }
 }
 
@@ -134,7 +142,9 @@ impl RobotConfig {
     pub fn from_toml_str(text: &str, origin: &str) -> Result<Self> {
         let config: RobotConfig = toml::from_str(text)
             .map_err(|e| Error::Config(format!("{origin}: {}", one_line(&e.to_string()))))?;
-        config.validate().map_err(|e| Error::Robot(format!("{origin}: {e}")))?;
+        config
+            .validate()
+            .map_err(|e| Error::Robot(format!("{origin}: {e}")))?;
         Ok(config)
     }
 
@@ -151,12 +161,16 @@ impl RobotConfig {
                 return Err(format!("joint `{}` is listed twice", j.name));
             }
             if !(j.kp >= 0.0 && j.kd >= 0.0 && j.kp.is_finite() && j.kd.is_finite()) {
-                return Err(format!("joint `{}`: kp and kd must be finite and ≥ 0", j.name));
+                return Err(format!(
+                    "joint `{}`: kp and kd must be finite and ≥ 0",
+                    j.name
+                ));
             }
             if let Some(t) = j.torque_limit
-                && !(t > 0.0 && t.is_finite()) {
-                    return Err(format!("joint `{}`: torque_limit must be > 0", j.name));
-                }
+                && !(t > 0.0 && t.is_finite())
+            {
+                return Err(format!("joint `{}`: torque_limit must be > 0", j.name));
+            }
         }
         for a in &self.arm_joints {
             if !self.joints.iter().any(|j| &j.name == a) {
@@ -195,7 +209,9 @@ mod tests {
     #[test]
     fn unknown_key_is_named() {
         let text = DEFAULT_ROBOT_TOML.replace("action_scale", "action_scal");
-        let err = RobotConfig::from_toml_str(&text, "x.toml").unwrap_err().to_string();
+        let err = RobotConfig::from_toml_str(&text, "x.toml")
+            .unwrap_err()
+            .to_string();
         assert!(err.contains("action_scal"), "{err}");
         assert!(!err.contains('\n'), "{err}");
     }
@@ -203,7 +219,9 @@ mod tests {
     #[test]
     fn duplicate_joint_is_rejected() {
         let text = DEFAULT_ROBOT_TOML.replace("\"hip_roll_r_joint\"", "\"hip_roll_l_joint\"");
-        let err = RobotConfig::from_toml_str(&text, "x.toml").unwrap_err().to_string();
+        let err = RobotConfig::from_toml_str(&text, "x.toml")
+            .unwrap_err()
+            .to_string();
         assert!(err.contains("listed twice"), "{err}");
     }
 }

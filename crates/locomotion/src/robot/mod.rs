@@ -4,4 +4,6 @@ pub mod config;
 pub mod model;
 
 pub use config::{FootConfig, JointConfig, MjcfSource, RobotConfig, RobotDescription};
-pub use model::{build_model, Drive, FootIndex, HeightfieldInput, JointIndex, RobotIndex, SimSettings};
+pub use model::{
+    Drive, FootIndex, HeightfieldInput, JointIndex, RobotIndex, SimSettings, build_model,
+};

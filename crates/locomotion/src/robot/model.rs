@@ -149,7 +149,11 @@ fn edit_error(e: &MjEditError) -> String {
         MjEditError::ParseFailed(m) | MjEditError::CompileFailed(m) => m.clone(),
         other => format!("{other:?}"),
     };
-    s.lines().map(str::trim).filter(|l| !l.is_empty()).collect::<Vec<_>>().join("; ")
+    s.lines()
+        .map(str::trim)
+        .filter(|l| !l.is_empty())
+        .collect::<Vec<_>>()
+        .join("; ")
 }
 
 /// Adds the heightfield asset and its geom. MuJoCo stores elevations normalised to [0, 1] times
@@ -160,13 +164,15 @@ fn add_terrain(spec: &mut MjSpec, t: &HeightfieldInput<'_>) {
     let rx = 0.5 * (t.nx - 1) as f64 * t.scale;
     let ry = 0.5 * (t.ny - 1) as f64 * t.scale;
     let hf = spec.add_hfield();
-    hf.set_name(TERRAIN_NAME).expect("a fresh hfield takes a name");
+    hf.set_name(TERRAIN_NAME)
+        .expect("a fresh hfield takes a name");
     hf.set_nrow(t.ny as i32);
     hf.set_ncol(t.nx as i32);
     hf.with_size([rx, ry, range, 1.0]);
     hf.set_userdata(normalised(t.heights, lo, range));
     let geom = spec.world_body_mut().add_geom();
-    geom.set_name(TERRAIN_NAME).expect("a fresh geom takes a name");
+    geom.set_name(TERRAIN_NAME)
+        .expect("a fresh geom takes a name");
     geom.set_type(MjtGeomBase::mjGEOM_HFIELD);
     geom.set_hfieldname(TERRAIN_NAME);
     geom.with_pos([rx, ry, lo]);
@@ -184,13 +190,16 @@ fn upload_heights(model: &mut MjModel, t: &HeightfieldInput<'_>) {
 }
 
 fn min_max(h: &[f32]) -> (f64, f64) {
-    h.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), &v| {
-        (lo.min(v as f64), hi.max(v as f64))
-    })
+    h.iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), &v| {
+            (lo.min(v as f64), hi.max(v as f64))
+        })
 }
 
 fn normalised(h: &[f32], lo: f64, range: f64) -> Vec<f32> {
-    h.iter().map(|&v| ((v as f64 - lo) / range) as f32).collect()
+    h.iter()
+        .map(|&v| ((v as f64 - lo) / range) as f32)
+        .collect()
 }
 
 fn resolve(model: &mut MjModel, cfg: &RobotConfig) -> std::result::Result<RobotIndex, String> {
@@ -213,19 +222,24 @@ fn resolve(model: &mut MjModel, cfg: &RobotConfig) -> std::result::Result<RobotI
         ji.kd = j.kd;
         ji.torque_limit = match j.torque_limit {
             Some(t) => t,
-            None => model_torque_limit(model, &ji)
-                .ok_or_else(|| format!("joint `{}`: no torque_limit in the config or MJCF", j.name))?,
+            None => model_torque_limit(model, &ji).ok_or_else(|| {
+                format!("joint `{}`: no torque_limit in the config or MJCF", j.name)
+            })?,
         };
         joints.push(ji);
     }
     let mut held = Vec::new();
     for id in 0..model.ffi().njnt as usize {
         let ty = model.jnt_type()[id];
-        if matches!(ty, mjtJoint::mjJNT_FREE | mjtJoint::mjJNT_BALL) || joints.iter().any(|j| j.id == id)
+        if matches!(ty, mjtJoint::mjJNT_FREE | mjtJoint::mjJNT_BALL)
+            || joints.iter().any(|j| j.id == id)
         {
             continue;
         }
-        let name = model.id_to_name(MjtObjBase::mjOBJ_JOINT, id).unwrap_or("?").to_string();
+        let name = model
+            .id_to_name(MjtObjBase::mjOBJ_JOINT, id)
+            .unwrap_or("?")
+            .to_string();
         let mut ji = joint_index(model, id, &name)?;
         ji.default = model.qpos0()[ji.qpos];
         ji.kp = cfg.hold_kp;
@@ -246,21 +260,38 @@ fn resolve(model: &mut MjModel, cfg: &RobotConfig) -> std::result::Result<RobotI
                 .name_to_id(MjtObjBase::mjOBJ_GEOM, g)
                 .ok_or_else(|| format!("no geom named `{g}`"))?;
             if model.geom_bodyid()[gid] as usize != b {
-                return Err(format!("geom `{g}` does not belong to foot body `{}`", f.body));
+                return Err(format!(
+                    "geom `{g}` does not belong to foot body `{}`",
+                    f.body
+                ));
             }
             geoms.push(gid);
         }
         feet.push(FootIndex { body: b, geoms });
     }
-    let bodies = |names: &[String]| names.iter().map(|n| body(model, n)).collect::<std::result::Result<Vec<_>, _>>();
+    let bodies = |names: &[String]| {
+        names
+            .iter()
+            .map(|n| body(model, n))
+            .collect::<std::result::Result<Vec<_>, _>>()
+    };
     let termination_bodies = bodies(&cfg.termination_contacts)?;
     let penalised_bodies = bodies(&cfg.penalised_contacts)?;
-    let arm_joints = cfg.arm_joints.iter().map(|n| cfg.joint_index(n).expect("validated")).collect();
+    let arm_joints = cfg
+        .arm_joints
+        .iter()
+        .map(|n| cfg.joint_index(n).expect("validated"))
+        .collect();
     let torso_yaw = match &cfg.torso_yaw_joint {
-        Some(n) => Some(cfg.joint_index(n).ok_or_else(|| format!("torso yaw joint `{n}` is not in `joints`"))?),
+        Some(n) => Some(
+            cfg.joint_index(n)
+                .ok_or_else(|| format!("torso yaw joint `{n}` is not in `joints`"))?,
+        ),
         None => None,
     };
-    let terrain_geom = model.name_to_id(MjtObjBase::mjOBJ_GEOM, TERRAIN_NAME).expect("added above");
+    let terrain_geom = model
+        .name_to_id(MjtObjBase::mjOBJ_GEOM, TERRAIN_NAME)
+        .expect("added above");
     let total_mass = model.body_subtreemass()[0];
     Ok(RobotIndex {
         base_body,
@@ -278,20 +309,31 @@ fn resolve(model: &mut MjModel, cfg: &RobotConfig) -> std::result::Result<RobotI
     })
 }
 
-fn base_free_joint(model: &MjModel, body: usize, name: &str) -> std::result::Result<(usize, usize), String> {
+fn base_free_joint(
+    model: &MjModel,
+    body: usize,
+    name: &str,
+) -> std::result::Result<(usize, usize), String> {
     let n = model.body_jntnum()[body];
     let adr = model.body_jntadr()[body];
     if n < 1 || model.jnt_type()[adr as usize] != mjtJoint::mjJNT_FREE {
-        return Err(format!("base body `{name}` has no free joint (the robot needs a floating base)"));
+        return Err(format!(
+            "base body `{name}` has no free joint (the robot needs a floating base)"
+        ));
     }
     let j = adr as usize;
-    Ok((model.jnt_qposadr()[j] as usize, model.jnt_dofadr()[j] as usize))
+    Ok((
+        model.jnt_qposadr()[j] as usize,
+        model.jnt_dofadr()[j] as usize,
+    ))
 }
 
 fn joint_index(model: &MjModel, id: usize, name: &str) -> std::result::Result<JointIndex, String> {
     let ty = model.jnt_type()[id];
     if !matches!(ty, mjtJoint::mjJNT_HINGE | mjtJoint::mjJNT_SLIDE) {
-        return Err(format!("joint `{name}` is {ty:?}; only hinge and slide joints can be actuated"));
+        return Err(format!(
+            "joint `{name}` is {ty:?}; only hinge and slide joints can be actuated"
+        ));
     }
     let range = if model.jnt_limited()[id] {
         model.jnt_range()[id]
@@ -314,7 +356,9 @@ fn joint_index(model: &MjModel, id: usize, name: &str) -> std::result::Result<Jo
 /// The actuator acting on joint `id`: position-like (affine bias) or motor-like (no bias).
 fn find_drive(model: &MjModel, id: usize) -> Drive {
     for a in 0..model.ffi().nu as usize {
-        if model.actuator_trntype()[a] != mjtTrn::mjTRN_JOINT || model.actuator_trnid()[a][0] as usize != id {
+        if model.actuator_trntype()[a] != mjtTrn::mjTRN_JOINT
+            || model.actuator_trnid()[a][0] as usize != id
+        {
             continue;
         }
         let gain = model.actuator_gaintype()[a];
@@ -341,10 +385,11 @@ fn model_torque_limit(model: &MjModel, j: &JointIndex) -> Option<f64> {
             return Some(r[0].abs().max(r[1].abs()));
         }
         if let Drive::Motor { gear, .. } = j.drive
-            && model.actuator_ctrllimited()[a] {
-                let r = model.actuator_ctrlrange()[a];
-                return Some(r[0].abs().max(r[1].abs()) * gear.abs());
-            }
+            && model.actuator_ctrllimited()[a]
+        {
+            let r = model.actuator_ctrlrange()[a];
+            return Some(r[0].abs().max(r[1].abs()) * gear.abs());
+        }
     }
     if model.jnt_actfrclimited()[j.id] {
         let r = model.jnt_actfrcrange()[j.id];

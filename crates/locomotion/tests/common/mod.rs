@@ -18,7 +18,10 @@ pub fn flat_terrain() -> TerrainConfig {
 
 /// An env config without randomness that would blur what a test looks at.
 pub fn quiet_config(num_envs: usize) -> EnvConfig {
-    let mut cfg = EnvConfig { num_envs, ..Default::default() };
+    let mut cfg = EnvConfig {
+        num_envs,
+        ..Default::default()
+    };
     cfg.domain_rand.enabled = false;
     cfg.observations.noise_level = 0.0;
     cfg.scan_noise.scale = 0.0;
@@ -27,6 +30,12 @@ pub fn quiet_config(num_envs: usize) -> EnvConfig {
 
 /// Builds an env over `terrain` with the default robot.
 pub fn env(cfg: EnvConfig, terrain: &TerrainConfig, seed: u64) -> LocomotionEnv {
-    LocomotionEnv::new(cfg, terrain, &CurriculumConfig::default(), &RobotDescription::default_humanoid(), seed)
-        .expect("env builds")
+    LocomotionEnv::new(
+        cfg,
+        terrain,
+        &CurriculumConfig::default(),
+        &RobotDescription::default_humanoid(),
+        seed,
+    )
+    .expect("env builds")
 }

@@ -28,7 +28,7 @@ use serde::{Deserialize, Serialize};
 use crate::modules::actor_critic::{ActorCritic, gaussian_entropy, gaussian_log_prob};
 use crate::optim::{Adam, AdamConfig, clip_coefficient, global_grad_norm};
 use crate::storage::RolloutStorage;
-use crate::util::with_f32_slice;
+use crate::util::{gather_rows_into, with_f32_slice};
 use crate::{Error, Result};
 
 /// How the learning rate changes during training.
@@ -235,10 +235,12 @@ pub fn adapt_learning_rate(lr: f64, kl: f64, cfg: &PpoConfig) -> f64 {
     }
 }
 
-/// Preallocated minibatch gather buffers.
+/// Preallocated minibatch gather buffers. The observation tensors are written in place from
+/// minibatch to minibatch: a history minibatch is 86 MB, which freshly allocated would be
+/// mapped and page-faulted in every time.
 #[derive(Clone, Debug, Default)]
 struct Minibatch {
-    obs: Vec<Vec<f32>>,
+    obs: Vec<Option<Tensor>>,
     actions: Vec<f32>,
     old_mean: Vec<f32>,
     old_log_prob: Vec<f32>,
@@ -366,19 +368,17 @@ impl Ppo {
         Ok(stats)
     }
 
-    fn gather(&mut self, storage: &RolloutStorage, mb: &[u32]) {
+    fn gather(&mut self, storage: &RolloutStorage, mb: &[u32]) -> Result<Vec<Tensor>> {
         let a = storage.action_dim();
         let m = &mut self.mb;
-        m.obs.resize(storage.group_dims().len(), Vec::new());
-        for (g, &d) in storage.group_dims().iter().enumerate() {
-            let src = &storage.obs[g];
-            let dst = &mut m.obs[g];
-            dst.resize(mb.len() * d, 0.0);
-            for (r, &i) in mb.iter().enumerate() {
-                let i = i as usize;
-                dst[r * d..(r + 1) * d].copy_from_slice(&src[i * d..(i + 1) * d]);
-            }
-        }
+        m.obs.resize(storage.group_dims().len(), None);
+        let inputs = storage
+            .group_dims()
+            .iter()
+            .zip(&mut m.obs)
+            .zip(&storage.obs)
+            .map(|((&d, slot), src)| Ok(gather_rows_into(slot, src, mb, d)?.clone()))
+            .collect::<Result<Vec<_>>>()?;
         let rows = |dst: &mut Vec<f32>, src: &[f32], w: usize| {
             dst.resize(mb.len() * w, 0.0);
             for (r, &i) in mb.iter().enumerate() {
@@ -392,6 +392,7 @@ impl Ppo {
         rows(&mut m.old_values, &storage.values, 1);
         rows(&mut m.returns, &storage.returns, 1);
         rows(&mut m.advantages, &storage.advantages, 1);
+        Ok(inputs)
     }
 
     fn minibatch_step(
@@ -401,17 +402,10 @@ impl Ppo {
         mb: &[u32],
         stats: &mut UpdateStats,
     ) -> Result<()> {
-        self.gather(storage, mb);
+        let inputs = self.gather(storage, mb)?;
         let dev = Device::Cpu;
         let n = mb.len();
         let a = storage.action_dim();
-        let m = &self.mb;
-        let inputs: Vec<Tensor> = storage
-            .group_dims()
-            .iter()
-            .zip(&m.obs)
-            .map(|(&d, buf)| Tensor::from_slice(&buf[..n * d], (n, d), &dev))
-            .collect::<candle_core::Result<_>>()?;
         let mean = policy.action_mean(&inputs)?;
         let values = policy.value(&inputs)?;
         let log_std = policy.log_std();

@@ -18,8 +18,10 @@ use candle_core::backend::BackendStorage;
 use candle_core::{CpuStorage, CustomOp3, DType, Layout, Shape, Tensor};
 use rayon::prelude::*;
 
-use super::rows::{BLOCK_ROWS, bias_act, grad_colsum};
-use super::{Float, MatRef, cpu_slice, float_dtype, matmul, tensor_from, with_tensor};
+use super::rows::{BLOCK_ROWS, bias_act, grad_colsum_from};
+use super::{
+    Float, MatRef, cpu_slice, float_dtype, matmul_new, tensor_from, with_grad, with_tensor,
+};
 use crate::modules::Activation;
 
 /// `act(conv(x, weight) + bias)`: `x` `[batch, len, c_in]` (channels-last), `weight`
@@ -168,11 +170,8 @@ impl Conv {
             self.unfold(x, batch, &mut unfolded);
             &unfolded
         };
-        let mut y = vec![T::ZERO; rows * self.c_out];
-        matmul(
+        let mut y = matmul_new(
             (rows, self.c_out, kc),
-            &mut y,
-            false,
             MatRef::rows(cols, kc),
             MatRef::transposed(&w2, kc),
         );
@@ -190,13 +189,13 @@ impl Conv {
     ) -> candle_core::Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
         let batch = x.dims()[0];
         let (rows, kc, c_out) = (batch * self.l_out(), self.kc(), self.c_out);
-        let mut g: Vec<T> = grad.contiguous()?.flatten_all()?.to_vec1()?;
-        let db = with_tensor::<T, _>(y, |ys, _| {
-            Ok(grad_colsum(self.act, &ys[..rows * c_out], &mut g, c_out))
+        let (g, db) = with_grad::<T, _>(grad, |gs| {
+            with_tensor::<T, _>(y, |ys, _| {
+                Ok(grad_colsum_from(self.act, &ys[..rows * c_out], gs, c_out))
+            })
         })?;
         let dw = if w.track_op() {
-            let mut dw2 = vec![T::ZERO; c_out * kc];
-            with_tensor::<T, _>(x, |xs, _| {
+            let dw2 = with_tensor::<T, _>(x, |xs, _| {
                 let mut unfolded = Vec::new();
                 let cols: &[T] = if self.tiles() {
                     &xs[..rows * kc]
@@ -204,14 +203,11 @@ impl Conv {
                     self.unfold(xs, batch, &mut unfolded);
                     &unfolded
                 };
-                matmul(
+                Ok(matmul_new(
                     (c_out, kc, rows),
-                    &mut dw2,
-                    false,
                     MatRef::transposed(&g, c_out),
                     MatRef::rows(cols, kc),
-                );
-                Ok(())
+                ))
             })?;
             Some(tensor_from(
                 self.restore(&dw2),
@@ -222,11 +218,8 @@ impl Conv {
         };
         let dx = if x.track_op() {
             let w2 = with_tensor::<T, _>(w, |ws, _| Ok(self.rearrange(ws)))?;
-            let mut dcols = vec![T::ZERO; rows * kc];
-            matmul(
+            let dcols = matmul_new(
                 (rows, kc, c_out),
-                &mut dcols,
-                false,
                 MatRef::rows(&g, c_out),
                 MatRef::rows(&w2, kc),
             );

@@ -13,8 +13,10 @@
 use candle_core::backend::BackendStorage;
 use candle_core::{CpuStorage, CustomOp3, DType, Layout, Shape, Tensor};
 
-use super::rows::{bias_act, grad_colsum};
-use super::{Float, MatRef, cpu_slice, float_dtype, matmul, tensor_from, with_tensor};
+use super::rows::{bias_act, grad_colsum_from};
+use super::{
+    Float, MatRef, cpu_slice, float_dtype, matmul_new, tensor_from, with_grad, with_tensor,
+};
 use crate::modules::Activation;
 
 /// `act(x Wᵀ + b)` for `x` `[n, in]`, `weight` `[out, in]` (PyTorch's layout), `bias` `[out]`;
@@ -63,7 +65,6 @@ fn forward<T: Float>(
     let o = wl.dims()[0];
     let (xr, xc) = strides2(xl);
     let (wr, wc) = strides2(wl);
-    let mut y = vec![T::ZERO; n * o];
     let lhs = MatRef {
         data: &x[xl.start_offset()..],
         rs: xr,
@@ -75,7 +76,7 @@ fn forward<T: Float>(
         rs: wc,
         cs: wr,
     };
-    matmul((n, o, i), &mut y, false, lhs, rhs);
+    let mut y = matmul_new((n, o, i), lhs, rhs);
     bias_act(act, &mut y, &bias_vec(&b[bl.start_offset()..], bl));
     y
 }
@@ -92,36 +93,33 @@ fn backward<T: Float>(
 ) -> candle_core::Result<Grads> {
     let (n, o) = y.dims2()?;
     let i = w.dims()[1];
-    let mut g: Vec<T> = grad.contiguous()?.flatten_all()?.to_vec1()?;
     let y = y.contiguous()?;
-    let db = with_tensor::<T, _>(&y, |ys, _| Ok(grad_colsum(act, &ys[..n * o], &mut g, o)))?;
+    let (g, db) = with_grad::<T, _>(grad, |gs| {
+        with_tensor::<T, _>(&y, |ys, _| Ok(grad_colsum_from(act, &ys[..n * o], gs, o)))
+    })?;
     let dx = if x.track_op() {
-        let mut dx = vec![T::ZERO; n * i];
-        with_tensor::<T, _>(w, |ws, wl| {
+        let dx = with_tensor::<T, _>(w, |ws, wl| {
             let (wr, wc) = strides2(wl);
             let rhs = MatRef {
                 data: ws,
                 rs: wr,
                 cs: wc,
             };
-            matmul((n, i, o), &mut dx, false, MatRef::rows(&g, o), rhs);
-            Ok(())
+            Ok(matmul_new((n, i, o), MatRef::rows(&g, o), rhs))
         })?;
         Some(tensor_from(dx, &[n, i])?)
     } else {
         None
     };
     let dw = if w.track_op() {
-        let mut dw = vec![T::ZERO; o * i];
-        with_tensor::<T, _>(x, |xs, xl| {
+        let dw = with_tensor::<T, _>(x, |xs, xl| {
             let (xr, xc) = strides2(xl);
             let rhs = MatRef {
                 data: xs,
                 rs: xr,
                 cs: xc,
             };
-            matmul((o, i, n), &mut dw, false, MatRef::transposed(&g, o), rhs);
-            Ok(())
+            Ok(matmul_new((o, i, n), MatRef::transposed(&g, o), rhs))
         })?;
         Some(tensor_from(dw, &[o, i])?)
     } else {

@@ -163,7 +163,7 @@ pub(crate) fn act_grad<T: Float>(act: Activation, y: T) -> T {
     }
 }
 
-/// A strided matrix view for [`matmul`]: element `(r, c)` is `data[r·rs + c·cs]`.
+/// A strided matrix view for [`matmul_new`] and [`matmul_serial`]: element `(r, c)` is `data[r·rs + c·cs]`.
 #[derive(Clone, Copy)]
 pub(crate) struct MatRef<'a, T> {
     pub data: &'a [T],
@@ -196,19 +196,8 @@ impl<'a, T> MatRef<'a, T> {
 }
 
 /// `dst[m × n] (+)= lhs[m × k] · rhs[k × n]` (row-major `dst`; added to it when `accumulate`),
-/// through the `gemm` crate candle uses, on candle's thread count.
-pub(crate) fn matmul<T: Float>(
-    shape: (usize, usize, usize),
-    dst: &mut [T],
-    accumulate: bool,
-    lhs: MatRef<'_, T>,
-    rhs: MatRef<'_, T>,
-) {
-    let threads = candle_core::utils::get_num_threads();
-    matmul_on(threads, shape, dst, accumulate, lhs, rhs)
-}
-
-/// [`matmul`] on the calling thread alone (for kernels that parallelise over row blocks).
+/// through the `gemm` crate candle uses, on the calling thread alone (for kernels that
+/// parallelise over row blocks).
 pub(crate) fn matmul_serial<T: Float>(
     shape: (usize, usize, usize),
     dst: &mut [T],
@@ -216,27 +205,56 @@ pub(crate) fn matmul_serial<T: Float>(
     lhs: MatRef<'_, T>,
     rhs: MatRef<'_, T>,
 ) {
-    matmul_on(1, shape, dst, accumulate, lhs, rhs)
+    let (m, n, _) = shape;
+    assert!(dst.len() >= m * n, "matmul: out of bounds");
+    // SAFETY: `dst` holds at least `m × n` initialised values and is borrowed mutably, so it
+    // cannot alias the shared `lhs` / `rhs`.
+    unsafe { gemm_raw(1, shape, dst.as_mut_ptr(), accumulate, lhs, rhs) }
 }
 
-fn matmul_on<T: Float>(
+/// `lhs[m × k] · rhs[k × n]` as a new row-major vector, on candle's thread count. The product is
+/// written straight into fresh capacity: zero-filling buffers of tens of megabytes that gemm
+/// overwrites at once cost about 7% of a PPO update (measured with `dppo bench learn`).
+pub(crate) fn matmul_new<T: Float>(
+    shape: (usize, usize, usize),
+    lhs: MatRef<'_, T>,
+    rhs: MatRef<'_, T>,
+) -> Vec<T> {
+    let threads = candle_core::utils::get_num_threads();
+    let len = shape.0 * shape.1;
+    let mut v = Vec::with_capacity(len);
+    // SAFETY: the capacity is `len` and the new vector aliases nothing; without `accumulate`
+    // gemm writes each of the `m × n` outputs and reads none (`gemm_raw` zero-fills them when
+    // `k` is 0), so all `len` values are initialised before `set_len`.
+    unsafe {
+        gemm_raw(threads, shape, v.as_mut_ptr(), false, lhs, rhs);
+        v.set_len(len);
+    }
+    v
+}
+
+/// `dst[m × n] (+)= lhs · rhs` through a raw destination.
+///
+/// # Safety
+/// `dst` must be valid for writes of `m × n` values (and for reads when `accumulate`, which
+/// also requires them initialised) and must not overlap `lhs` or `rhs`.
+unsafe fn gemm_raw<T: Float>(
     threads: usize,
     (m, n, k): (usize, usize, usize),
-    dst: &mut [T],
+    dst: *mut T,
     accumulate: bool,
     lhs: MatRef<'_, T>,
     rhs: MatRef<'_, T>,
 ) {
-    assert!(
-        dst.len() >= m * n && lhs.fits(m, k) && rhs.fits(k, n),
-        "matmul: out of bounds"
-    );
+    assert!(lhs.fits(m, k) && rhs.fits(k, n), "matmul: out of bounds");
     if m == 0 || n == 0 {
         return;
     }
     if k == 0 {
         if !accumulate {
-            dst[..m * n].fill(T::ZERO);
+            // SAFETY: `dst` is valid for `m × n` writes (the caller's contract); all-zero bits
+            // are 0.0 for f32 and f64.
+            unsafe { std::ptr::write_bytes(dst, 0, m * n) };
         }
         return;
     }
@@ -245,14 +263,13 @@ fn matmul_on<T: Float>(
     } else {
         gemm::Parallelism::None
     };
-    // SAFETY: the bounds of all three matrices were checked above, `dst` is borrowed mutably
-    // and cannot alias the shared `lhs` / `rhs`.
+    // SAFETY: the bounds of `lhs` and `rhs` were checked above; `dst` is the caller's contract.
     unsafe {
         gemm::gemm(
             m,
             n,
             k,
-            dst.as_mut_ptr(),
+            dst,
             1,
             n as isize,
             accumulate,
@@ -270,6 +287,15 @@ fn matmul_on<T: Float>(
             parallelism,
         );
     }
+}
+
+/// The incoming gradient of an op as a contiguous slice (copied only when it is strided).
+pub(crate) fn with_grad<T: Float, R>(
+    grad: &Tensor,
+    f: impl FnOnce(&[T]) -> candle_core::Result<R>,
+) -> candle_core::Result<R> {
+    let g = grad.contiguous()?;
+    with_tensor::<T, _>(&g, |gs, l| f(&gs[..l.shape().elem_count()]))
 }
 
 /// The values of a CPU storage as `T` (an error for another element type).
@@ -345,7 +371,7 @@ mod tests {
         // a = [[1, 2, 3], [4, 5, 6]]; b = aᵀ; a·aᵀ = [[14, 32], [32, 77]]
         let a = [1.0f64, 2., 3., 4., 5., 6.];
         let mut c = vec![1.0f64; 4];
-        matmul(
+        matmul_serial(
             (2, 2, 3),
             &mut c,
             true,
@@ -353,13 +379,7 @@ mod tests {
             MatRef::transposed(&a, 3),
         );
         assert_eq!(c, [15.0, 33.0, 33.0, 78.0]);
-        matmul(
-            (2, 2, 3),
-            &mut c,
-            false,
-            MatRef::rows(&a, 3),
-            MatRef::transposed(&a, 3),
-        );
+        let c = matmul_new((2, 2, 3), MatRef::rows(&a, 3), MatRef::transposed(&a, 3));
         assert_eq!(c, [14.0, 32.0, 32.0, 77.0]);
     }
 }

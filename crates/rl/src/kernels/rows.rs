@@ -86,6 +86,43 @@ fn grad_rows<T: Float>(y: &[T], g: &mut [T], colsum: &mut [T], cols: usize, d: i
 }
 
 #[inline(always)]
+fn grad_colsum_from_body<T: Float>(
+    act: Activation,
+    y: &[T],
+    g_in: &[T],
+    g: &mut [T],
+    colsum: &mut [T],
+) {
+    match act {
+        Activation::Elu => grad_rows_from(y, g_in, g, colsum, |y| act_grad(Activation::Elu, y)),
+        Activation::Relu => grad_rows_from(y, g_in, g, colsum, |y| act_grad(Activation::Relu, y)),
+        Activation::Tanh => grad_rows_from(y, g_in, g, colsum, |y| act_grad(Activation::Tanh, y)),
+        Activation::Identity => grad_rows_from(y, g_in, g, colsum, |_| T::ONE),
+    }
+}
+
+#[inline(always)]
+fn grad_rows_from<T: Float>(
+    y: &[T],
+    g_in: &[T],
+    g: &mut [T],
+    colsum: &mut [T],
+    d: impl Fn(T) -> T,
+) {
+    let cols = colsum.len();
+    for ((yr, gi), gr) in y
+        .chunks_exact(cols)
+        .zip(g_in.chunks_exact(cols))
+        .zip(g.chunks_exact_mut(cols))
+    {
+        for (((&y, &gi), g), s) in yr.iter().zip(gi).zip(gr.iter_mut()).zip(colsum.iter_mut()) {
+            *g = gi * d(y);
+            *s += *g;
+        }
+    }
+}
+
+#[inline(always)]
 fn act_body<T: Float>(act: Activation, y: &mut [T]) {
     match act {
         Activation::Elu => y
@@ -118,6 +155,9 @@ fn grad_each<T: Float>(y: &[T], g: &mut [T], d: impl Fn(T) -> T) {
     }
 }
 
+multiversion!(
+    grad_colsum_from_block = grad_colsum_from_body(act: Activation, y: &[T], g_in: &[T], g: &mut [T], colsum: &mut [T])
+);
 multiversion!(act_block = act_body(act: Activation, y: &mut [T]));
 multiversion!(grad_block = grad_body(act: Activation, y: &[T], g: &mut [T]));
 multiversion!(pub(crate) bias_act_block = bias_act_body(act: Activation, rows: &mut [T], bias: &[T]));
@@ -150,19 +190,28 @@ pub(crate) fn act_grad_inplace<T: Float>(act: Activation, y: &[T], g: &mut [T]) 
         .for_each(|(gb, yb)| grad_block(act, yb, gb));
 }
 
-/// `g[r, j] ← g[r, j] · act′ (from the output y[r, j])`, in place; returns the column sums of
-/// the result (the bias gradient), `cols` wide.
-pub(crate) fn grad_colsum<T: Float>(act: Activation, y: &[T], g: &mut [T], cols: usize) -> Vec<T> {
+/// `g[r, j] = g_in[r, j] · act′ (from the output y[r, j])` into a new buffer (the incoming
+/// gradient is read where it is, not copied first); returns `g` and its column sums (the bias
+/// gradient), `cols` wide.
+pub(crate) fn grad_colsum_from<T: Float>(
+    act: Activation,
+    y: &[T],
+    g_in: &[T],
+    cols: usize,
+) -> (Vec<T>, Vec<T>) {
     let mut total = vec![T::ZERO; cols];
     if cols == 0 {
-        return total;
+        return (Vec::new(), total);
     }
-    let partial: Vec<Vec<T>> = y
+    let n = g_in.len();
+    let mut g = vec![T::ZERO; n];
+    let partial: Vec<Vec<T>> = y[..n]
         .par_chunks(BLOCK_ROWS * cols)
+        .zip(g_in.par_chunks(BLOCK_ROWS * cols))
         .zip(g.par_chunks_mut(BLOCK_ROWS * cols))
-        .map(|(yb, gb)| {
+        .map(|((yb, gib), gb)| {
             let mut s = vec![T::ZERO; cols];
-            grad_colsum_block(act, yb, gb, &mut s);
+            grad_colsum_from_block(act, yb, gib, gb, &mut s);
             s
         })
         .collect();
@@ -171,7 +220,7 @@ pub(crate) fn grad_colsum<T: Float>(act: Activation, y: &[T], g: &mut [T], cols:
             *t += v;
         }
     }
-    total
+    (g, total)
 }
 
 #[cfg(test)]
@@ -192,11 +241,7 @@ mod tests {
                 .num_threads(threads)
                 .build()
                 .unwrap();
-            pool.install(|| {
-                let mut g = g0.clone();
-                let s = grad_colsum(Activation::Elu, &y, &mut g, 7);
-                (g, s)
-            })
+            pool.install(|| grad_colsum_from(Activation::Elu, &y, &g0, 7))
         };
         let (g1, s1) = run(1);
         let (g3, s3) = run(3);
