@@ -158,6 +158,7 @@ pub fn iteration(args: &IterationBenchArgs) -> Result<()> {
     )?;
     let mut runner = OnPolicyRunner::new(env.spec(), cfg.train.clone())?;
     let (mut collect, mut update, mut total) = (Vec::new(), Vec::new(), Vec::new());
+    let mut env_step = Vec::new();
     for i in 0..=args.iterations.max(1) {
         let t = Instant::now();
         let c = runner.collect(&mut env)?;
@@ -165,6 +166,7 @@ pub fn iteration(args: &IterationBenchArgs) -> Result<()> {
         runner.update()?;
         if i > 0 {
             collect.push(c.seconds);
+            env_step.push(c.env_seconds);
             update.push(u.elapsed().as_secs_f64());
             total.push(t.elapsed().as_secs_f64());
         }
@@ -177,6 +179,7 @@ pub fn iteration(args: &IterationBenchArgs) -> Result<()> {
         "threads": threads,
         "iterations": total.len(),
         "collect_s": median(&collect),
+        "collect_env_step_s": median(&env_step),
         "update_s": median(&update),
         "iteration_s": median(&total),
         "env_steps_per_s": steps / median(&total),
@@ -228,8 +231,14 @@ pub fn learn(args: &LearnBenchArgs) -> Result<()> {
         println!("{}", serde_json::to_string(&r)?);
     } else {
         println!(
-            "learn: update {:.0} samples/s, inference {:.0} samples/s ({} threads, {} parameters)",
-            r.update_samples_per_s, r.inference_samples_per_s, r.threads, r.parameters
+            "learn: update {:.0} samples/s ({:.1} GFLOP/s), inference {:.0} samples/s ({:.1} GFLOP/s); gemm alone {:.1} GFLOP/s ({} threads, {} parameters)",
+            r.update_samples_per_s,
+            r.update_gflop_per_s,
+            r.inference_samples_per_s,
+            r.inference_gflop_per_s,
+            r.gemm_gflop_per_s,
+            r.threads,
+            r.parameters
         );
     }
     Ok(())

@@ -18,6 +18,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::Result;
 use crate::algorithms::{Ppo, PpoConfig};
+use crate::kernels::{self, MatRef};
 use crate::modules::{ActorCritic, ActorCriticConfig};
 use crate::storage::RolloutStorage;
 
@@ -78,6 +79,21 @@ pub struct LearnBench {
     pub inference_samples_per_s: f64,
     /// Seconds of each timed inference pass.
     pub inference_runs_s: Vec<f64>,
+    /// Multiply-accumulates of one actor forward pass per sample (element-wise work not counted).
+    pub actor_macs: usize,
+    /// Multiply-accumulates of one critic forward pass per sample.
+    pub critic_macs: usize,
+    /// Arithmetic rate of the update, counting a backward pass as twice the forward:
+    /// `update_samples_per_s × 6 × (actor_macs + critic_macs)`, in GFLOP/s.
+    pub update_gflop_per_s: f64,
+    /// Arithmetic rate of inference: `inference_samples_per_s × 2 × actor_macs`, in GFLOP/s.
+    pub inference_gflop_per_s: f64,
+    /// What the matrix multiply itself reaches on this machine, measured in the same run on the
+    /// MLP's largest product (`[minibatch × 512] · [512 × 256]`), in GFLOP/s: the ceiling the
+    /// two rates above are to be read against.
+    pub gemm_gflop_per_s: f64,
+    /// Seconds of each timed product of the `gemm` measurement.
+    pub gemm_runs_s: Vec<f64>,
 }
 
 /// The locomotion env's observation layout (proprio 70, 50-frame history 3500, clean scan 441,
@@ -138,7 +154,23 @@ pub fn learn_benchmark(cfg: &LearnBenchConfig) -> Result<LearnBench> {
         }
     }
 
+    let (m, n, k) = (transitions / cfg.ppo.num_mini_batches.max(1), 256, 512);
+    let lhs: Vec<f32> = (0..m * k).map(|_| rng.random_range(-1.0..1.0)).collect();
+    let rhs: Vec<f32> = (0..k * n).map(|_| rng.random_range(-1.0..1.0)).collect();
+    let mut gemm_runs_s = Vec::with_capacity(cfg.inference_runs);
+    for run in 0..=cfg.inference_runs {
+        let t0 = Instant::now();
+        let y = kernels::matmul_new((m, n, k), MatRef::rows(&lhs, k), MatRef::rows(&rhs, n));
+        std::hint::black_box(&y);
+        if run > 0 {
+            gemm_runs_s.push(t0.elapsed().as_secs_f64());
+        }
+    }
+
     let samples = (transitions * cfg.ppo.num_learning_epochs) as f64;
+    let (actor_macs, critic_macs) = (policy.actor().macs(), policy.critic().macs());
+    let update_samples_per_s = samples / median(&update_runs_s);
+    let inference_samples_per_s = b as f64 / median(&inference_runs_s);
     Ok(LearnBench {
         threads: candle_core::utils::get_num_threads(),
         batch: b,
@@ -146,10 +178,16 @@ pub fn learn_benchmark(cfg: &LearnBenchConfig) -> Result<LearnBench> {
         minibatch_size: transitions / cfg.ppo.num_mini_batches.max(1),
         epochs: cfg.ppo.num_learning_epochs,
         parameters: policy.params().num_scalars(),
-        update_samples_per_s: samples / median(&update_runs_s),
+        update_samples_per_s,
         update_runs_s,
-        inference_samples_per_s: b as f64 / median(&inference_runs_s),
+        inference_samples_per_s,
         inference_runs_s,
+        actor_macs,
+        critic_macs,
+        update_gflop_per_s: update_samples_per_s * 6.0 * (actor_macs + critic_macs) as f64 / 1e9,
+        inference_gflop_per_s: inference_samples_per_s * 2.0 * actor_macs as f64 / 1e9,
+        gemm_gflop_per_s: 2.0 * (m * n * k) as f64 / median(&gemm_runs_s) / 1e9,
+        gemm_runs_s,
     })
 }
 

@@ -72,6 +72,9 @@ pub struct CollectStats {
     pub invalid_transitions: usize,
     /// Seconds.
     pub seconds: f64,
+    /// Of those, seconds inside the env's `step` (the rest is the policy, the normaliser and
+    /// the storage).
+    pub env_seconds: f64,
 }
 
 /// Result of a deterministic evaluation.
@@ -314,7 +317,9 @@ impl OnPolicyRunner {
                 }
             }
 
+            let t_env = Instant::now();
             let out = env.step(&self.storage.actions[aslot]);
+            stats.env_seconds += t_env.elapsed().as_secs_f64();
             if out.rewards.len() != e_n
                 || out.terminated.len() != e_n
                 || out.truncated.len() != e_n

@@ -129,7 +129,9 @@ mod tests {
     fn gather_rows_into_reuses_the_slot_and_rejects_bad_indices() {
         let src: Vec<f32> = (0..12).map(|v| v as f32).collect(); // 4 rows of 3
         let mut slot = None;
-        let t = gather_rows_into(&mut slot, &src, &[2, 0], 3).unwrap().clone();
+        let t = gather_rows_into(&mut slot, &src, &[2, 0], 3)
+            .unwrap()
+            .clone();
         assert_eq!(
             t.to_vec2::<f32>().unwrap(),
             [[6.0, 7.0, 8.0], [0.0, 1.0, 2.0]]

@@ -235,6 +235,14 @@ impl Network {
         self.mlp.out_dim()
     }
 
+    /// Multiply-accumulates of the forward pass per sample (encoders and MLP; the element-wise
+    /// work is not counted).
+    pub fn macs(&self) -> usize {
+        self.scan.as_ref().map_or(0, ScanEncoder::macs)
+            + self.history.as_ref().map_or(0, HistoryEncoder::macs)
+            + self.mlp.macs()
+    }
+
     /// `inputs[i]` is `[n, width_i]` for group `i` of [`groups`](Self::groups); returns `[n, out]`.
     pub fn forward(&self, inputs: &[Tensor]) -> Result<Tensor> {
         if inputs.len() != self.groups.len() {
@@ -457,6 +465,22 @@ mod tests {
             p.get("actor.log_std").unwrap().to_vec1::<f32>().unwrap(),
             vec![0.0; 18]
         );
+    }
+
+    #[test]
+    fn multiply_accumulates_are_counted_layer_by_layer() {
+        let spec = locomotion_spec();
+        let mut rng = ChaCha8Rng::seed_from_u64(0);
+        let ac =
+            ActorCritic::new(&ActorCriticConfig::default(), &spec, DType::F32, &mut rng).unwrap();
+        // Scan: 21 rows × (21 → 16), 10 positions × (3·16 → 16), 160 → 32.
+        let scan = 21 * 21 * 16 + 10 * 48 * 16 + 160 * 32;
+        // History: 50 frames × (70 → 30), then 11 × (8·30 → 20), 7 × (5·20 → 10),
+        // 3 × (5·10 → 10), 30 → 32.
+        let history = 50 * 70 * 30 + 11 * 240 * 20 + 7 * 100 * 10 + 3 * 50 * 10 + 30 * 32;
+        let mlp = |d_in: usize, out: usize| d_in * 512 + 512 * 256 + 256 * 128 + 128 * out;
+        assert_eq!(ac.actor().macs(), scan + history + mlp(70 + 32 + 32, 18));
+        assert_eq!(ac.critic().macs(), scan + mlp(70 + 24 + 32, 1));
     }
 
     #[test]

@@ -139,6 +139,10 @@ impl ConvStack {
         })
     }
 
+    fn macs(&self) -> usize {
+        self.layers.iter().map(Conv1d::macs).sum()
+    }
+
     fn forward(&self, x: &Tensor, act: Activation) -> Result<Tensor> {
         let mut h = x.clone();
         for layer in &self.layers {
@@ -181,6 +185,11 @@ impl ScanEncoder {
     /// Latent width.
     pub fn latent_dim(&self) -> usize {
         self.out.out_dim()
+    }
+
+    /// Multiply-accumulates of the forward pass per sample.
+    pub fn macs(&self) -> usize {
+        self.conv.macs() + self.out.macs()
     }
 
     /// `[n, dots] → [n, latent_dim]`.
@@ -259,6 +268,11 @@ impl HistoryEncoder {
     /// Width of one frame.
     pub fn frame_dim(&self) -> usize {
         self.frame_dim
+    }
+
+    /// Multiply-accumulates of the forward pass per sample.
+    pub fn macs(&self) -> usize {
+        self.frames * self.embed.macs() + self.conv.macs() + self.out.macs()
     }
 
     /// `[n, frames · frame_dim] → [n, latent_dim]`.

@@ -88,6 +88,11 @@ impl Linear {
         self.weight.dims()[0]
     }
 
+    /// Multiply-accumulates of the forward pass per input row.
+    pub fn macs(&self) -> usize {
+        self.in_dim() * self.out_dim()
+    }
+
     /// `[n, in] → [n, out]`.
     pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
         self.forward_act(x, Activation::Identity)
@@ -135,6 +140,11 @@ impl Mlp {
     /// Output width.
     pub fn out_dim(&self) -> usize {
         self.layers.last().map_or(0, Linear::out_dim)
+    }
+
+    /// Multiply-accumulates of the forward pass per input row.
+    pub fn macs(&self) -> usize {
+        self.layers.iter().map(Linear::macs).sum()
     }
 
     /// `[n, in] → [n, out]`.
@@ -237,6 +247,11 @@ impl Conv1d {
     /// Output channels.
     pub fn out_channels(&self) -> usize {
         self.weight.dims()[0]
+    }
+
+    /// Multiply-accumulates of the forward pass per sample.
+    pub fn macs(&self) -> usize {
+        self.out_len() * self.weight.elem_count()
     }
 
     /// `[batch, in_len, c_in] → [batch, out_len, c_out]`.
