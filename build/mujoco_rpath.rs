@@ -28,7 +28,8 @@ fn main() {
 }
 
 fn fail(why: &str) -> ! {
-    eprintln!("error: {why}: run scripts/setup");
+    // `cargo::error` fails the build with this one line; a non-zero exit would add cargo's dump
+    // of the script's whole output.
     println!("cargo::error={why}: run scripts/setup");
-    std::process::exit(1);
+    std::process::exit(0);
 }
