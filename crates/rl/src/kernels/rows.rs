@@ -46,15 +46,22 @@ macro_rules! multiversion {
 
 #[inline(always)]
 fn bias_act_body<T: Float>(act: Activation, rows: &mut [T], bias: &[T]) {
-    // The bias row by row, then the activation over the flat block: rows as narrow as 10–30
-    // values would leave a third of the `exp` work to scalar tail loops (seen with `perf
-    // annotate`).
+    // One loop per activation, so that each inner loop is branch-free.
+    match act {
+        Activation::Elu => each_row(rows, bias, |x| act_value(Activation::Elu, x)),
+        Activation::Relu => each_row(rows, bias, |x| act_value(Activation::Relu, x)),
+        Activation::Tanh => each_row(rows, bias, |x| act_value(Activation::Tanh, x)),
+        Activation::Identity => each_row(rows, bias, |x| x),
+    }
+}
+
+#[inline(always)]
+fn each_row<T: Float>(rows: &mut [T], bias: &[T], f: impl Fn(T) -> T) {
     for row in rows.chunks_exact_mut(bias.len()) {
         for (y, &b) in row.iter_mut().zip(bias) {
-            *y += b;
+            *y = f(*y + b);
         }
     }
-    act_body(act, rows);
 }
 
 #[inline(always)]
