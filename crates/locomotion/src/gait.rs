@@ -43,8 +43,8 @@ impl VonMisesCdf {
         }
         let mut coeffs = Vec::with_capacity(n);
         let mut prod = 1.0;
-        for j in 1..=n {
-            prod *= ratios[j];
+        for (j, r) in ratios.iter().enumerate().take(n + 1).skip(1) {
+            prod *= r;
             coeffs.push(prod / j as f64);
         }
         Self { kappa, coeffs }

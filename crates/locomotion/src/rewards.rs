@@ -102,8 +102,8 @@ impl RewardTerms {
 /// Computes every term for one env.
 pub fn compute(cfg: &RewardConfig, vm: &VonMisesCdf, s: &RewardState<'_>) -> RewardTerms {
     let mut v = [0.0; NUM_TERMS];
-    for i in 0..3 {
-        v[i] = tracking(
+    for (i, term) in v.iter_mut().take(3).enumerate() {
+        *term = tracking(
             cfg.tracking_weights[i],
             cfg.tracking_sharpness[i],
             s.command[i],

@@ -316,10 +316,11 @@ impl EnvState {
         let clip = cfg.observations.clip;
         std::mem::swap(&mut self.last_action, &mut self.action);
         std::mem::swap(&mut self.prev_target, &mut self.target);
-        for i in 0..self.action.len() {
-            let a = (action[i] as f64).clamp(-clip, clip);
-            self.action[i] = if a.is_finite() { a } else { 0.0 };
-            self.target[i] = world.q_default[i] + world.action_scale * self.action[i];
+        debug_assert_eq!(action.len(), self.action.len());
+        for (i, (&raw, a)) in action.iter().zip(self.action.iter_mut()).enumerate() {
+            let clipped = (raw as f64).clamp(-clip, clip);
+            *a = if clipped.is_finite() { clipped } else { 0.0 };
+            self.target[i] = world.q_default[i] + world.action_scale * *a;
         }
         self.maybe_push(world);
         for sub in 0..cfg.decimation {
