@@ -17,7 +17,10 @@ fn main() {
     println!("cargo::rerun-if-changed={}", lib.display());
     println!("cargo::rerun-if-changed={}", stamp.display());
     if !lib.is_file() {
-        fail(&format!("MuJoCo {MUJOCO_VERSION} not found ({} is missing)", lib.display()));
+        fail(&format!(
+            "MuJoCo {MUJOCO_VERSION} not found ({} is missing)",
+            lib.display()
+        ));
     }
     let version = std::fs::read_to_string(&stamp).unwrap_or_default();
     if version.trim() != MUJOCO_VERSION {

@@ -5,7 +5,7 @@ use std::time::Instant;
 
 use anyhow::Result;
 use clap::Args;
-use dppo_locomotion::{LocomotionEnv, bench::RawPhysics};
+use dppo_locomotion::bench::RawPhysics;
 use dppo_rl::OnPolicyRunner;
 use dppo_vecenv::VecEnv;
 use serde_json::json;
@@ -39,13 +39,7 @@ pub fn env(args: &EnvBenchArgs) -> Result<()> {
     let mut cfg = args.common.config()?;
     cfg.env.num_envs = args.envs;
     let robot = runtime::robot(&args.common)?;
-    let mut env = LocomotionEnv::new(
-        cfg.env.clone(),
-        &cfg.terrain,
-        &cfg.curriculum,
-        &robot,
-        cfg.seed,
-    )?;
+    let mut env = runtime::env(&cfg, &robot)?;
     let spec = env.spec().clone();
     env.reset();
     let actions = vec![0.0f32; spec.num_envs * spec.action_dim];
@@ -149,13 +143,7 @@ pub fn iteration(args: &IterationBenchArgs) -> Result<()> {
     cfg.env.num_envs = args.envs;
     cfg.train.seed = cfg.seed;
     let robot = runtime::robot(&args.common)?;
-    let mut env = LocomotionEnv::new(
-        cfg.env.clone(),
-        &cfg.terrain,
-        &cfg.curriculum,
-        &robot,
-        cfg.seed,
-    )?;
+    let mut env = runtime::env(&cfg, &robot)?;
     let mut runner = OnPolicyRunner::new(env.spec(), cfg.train.clone())?;
     let (mut collect, mut update, mut total) = (Vec::new(), Vec::new(), Vec::new());
     let mut env_step = Vec::new();

@@ -5,7 +5,6 @@
 use std::time::Instant;
 
 use anyhow::Result;
-use dppo_locomotion::LocomotionEnv;
 use dppo_vecenv::VecEnv;
 
 use crate::{CommonArgs, runtime};
@@ -17,13 +16,7 @@ pub fn run(common: &CommonArgs, envs: usize, seconds: f64) -> Result<()> {
     cfg.env.num_envs = envs;
     let robot = runtime::robot(common)?;
     let t0 = Instant::now();
-    let mut env = LocomotionEnv::new(
-        cfg.env.clone(),
-        &cfg.terrain,
-        &cfg.curriculum,
-        &robot,
-        cfg.seed,
-    )?;
+    let mut env = runtime::env(&cfg, &robot)?;
     let spec = env.spec().clone();
     println!(
         "demo: {} envs, {} threads, {} actions, obs {}, built in {:.2} s",

@@ -1,7 +1,7 @@
 //! Process-level set-up shared by the commands: MuJoCo check, thread pool, robot loading, errors.
 
 use anyhow::{Context, Result, bail};
-use dppo_locomotion::RobotDescription;
+use dppo_locomotion::{LocomotionEnv, RobotDescription};
 
 use crate::CommonArgs;
 
@@ -44,6 +44,17 @@ pub fn robot(common: &CommonArgs) -> Result<RobotDescription> {
         Some(path) => RobotDescription::from_file(path)?,
         None => RobotDescription::default_humanoid(),
     })
+}
+
+/// The teacher env of `cfg` (its env, terrain, curriculum and seed) for `robot`.
+pub fn env(cfg: &crate::config::Config, robot: &RobotDescription) -> Result<LocomotionEnv> {
+    Ok(LocomotionEnv::new(
+        cfg.env.clone(),
+        &cfg.terrain,
+        &cfg.curriculum,
+        robot,
+        cfg.seed,
+    )?)
 }
 
 /// The error chain on one line.

@@ -11,7 +11,6 @@ use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
 use clap::{Args, ValueEnum};
-use dppo_locomotion::LocomotionEnv;
 use dppo_metrics::{CsvWriter, TensorBoardWriter};
 use dppo_rl::{IterationStats, OnPolicyRunner, checkpoint};
 use dppo_terrain::Curriculum;
@@ -72,13 +71,7 @@ pub fn run(args: &TrainArgs) -> Result<()> {
     std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
     let newest = newest_checkpoint(out)?;
 
-    let mut env = LocomotionEnv::new(
-        cfg.env.clone(),
-        &cfg.terrain,
-        &cfg.curriculum,
-        &robot,
-        cfg.seed,
-    )?;
+    let mut env = runtime::env(&cfg, &robot)?;
     let spec = env.spec().clone();
     let resume = args.resume || (args.resume_or_start && newest.is_some());
     let mut runner = match (&newest, resume) {

@@ -291,22 +291,7 @@ impl EnvState {
         self.distance_walked = 0.0;
         self.commanded_distance = 0.0;
 
-        let base = sensing::base_state(&self.data, &world.index);
-        sensing::joint_state(
-            &self.data,
-            &world.index,
-            &self.applied,
-            &mut self.q,
-            &mut self.qd,
-            &mut self.tau,
-        );
-        sensing::contacts(
-            &self.data,
-            &world.index,
-            &world.roles,
-            cfg.termination.contact_force,
-            &mut self.contacts,
-        );
+        let base = self.sense(world);
         self.write_observations(world, &base, rows, true);
     }
 
@@ -336,22 +321,7 @@ impl EnvState {
         }
 
         let idx = &world.index;
-        let base = sensing::base_state(&self.data, idx);
-        sensing::joint_state(
-            &self.data,
-            idx,
-            &self.applied,
-            &mut self.q,
-            &mut self.qd,
-            &mut self.tau,
-        );
-        sensing::contacts(
-            &self.data,
-            idx,
-            &world.roles,
-            cfg.termination.contact_force,
-            &mut self.contacts,
-        );
+        let base = self.sense(world);
         sensing::feet(&self.data, idx, &mut self.foot_speed, &mut self.foot_yaw);
         for (bw, f) in self.foot_force_bw.iter_mut().zip(&self.contacts.foot_force) {
             *bw = f / world.body_weight;
@@ -437,6 +407,27 @@ impl EnvState {
 
     /// PD control of every driven joint for physics sub-step `sub` (latency: the first
     /// `latency_steps` sub-steps still track the previous target).
+    /// Reads the base, the joints and the contacts from the current MuJoCo state.
+    fn sense(&mut self, world: &World) -> BaseState {
+        let idx = &world.index;
+        sensing::joint_state(
+            &self.data,
+            idx,
+            &self.applied,
+            &mut self.q,
+            &mut self.qd,
+            &mut self.tau,
+        );
+        sensing::contacts(
+            &self.data,
+            idx,
+            &world.roles,
+            world.cfg.termination.contact_force,
+            &mut self.contacts,
+        );
+        sensing::base_state(&self.data, idx)
+    }
+
     fn apply_drives(&mut self, world: &World, sub: usize) {
         let idx = &world.index;
         let delayed = sub < self.draw.latency_steps;
