@@ -137,7 +137,7 @@ pub struct IterationBenchArgs {
 /// One full PPO iteration on the locomotion env: collect `envs × steps_per_env`, then update.
 pub fn iteration(args: &IterationBenchArgs) -> Result<()> {
     runtime::check_mujoco()?;
-    dppo_rl::memory::keep_freed_memory();
+    dppo_nn::memory::keep_freed_memory();
     let threads = runtime::init_threads(args.common.threads)?;
     let mut cfg = args.common.config()?;
     cfg.env.num_envs = args.envs;
@@ -207,7 +207,7 @@ pub struct LearnBenchArgs {
 /// The paper's actor and critic on the locomotion layout: one full PPO update of 1024 × 24
 /// transitions (5 epochs × 4 minibatches) and actor inference at batch 4096.
 pub fn learn(args: &LearnBenchArgs) -> Result<()> {
-    dppo_rl::memory::keep_freed_memory();
+    dppo_nn::memory::keep_freed_memory();
     runtime::init_threads(args.threads)?;
     let cfg = dppo_rl::bench::LearnBenchConfig {
         update_runs: args.updates.max(1),

@@ -56,7 +56,7 @@ const CONFIG_FILE: &str = "config.toml";
 
 pub fn run(args: &TrainArgs) -> Result<()> {
     runtime::check_mujoco()?;
-    dppo_rl::memory::keep_freed_memory();
+    dppo_nn::memory::keep_freed_memory();
     let threads = runtime::init_threads(args.common.threads)?;
     let mut cfg = args.common.config()?;
     if let Some(n) = args.envs {

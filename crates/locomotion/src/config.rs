@@ -223,7 +223,7 @@ impl Term {
     }
 }
 
-const fn term(weight: f64, k: f64) -> Term {
+pub(crate) const fn term(weight: f64, k: f64) -> Term {
     Term { weight, k }
 }
 
@@ -272,6 +272,17 @@ pub struct RewardConfig {
     pub base_height_target: f64,
     /// x = number of penalised bodies touching the terrain.
     pub collision: Term,
+    /// Weight of the contact-schedule term (in `[−1, 1]`: feet on the ground when the gait
+    /// says stance, in the air when it says swing). Not one of the paper's rewards: 0 by default;
+    /// the flat stage of the training recipe uses it (docs/TRAINING.md).
+    pub contact_schedule: f64,
+    /// A foot carrying more than this (body weights) is on the ground.
+    pub contact_threshold: f64,
+    /// x = ‖q − q_ref‖₂ over the robot's `swing_reference` joints. Not one of the paper's
+    /// rewards: weight 0 by default; the flat stage of the training recipe uses it.
+    pub swing_reference: Term,
+    /// Amplitude A of the swing reference (rad).
+    pub swing_reference_amplitude: f64,
     /// Reward per step on the step that fails (not scaled by dt).
     pub termination: f64,
     /// Clip the per-step sum at zero before the termination term (legged_gym).
@@ -301,6 +312,10 @@ impl Default for RewardConfig {
             base_height: term(-10.0, 0.0),
             base_height_target: 0.89,
             collision: term(-1.0, 0.0),
+            contact_schedule: 0.0,
+            contact_threshold: 0.05,
+            swing_reference: term(0.0, 2.0),
+            swing_reference_amplitude: 0.25,
             termination: -2.0,
             only_positive: true,
         }

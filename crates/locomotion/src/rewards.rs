@@ -11,7 +11,7 @@ use crate::config::RewardConfig;
 use crate::gait::{GaitClock, VonMisesCdf};
 
 /// Names of the reward terms, in the order of [`RewardTerms::values`].
-pub const TERM_NAMES: [&str; 17] = [
+pub const TERM_NAMES: [&str; 19] = [
     "tracking_x",
     "tracking_y",
     "tracking_yaw",
@@ -29,6 +29,8 @@ pub const TERM_NAMES: [&str; 17] = [
     "ang_vel_xy",
     "base_height",
     "collision",
+    "contact_schedule",
+    "swing_reference",
 ];
 
 /// Number of reward terms.
@@ -80,6 +82,8 @@ pub struct RewardState<'a> {
     pub gait: &'a GaitClock,
     /// Phase offset of each foot.
     pub leg_offsets: &'a [f64],
+    /// Swing reference of the robot: `(joint, foot, scale)`.
+    pub swing_reference: &'a [(usize, usize, f64)],
     /// Policy period (s).
     pub dt: f64,
 }
@@ -136,6 +140,12 @@ pub fn compute(cfg: &RewardConfig, vm: &VonMisesCdf, s: &RewardState<'_>) -> Rew
         .base_height
         .eval((s.base_height - cfg.base_height_target).powi(2));
     v[16] = cfg.collision.eval(s.collisions as f64);
+    v[17] = cfg.contact_schedule * contact_schedule(cfg, vm, s);
+    v[18] = if cfg.swing_reference.weight == 0.0 {
+        0.0
+    } else {
+        cfg.swing_reference.eval(swing_reference_error(cfg, s))
+    };
     RewardTerms { values: v }
 }
 
@@ -157,6 +167,49 @@ pub fn periodic(cfg: &RewardConfig, vm: &VonMisesCdf, s: &RewardState<'_>) -> (f
             * (-cfg.stance_speed_lambda * s.foot_speed[f].powi(2)).exp();
     }
     (swing, stance)
+}
+
+/// Whether each foot's contact matches the gait, in `[−1, 1]` averaged over feet: a foot on the
+/// ground scores `2·E[I_stance] − 1`, a foot in the air `1 − 2·E[I_stance]` (humanoid-gym's
+/// `feet_contact_number` with the smooth indicators). Unlike the force term, unloading a foot
+/// pays in full the moment it leaves the ground, which is what a robot that stands must find.
+pub fn contact_schedule(cfg: &RewardConfig, vm: &VonMisesCdf, s: &RewardState<'_>) -> f64 {
+    let n = s.leg_offsets.len().max(1) as f64;
+    s.leg_offsets
+        .iter()
+        .zip(s.foot_force)
+        .map(|(&offset, &force)| {
+            let (_, e_stance) = s.gait.expected_indicators(vm, offset);
+            let contact = if force > cfg.contact_threshold {
+                1.0
+            } else {
+                0.0
+            };
+            1.0 - 2.0 * (contact - e_stance).abs()
+        })
+        .sum::<f64>()
+        / n
+}
+
+/// `‖q − q_ref‖₂` over the swing-reference joints, where `q_ref` folds a leg by
+/// `scale · A · sin(π · φ_leg / ρ)` while it swings and is the default pose while it stands
+/// (humanoid-gym's reference gait, a dense hint of *which* joints make a step).
+pub fn swing_reference_error(cfg: &RewardConfig, s: &RewardState<'_>) -> f64 {
+    let rho = s.gait.params.swing_ratio;
+    s.swing_reference
+        .iter()
+        .map(|&(j, foot, scale)| {
+            let p = s.gait.leg_phase(s.leg_offsets[foot]);
+            let lift = if p < rho {
+                (std::f64::consts::PI * p / rho).sin()
+            } else {
+                0.0
+            };
+            let target = s.q_default[j] + scale * cfg.swing_reference_amplitude * lift;
+            (s.q[j] - target).powi(2)
+        })
+        .sum::<f64>()
+        .sqrt()
 }
 
 /// Total distance of joint positions outside their soft limits (rad).
@@ -190,6 +243,7 @@ fn norm_diff(a: &[f64], b: &[f64]) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::config::term;
     use crate::gait::GaitParams;
 
     struct Fixture {
@@ -243,6 +297,7 @@ mod tests {
                 collisions: 0,
                 gait: &self.gait,
                 leg_offsets: &[0.0, 0.5],
+                swing_reference: &[(0, 0, -1.0), (1, 0, 2.0)],
                 dt: 0.02,
             }
         }
@@ -354,6 +409,52 @@ mod tests {
         // Bounded terms never exceed their weight.
         assert!((calm.values[idx("orientation")] - cfg.orientation.weight).abs() < 1e-12);
         assert_eq!(calm.values[idx("collision")], 0.0);
+    }
+
+    #[test]
+    fn contact_schedule_pays_for_lifting_the_swing_foot() {
+        // Phase 0.2: left swings, right stands.
+        let cfg = RewardConfig {
+            contact_schedule: 1.0,
+            ..RewardConfig::default()
+        };
+        let vm = VonMisesCdf::new(50.0);
+        let mut f = Fixture::new();
+        f.force = vec![0.0, 1.0];
+        let walking = compute(&cfg, &vm, &f.state()).values[idx("contact_schedule")];
+        f.force = vec![0.5, 0.5];
+        let standing = compute(&cfg, &vm, &f.state()).values[idx("contact_schedule")];
+        f.force = vec![1.0, 0.0];
+        let wrong_foot = compute(&cfg, &vm, &f.state()).values[idx("contact_schedule")];
+        assert!(walking > 0.99, "{walking}");
+        assert!(standing.abs() < 1e-3, "{standing}");
+        assert!(wrong_foot < -0.99, "{wrong_foot}");
+        // Off by default: the shipped rewards are the paper's.
+        assert_eq!(terms(&f).values[idx("contact_schedule")], 0.0);
+    }
+
+    #[test]
+    fn swing_reference_folds_the_swinging_leg_only() {
+        let cfg = RewardConfig {
+            swing_reference: term(1.0, 2.0),
+            swing_reference_amplitude: 0.2,
+            ..RewardConfig::default()
+        };
+        // Phase 0.2 of ρ = 0.4: the left leg is at mid-swing, sin = 1.
+        let mut f = Fixture::new();
+        f.q = vec![-0.2, 0.4, 0.0, 0.0];
+        let s = f.state();
+        assert!(swing_reference_error(&cfg, &s) < 1e-12);
+        let on_target = compute(&cfg, &VonMisesCdf::new(50.0), &s).values[idx("swing_reference")];
+        assert!((on_target - 1.0).abs() < 1e-12);
+        // Standing straight misses the fold by ‖(0.2, 0.4)‖.
+        let g = Fixture::new();
+        let err = swing_reference_error(&cfg, &g.state());
+        assert!((err - 0.2f64.hypot(0.4)).abs() < 1e-12, "{err}");
+        // Half a cycle later the left leg stands: the reference is the default pose.
+        let mut h = Fixture::new();
+        h.gait.phase = 0.7;
+        assert!(swing_reference_error(&cfg, &h.state()) < 1e-12);
     }
 
     #[test]

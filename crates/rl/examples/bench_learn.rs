@@ -4,7 +4,7 @@
 //! `cargo run --release -p dppo-rl --example bench_learn -- [update_runs] [inference_runs]`
 
 fn main() -> dppo_rl::Result<()> {
-    dppo_rl::memory::keep_freed_memory();
+    dppo_nn::memory::keep_freed_memory();
     let args: Vec<usize> = std::env::args()
         .skip(1)
         .filter_map(|s| s.parse().ok())

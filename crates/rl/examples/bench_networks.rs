@@ -9,11 +9,11 @@
 use std::time::Instant;
 
 use candle_core::{DType, Device, Tensor, Var};
-use dppo_rl::modules::{
+use dppo_nn::modules::{
     Activation, ActorCritic, ActorCriticConfig, Conv1d, HistoryEncoder, HistoryEncoderConfig,
     Linear, Mlp, ParamStore, ScanEncoder, ScanEncoderConfig,
 };
-use dppo_rl::optim::{Adam, AdamConfig};
+use dppo_nn::optim::{Adam, AdamConfig};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
@@ -33,7 +33,7 @@ fn time_layer(
     x_shape: &[usize],
     grad_input: bool,
     reps: usize,
-    f: impl Fn(&Tensor) -> dppo_rl::Result<Tensor>,
+    f: impl Fn(&Tensor) -> dppo_nn::Result<Tensor>,
 ) -> dppo_rl::Result<(f64, f64)> {
     let x = randn(x_shape)?;
     let var = Var::from_tensor(&x)?;
@@ -62,7 +62,7 @@ fn time_layer(
 }
 
 fn main() -> dppo_rl::Result<()> {
-    dppo_rl::memory::keep_freed_memory();
+    dppo_nn::memory::keep_freed_memory();
     let args: Vec<String> = std::env::args().skip(1).collect();
     let n: usize = args.first().and_then(|s| s.parse().ok()).unwrap_or(6144);
     let reps: usize = args.get(1).and_then(|s| s.parse().ok()).unwrap_or(5);
@@ -95,7 +95,7 @@ fn main() -> dppo_rl::Result<()> {
         false,
         reps,
         |x| {
-            Ok(dppo_rl::kernels::embed_conv1d(
+            Ok(dppo_nn::kernels::embed_conv1d(
                 x,
                 (embed.weight(), embed.bias()),
                 (c0.weight(), c0.bias()),

@@ -10,7 +10,7 @@ use dppo_rl::tasks::{Pendulum, pendulum};
 use dppo_vecenv::VecEnv;
 
 fn main() -> dppo_rl::Result<()> {
-    dppo_rl::memory::keep_freed_memory();
+    dppo_nn::memory::keep_freed_memory();
     let args: Vec<String> = std::env::args().skip(1).collect();
     if args.first().map(String::as_str) == Some("--print-config") {
         print!("{}", pendulum::ppo_config(0).to_toml_string()?);

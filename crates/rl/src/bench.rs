@@ -18,9 +18,9 @@ use serde::{Deserialize, Serialize};
 
 use crate::Result;
 use crate::algorithms::{Ppo, PpoConfig};
-use crate::kernels::{self, MatRef};
-use crate::modules::{ActorCritic, ActorCriticConfig};
 use crate::storage::RolloutStorage;
+use dppo_nn::kernels;
+use dppo_nn::modules::{ActorCritic, ActorCriticConfig};
 
 /// What to time.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -160,7 +160,7 @@ pub fn learn_benchmark(cfg: &LearnBenchConfig) -> Result<LearnBench> {
     let mut gemm_runs_s = Vec::with_capacity(cfg.inference_runs);
     for run in 0..=cfg.inference_runs {
         let t0 = Instant::now();
-        let y = kernels::matmul_new((m, n, k), MatRef::rows(&lhs, k), MatRef::rows(&rhs, n));
+        let y = kernels::gemm_rows_f32((m, n, k), &lhs, &rhs);
         std::hint::black_box(&y);
         if run > 0 {
             gemm_runs_s.push(t0.elapsed().as_secs_f64());

@@ -17,19 +17,22 @@
 //! the network the sidecar's config builds and reports the first mismatch by name; weights (or
 //! moments) holding NaN or inf are refused, on save as on load.
 
-use std::collections::HashMap;
-use std::io::Write;
 use std::path::{Path, PathBuf};
 
-use candle_core::{DType, Device, Tensor};
+use candle_core::{Device, Tensor};
 use dppo_vecenv::EnvSpec;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
+use dppo_nn::modules::NormalizerState;
+use dppo_nn::util::with_f32_slice;
+use dppo_nn::weights::write_atomic;
+pub use dppo_nn::weights::{
+    load_params, read_safetensors, save_params, validate_tensors, write_safetensors,
+};
+
 use crate::config::TrainConfig;
-use crate::modules::{NormalizerState, ParamStore};
 use crate::runner::OnPolicyRunner;
-use crate::util::{all_finite, with_f32_slice};
 use crate::{Error, Result};
 
 /// Value of [`CheckpointMeta::format`].
@@ -114,124 +117,6 @@ pub struct CheckpointMeta {
     pub episode_returns: Vec<f64>,
     /// Lengths of the last finished episodes.
     pub episode_lengths: Vec<f64>,
-}
-
-fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
-    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-        std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
-    }
-    let file_name = path
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .unwrap_or_default();
-    let tmp = path.with_file_name(format!(".{file_name}.tmp-{}", std::process::id()));
-    let mut f = std::fs::File::create(&tmp).map_err(|e| Error::io(&tmp, e))?;
-    f.write_all(bytes).map_err(|e| Error::io(&tmp, e))?;
-    f.sync_all().map_err(|e| Error::io(&tmp, e))?;
-    drop(f);
-    std::fs::rename(&tmp, path).map_err(|e| {
-        let _ = std::fs::remove_file(&tmp);
-        Error::io(path, e)
-    })
-}
-
-/// Writes `tensors` as a safetensors file, atomically; refuses non-finite values.
-pub fn write_safetensors(path: &Path, tensors: &[(String, Tensor)]) -> Result<()> {
-    for (name, t) in tensors {
-        if !all_finite(t)? {
-            return Err(Error::NonFinite {
-                path: path.to_path_buf(),
-                name: name.clone(),
-            });
-        }
-    }
-    let meta = HashMap::from([("format".to_string(), "pt".to_string())]);
-    let bytes = safetensors::serialize(tensors.iter().map(|(n, t)| (n.as_str(), t)), Some(meta))
-        .map_err(|source| Error::SafeTensors {
-            path: path.to_path_buf(),
-            source,
-        })?;
-    write_atomic(path, &bytes)
-}
-
-/// Reads every tensor of a safetensors file.
-pub fn read_safetensors(path: &Path) -> Result<HashMap<String, Tensor>> {
-    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
-    safetensors::SafeTensors::deserialize(&bytes).map_err(|source| Error::SafeTensors {
-        path: path.to_path_buf(),
-        source,
-    })?;
-    Ok(candle_core::safetensors::load_buffer(&bytes, &Device::Cpu)?)
-}
-
-/// Checks that `tensors` holds exactly the parameters `expected` (names, shapes, f32, finite).
-pub fn validate_tensors(
-    path: &Path,
-    expected: &[(String, Vec<usize>)],
-    tensors: &HashMap<String, Tensor>,
-) -> Result<()> {
-    let mismatch = |reason: String| Error::CheckpointMismatch {
-        path: path.to_path_buf(),
-        reason,
-    };
-    for (name, shape) in expected {
-        let t = tensors
-            .get(name)
-            .ok_or_else(|| mismatch(format!("tensor `{name}` is missing")))?;
-        if t.dims() != shape.as_slice() {
-            return Err(mismatch(format!(
-                "tensor `{name}` has shape {:?}, expected {shape:?}",
-                t.dims()
-            )));
-        }
-        if t.dtype() != DType::F32 {
-            return Err(mismatch(format!(
-                "tensor `{name}` is {:?}, expected F32",
-                t.dtype()
-            )));
-        }
-        if !all_finite(t)? {
-            return Err(Error::NonFinite {
-                path: path.to_path_buf(),
-                name: name.clone(),
-            });
-        }
-    }
-    let mut extra: Vec<&String> = tensors
-        .keys()
-        .filter(|k| !expected.iter().any(|(n, _)| n == *k))
-        .collect();
-    extra.sort();
-    if let Some(name) = extra.first() {
-        return Err(mismatch(format!(
-            "unexpected tensor `{name}` (the network has no such parameter)"
-        )));
-    }
-    Ok(())
-}
-
-/// Saves the parameters of `store` alone (e.g. a teacher for distillation, an export).
-pub fn save_params(store: &ParamStore, path: &Path) -> Result<()> {
-    let tensors: Vec<(String, Tensor)> = store
-        .iter()
-        .map(|(n, v)| (n.to_string(), v.as_tensor().clone()))
-        .collect();
-    write_safetensors(path, &tensors)
-}
-
-/// Loads weights saved by [`save_params`] (or a checkpoint's weights file) into `store`,
-/// checking names and shapes first.
-pub fn load_params(store: &ParamStore, path: &Path) -> Result<()> {
-    let tensors = read_safetensors(path)?;
-    let expected: Vec<(String, Vec<usize>)> = store
-        .iter()
-        .map(|(n, v)| (n.to_string(), v.dims().to_vec()))
-        .collect();
-    validate_tensors(path, &expected, &tensors)?;
-    for (name, var) in store.iter() {
-        var.set(&tensors[name])?;
-    }
-    Ok(())
 }
 
 /// Writes the checkpoint of `runner` to the files of `stem`.

@@ -1,7 +1,7 @@
 //! The training configuration: one serde tree, every field with a default.
 //!
 //! Each part is defined beside the code that reads it (network shapes in
-//! [`modules`](crate::modules), PPO's hyper-parameters in [`algorithms::ppo`](crate::algorithms::ppo),
+//! [`modules`](dppo_nn::modules), PPO's hyper-parameters in [`algorithms::ppo`](crate::algorithms::ppo),
 //! …); this module only composes them. Every struct denies unknown fields, so a misspelt key in
 //! a TOML file is an error rather than a silently ignored setting, and every field has the
 //! paper's / legged_gym's / rsl_rl's default so a config file names only what it changes.
@@ -9,8 +9,8 @@
 use serde::{Deserialize, Serialize};
 
 use crate::algorithms::PpoConfig;
-use crate::modules::{ActorCriticConfig, NormalizerConfig};
 use crate::{Error, Result};
+use dppo_nn::modules::{ActorCriticConfig, NormalizerConfig};
 
 /// Everything the on-policy runner needs besides the env.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]

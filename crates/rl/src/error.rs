@@ -13,6 +13,10 @@ pub enum Error {
     #[error(transparent)]
     Candle(#[from] candle_core::Error),
 
+    /// A network, its weights or the optimiser failed (`dppo-nn`).
+    #[error(transparent)]
+    Nn(#[from] dppo_nn::Error),
+
     /// Reading or writing a file failed.
     #[error("{path}: {source}")]
     Io {
@@ -31,16 +35,6 @@ pub enum Error {
         /// What serde_json said.
         #[source]
         source: serde_json::Error,
-    },
-
-    /// A safetensors file could not be written or parsed.
-    #[error("{path}: {source}")]
-    SafeTensors {
-        /// The file.
-        path: PathBuf,
-        /// What the safetensors crate said.
-        #[source]
-        source: safetensors::SafeTensorError,
     },
 
     /// A configuration value is out of range or inconsistent with another.

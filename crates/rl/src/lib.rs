@@ -1,16 +1,15 @@
-//! `dppo-rl`: the learning side of dppo — networks, observation normalisation, rollout storage
-//! and GAE, PPO, an optimiser whose state is saved, checkpoints, an on-policy runner and small
-//! built-in tasks.
+//! `dppo-rl`: the training side of dppo — rollout storage and GAE, PPO, the on-policy runner,
+//! checkpoints that resume bit for bit, and small built-in tasks. The networks, the optimiser
+//! and the weight format it trains with are `dppo-nn`'s.
 //!
 //! The crate knows nothing of MuJoCo: it is handed a [`VecEnv`](dppo_vecenv::VecEnv) and reads
 //! the observation groups its config names. The layout follows rsl_rl, one concept per file
-//! named after the algorithm's nouns: [`modules`] (layers, encoders, actor-critic, normaliser),
-//! [`storage`] (rollout buffer, GAE), [`algorithms`] (PPO), [`optim`] (Adam),
+//! named after the algorithm's nouns: [`storage`] (rollout buffer, GAE), [`algorithms`] (PPO),
 //! [`runner`] (collect + update), [`checkpoint`], [`tasks`] and [`config`]; [`bench`] times
-//! learning on the paper's networks and [`kernels`] holds the fused CPU ops the layers run on.
+//! learning on the paper's networks.
 //!
 //! ```no_run
-//! dppo_rl::memory::keep_freed_memory();
+//! dppo_nn::memory::keep_freed_memory();
 //! use dppo_rl::{OnPolicyRunner, tasks::{Pendulum, pendulum}};
 //! use dppo_vecenv::VecEnv;
 //! let mut env = Pendulum::new(pendulum::PPO_NUM_ENVS, 0);
@@ -25,17 +24,11 @@ pub mod bench;
 pub mod checkpoint;
 pub mod config;
 pub mod error;
-pub mod kernels;
-pub mod memory;
-pub mod modules;
-pub mod optim;
 pub mod runner;
 pub mod storage;
 pub mod tasks;
-mod util;
 
 pub use algorithms::{Ppo, PpoConfig, UpdateStats};
 pub use config::TrainConfig;
 pub use error::{Error, Result};
-pub use modules::{ActorCritic, ActorCriticConfig, NetworkConfig};
 pub use runner::{EvalStats, IterationStats, OnPolicyRunner};

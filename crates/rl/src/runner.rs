@@ -27,11 +27,11 @@ use serde::{Deserialize, Serialize};
 
 use crate::algorithms::{Ppo, UpdateStats};
 use crate::config::TrainConfig;
-use crate::modules::actor_critic::HALF_LN_2PI;
-use crate::modules::{ActorCritic, ObsNormalizer};
 use crate::storage::{RolloutStorage, StepFlags};
-use crate::util::{copy_to_slice, with_f32_slice};
 use crate::{Error, Result};
+use dppo_nn::modules::actor_critic::HALF_LN_2PI;
+use dppo_nn::modules::{ActorCritic, ObsNormalizer};
+use dppo_nn::util::{copy_to_slice, with_f32_slice};
 
 /// Episodes kept for the running mean return / length (rsl_rl's window).
 pub const EPISODE_WINDOW: usize = 100;
@@ -498,7 +498,7 @@ impl OnPolicyRunner {
             self.normalizer.normalize(g, src, &mut buf);
             inputs.push(Tensor::from_vec(buf, (n, *d), &Device::Cpu)?);
         }
-        copy_to_slice(&self.policy.action_mean(&inputs)?, actions)
+        Ok(copy_to_slice(&self.policy.action_mean(&inputs)?, actions)?)
     }
 
     /// Runs the deterministic policy in `env` (reset first) until every env has finished one

@@ -4,7 +4,7 @@
 use std::path::PathBuf;
 
 use candle_core::{Device, Tensor};
-use dppo_rl::modules::{Activation, NetworkConfig};
+use dppo_nn::modules::{Activation, NetworkConfig};
 use dppo_rl::tasks::{Pendulum, pendulum};
 use dppo_rl::{Error, OnPolicyRunner, TrainConfig};
 use dppo_vecenv::{EnvSpec, Observations, StepOut, VecEnv};

@@ -27,7 +27,7 @@ fn init() {
             std::env::set_var("CANDLE_NUM_THREADS", "1");
             std::env::set_var("RAYON_NUM_THREADS", "1");
         }
-        dppo_rl::memory::keep_freed_memory();
+        dppo_nn::memory::keep_freed_memory();
     });
 }
 

@@ -364,6 +364,7 @@ impl EnvState {
                 collisions: self.contacts.penalised,
                 gait: &self.gait,
                 leg_offsets: &cfg.gait.leg_offsets,
+                swing_reference: &idx.swing_reference,
                 dt: world.dt,
             },
         );

@@ -42,6 +42,19 @@ pub struct FootConfig {
     pub geoms: Vec<String>,
 }
 
+/// One joint of the swing reference: while foot `foot` swings, its target is
+/// `default + scale · A · sin(π · leg phase / ρ)`, with the amplitude `A` from the reward config.
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct SwingReferenceJoint {
+    /// Joint name; it must be in `joints`.
+    pub joint: String,
+    /// Index of the foot (in `feet`) whose swing moves this joint.
+    pub foot: usize,
+    /// Share of the amplitude, with the sign that folds the leg (knee ≈ 2, hip and ankle ≈ −1).
+    pub scale: f64,
+}
+
 /// Everything the env needs to know about a robot beyond its MJCF.
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields)]
@@ -68,6 +81,10 @@ pub struct RobotConfig {
     /// Torso yaw joint, if the robot has one (for the torso-yaw penalty).
     #[serde(default)]
     pub torso_yaw_joint: Option<String>,
+    /// How a swinging leg folds: the joints that lift the foot, with their share of the
+    /// reference amplitude (the `swing_reference` reward's target pose). Empty: no reference.
+    #[serde(default)]
+    pub swing_reference: Vec<SwingReferenceJoint>,
     /// Gains that hold joints outside `joints` at their MJCF reference pose.
     #[serde(default = "default_hold_kp")]
     pub hold_kp: f64,
@@ -170,6 +187,28 @@ impl RobotConfig {
                 && !(t > 0.0 && t.is_finite())
             {
                 return Err(format!("joint `{}`: torque_limit must be > 0", j.name));
+            }
+        }
+        for r in &self.swing_reference {
+            if !self.joints.iter().any(|j| j.name == r.joint) {
+                return Err(format!(
+                    "swing_reference joint `{}` is not in `joints`",
+                    r.joint
+                ));
+            }
+            if r.foot >= self.feet.len() {
+                return Err(format!(
+                    "swing_reference joint `{}`: foot {} does not exist ({} feet)",
+                    r.joint,
+                    r.foot,
+                    self.feet.len()
+                ));
+            }
+            if !r.scale.is_finite() {
+                return Err(format!(
+                    "swing_reference joint `{}`: scale must be finite",
+                    r.joint
+                ));
             }
         }
         for a in &self.arm_joints {

@@ -84,6 +84,8 @@ pub struct RobotIndex {
     pub arm_joints: Vec<usize>,
     /// Policy index of the torso yaw joint.
     pub torso_yaw: Option<usize>,
+    /// Swing reference: `(policy joint index, foot, scale)`.
+    pub swing_reference: Vec<(usize, usize, f64)>,
     /// The terrain geom id.
     pub terrain_geom: usize,
     /// Total mass (kg).
@@ -289,6 +291,17 @@ fn resolve(model: &mut MjModel, cfg: &RobotConfig) -> std::result::Result<RobotI
         ),
         None => None,
     };
+    let swing_reference = cfg
+        .swing_reference
+        .iter()
+        .map(|r| {
+            (
+                cfg.joint_index(&r.joint).expect("validated"),
+                r.foot,
+                r.scale,
+            )
+        })
+        .collect();
     let terrain_geom = model
         .name_to_id(MjtObjBase::mjOBJ_GEOM, TERRAIN_NAME)
         .expect("added above");
@@ -304,6 +317,7 @@ fn resolve(model: &mut MjModel, cfg: &RobotConfig) -> std::result::Result<RobotI
         penalised_bodies,
         arm_joints,
         torso_yaw,
+        swing_reference,
         terrain_geom,
         total_mass,
     })

@@ -25,11 +25,11 @@ use rand::seq::SliceRandom;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
-use crate::modules::actor_critic::{ActorCritic, gaussian_entropy, gaussian_log_prob};
-use crate::optim::{Adam, AdamConfig, clip_coefficient, global_grad_norm};
 use crate::storage::RolloutStorage;
-use crate::util::{gather_rows_into, with_f32_slice};
 use crate::{Error, Result};
+use dppo_nn::modules::actor_critic::{ActorCritic, gaussian_entropy, gaussian_log_prob};
+use dppo_nn::optim::{Adam, AdamConfig, clip_coefficient, global_grad_norm};
+use dppo_nn::util::{gather_rows_into, with_f32_slice};
 
 /// How the learning rate changes during training.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
@@ -413,7 +413,7 @@ impl Ppo {
         // KL of the policy before this step, and the learning rate for it.
         let mut mean_buf = std::mem::take(&mut self.mb.mean);
         mean_buf.resize(n * a, 0.0);
-        crate::util::copy_to_slice(&mean, &mut mean_buf)?;
+        dppo_nn::util::copy_to_slice(&mean, &mut mean_buf)?;
         let kl = with_f32_slice(log_std, |ls| {
             kl_diag_gaussian(&self.mb.old_mean, &storage.log_std, &mean_buf, ls)
         })?;
@@ -482,8 +482,8 @@ impl Ppo {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::modules::testing::{assert_grads_match_fd, random_tensor};
     use candle_core::DType;
+    use dppo_nn::modules::testing::{assert_grads_match_fd, random_tensor};
     use rand::SeedableRng;
 
     fn t(v: &[f64]) -> Tensor {
@@ -548,8 +548,8 @@ mod tests {
         let vo = (&v + 0.05).unwrap();
         let ret = random_tensor(&[6], DType::F64, &mut rng);
         assert_grads_match_fd(&[lp, v], |x| {
-            let s = surrogate_loss(&x[0], &old, &adv, 0.2)?;
-            let l = value_loss(&x[1], &vo, &ret, Some(0.2))?;
+            let s = surrogate_loss(&x[0], &old, &adv, 0.2).unwrap();
+            let l = value_loss(&x[1], &vo, &ret, Some(0.2)).unwrap();
             Ok((s + l)?)
         });
         // Far outside the clip the surrogate has no gradient.

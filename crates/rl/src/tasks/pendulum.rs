@@ -20,7 +20,7 @@ use rand_chacha::ChaCha8Rng;
 
 use crate::algorithms::{LrSchedule, PpoConfig};
 use crate::config::TrainConfig;
-use crate::modules::{Activation, ActorCriticConfig, NetworkConfig, NormalizerConfig};
+use dppo_nn::modules::{Activation, ActorCriticConfig, NetworkConfig, NormalizerConfig};
 
 /// Gymnasium's usual threshold for a solved Pendulum-v1.
 pub const SOLVED_RETURN: f64 = -200.0;

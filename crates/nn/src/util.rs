@@ -8,7 +8,7 @@ use crate::{Error, Result};
 
 /// Calls `f` with the f32 values of `t` (row-major; a contiguous copy is made only when `t` is
 /// strided).
-pub(crate) fn with_f32_slice<R>(t: &Tensor, f: impl FnOnce(&[f32]) -> R) -> Result<R> {
+pub fn with_f32_slice<R>(t: &Tensor, f: impl FnOnce(&[f32]) -> R) -> Result<R> {
     let t = if t.is_contiguous() {
         t.clone()
     } else {
@@ -28,7 +28,7 @@ pub(crate) fn with_f32_slice<R>(t: &Tensor, f: impl FnOnce(&[f32]) -> R) -> Resu
 }
 
 /// Copies the f32 values of `t` into `out` (whose length must equal the element count).
-pub(crate) fn copy_to_slice(t: &Tensor, out: &mut [f32]) -> Result<()> {
+pub fn copy_to_slice(t: &Tensor, out: &mut [f32]) -> Result<()> {
     with_f32_slice(t, |s| {
         if s.len() != out.len() {
             return Err(Error::Config(format!(
@@ -43,7 +43,7 @@ pub(crate) fn copy_to_slice(t: &Tensor, out: &mut [f32]) -> Result<()> {
 }
 
 /// True if every value of the f32 tensor `t` is finite.
-pub(crate) fn all_finite(t: &Tensor) -> Result<bool> {
+pub fn all_finite(t: &Tensor) -> Result<bool> {
     match t.dtype() {
         candle_core::DType::F32 => with_f32_slice(t, |s| s.iter().all(|x| x.is_finite())),
         _ => Ok(t
@@ -102,7 +102,7 @@ impl InplaceOp1 for GatherRows<'_> {
 /// Rows `rows` of the row-major `[_, width]` buffer `src`, as an f32 tensor `[rows.len(), width]`
 /// written into `*slot`'s storage, which is kept from call to call (allocated again only when the
 /// shape changes). The tensor must not be held elsewhere while it is overwritten.
-pub(crate) fn gather_rows_into<'a>(
+pub fn gather_rows_into<'a>(
     slot: &'a mut Option<Tensor>,
     src: &[f32],
     rows: &[u32],

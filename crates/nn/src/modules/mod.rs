@@ -9,8 +9,7 @@ pub mod encoders;
 pub mod layers;
 pub mod normalizer;
 pub mod params;
-#[cfg(test)]
-pub(crate) mod testing;
+pub mod testing;
 
 pub use actor_critic::{
     ActorCritic, ActorCriticConfig, Network, NetworkConfig, gaussian_entropy, gaussian_log_prob,

@@ -163,6 +163,13 @@ pub(crate) fn act_grad<T: Float>(act: Activation, y: T) -> T {
     }
 }
 
+/// `lhs[m × k] · rhs[k × n]` of two row-major f32 matrices through the same gemm call the
+/// kernels make: the ceiling that `dppo bench learn` measures the networks against.
+pub fn gemm_rows_f32(shape: (usize, usize, usize), lhs: &[f32], rhs: &[f32]) -> Vec<f32> {
+    let (_, n, k) = shape;
+    matmul_new(shape, MatRef::rows(lhs, k), MatRef::rows(rhs, n))
+}
+
 /// A strided matrix view for [`matmul_new`] and [`matmul_serial`]: element `(r, c)` is `data[r·rs + c·cs]`.
 #[derive(Clone, Copy)]
 pub(crate) struct MatRef<'a, T> {
