@@ -5,6 +5,7 @@ mod bench;
 mod config;
 mod demo;
 mod episode_log;
+mod eval;
 mod runtime;
 mod train;
 
@@ -35,6 +36,9 @@ enum Command {
     },
     /// Train a policy (PPO teacher; logs, checkpoints, exact resume).
     Train(train::TrainArgs),
+    /// Evaluate a checkpoint's deterministic policy on the terrain suite (success, falls,
+    /// distance, tracking error per terrain type and level).
+    Eval(eval::EvalArgs),
     /// Run the teacher env for a while with a standing policy and report what happens.
     Demo(DemoArgs),
     /// Measure speed.
@@ -123,6 +127,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             Ok(())
         }
         Command::Train(args) => train::run(&args),
+        Command::Eval(args) => eval::run(&args),
         Command::Demo(args) => demo::run(&args.common, args.envs, args.seconds),
         Command::Bench {
             what: BenchWhat::Env(args),

@@ -52,7 +52,8 @@ pub struct TrainArgs {
     pub resume_or_start: bool,
 }
 
-const CONFIG_FILE: &str = "config.toml";
+/// The run folder's copy of the run's config.
+pub const CONFIG_FILE: &str = "config.toml";
 
 pub fn run(args: &TrainArgs) -> Result<()> {
     runtime::check_mujoco()?;

@@ -25,6 +25,9 @@ pub enum Error {
     /// The terrain could not be built.
     #[error("terrain error: {0}")]
     Terrain(String),
+    /// The policy driving an evaluation failed.
+    #[error("policy error: {0}")]
+    Policy(String),
 }
 
 /// Result alias of the crate.

@@ -13,6 +13,7 @@ pub mod commands;
 pub mod config;
 pub mod domain_rand;
 pub mod env;
+pub mod eval;
 pub mod gait;
 pub mod math;
 pub mod observations;

@@ -20,22 +20,17 @@ impl CsvWriter {
         let header = columns.join(",");
         let mut target = path.to_path_buf();
         let mut n = 1;
-        loop {
-            match File::open(&target) {
-                Ok(f) => {
-                    let first = BufReader::new(f)
-                        .lines()
-                        .next()
-                        .transpose()
-                        .map_err(|e| io(&target, e))?;
-                    if first.as_deref() == Some(header.as_str()) {
-                        break;
-                    }
-                    target = numbered(path, n);
-                    n += 1;
-                }
-                Err(_) => break,
+        while let Ok(f) = File::open(&target) {
+            let first = BufReader::new(f)
+                .lines()
+                .next()
+                .transpose()
+                .map_err(|e| io(&target, e))?;
+            if first.as_deref() == Some(header.as_str()) {
+                break;
             }
+            target = numbered(path, n);
+            n += 1;
         }
         let fresh = !target.exists();
         let mut file = OpenOptions::new()

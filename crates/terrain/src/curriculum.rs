@@ -118,6 +118,35 @@ impl Curriculum {
         Ok(curriculum)
     }
 
+    /// Pins env `e` to `tiles[e] = (level, column)` for good (no promotion, no demotion): the
+    /// tiles of an evaluation suite.
+    pub fn fixed(terrain: &TerrainConfig, tiles: &[(usize, usize)]) -> Result<Self> {
+        terrain.validate()?;
+        if let Some(&(level, column)) = tiles
+            .iter()
+            .find(|(l, c)| *l >= terrain.num_levels || *c >= terrain.num_columns())
+        {
+            return Err(invalid(
+                "tiles",
+                format!(
+                    "({level}, {column}) is outside the {} × {} grid",
+                    terrain.num_levels,
+                    terrain.num_columns()
+                ),
+            ));
+        }
+        Ok(Self {
+            enabled: false,
+            num_levels: terrain.num_levels,
+            promote_distance: 0.0,
+            demote_fraction: 0.0,
+            seed: 0,
+            levels: tiles.iter().map(|t| t.0).collect(),
+            columns: tiles.iter().map(|t| t.1).collect(),
+            draws: vec![0; tiles.len()],
+        })
+    }
+
     /// Updates env `env`'s level at the end of its episode and returns the new level.
     ///
     /// `distance_walked` is how far the robot got from its spawn point (m); `commanded_distance`
@@ -189,6 +218,18 @@ impl Curriculum {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn fixed_tiles_never_move() {
+        let terrain = TerrainConfig::default();
+        let mut c = Curriculum::fixed(&terrain, &[(3, 4), (9, 0)]).unwrap();
+        assert_eq!(c.update(0, 100.0, 1.0), 3);
+        assert_eq!(c.update(1, 0.0, 100.0), 9);
+        assert_eq!(c.tile(0), (3, 4));
+        assert_eq!(c.tile(1), (9, 0));
+        let err = Curriculum::fixed(&terrain, &[(10, 0)]).unwrap_err();
+        assert!(err.to_string().contains("tiles"), "{err}");
+    }
 
     fn terrain() -> TerrainConfig {
         TerrainConfig::default()

@@ -54,6 +54,13 @@ impl StepFlags {
     }
 }
 
+/// Episode extras with the mean absolute tracking error of vx, vy (m/s) and ωz (rad/s).
+pub const TRACKING_ERROR_NAMES: [&str; 3] = [
+    "tracking_error_vx",
+    "tracking_error_vy",
+    "tracking_error_yaw",
+];
+
 /// One env.
 pub struct EnvState {
     data: Data,
@@ -66,7 +73,11 @@ pub struct EnvState {
     step: usize,
     ret: f64,
     term_sums: [f64; NUM_TERMS],
+    /// Σ over the episode's steps of `|command − velocity|` for vx, vy, ωz.
+    tracking_error_sums: [f64; 3],
     command: [f64; 3],
+    /// A command that replaces every draw (evaluation, play).
+    pinned_command: Option<[f64; 3]>,
     steps_to_resample: usize,
     gait: GaitClock,
     action: Vec<f64>,
@@ -131,7 +142,9 @@ impl EnvState {
             step: 0,
             ret: 0.0,
             term_sums: [0.0; NUM_TERMS],
+            tracking_error_sums: [0.0; 3],
             command: [0.0; 3],
+            pinned_command: None,
             steps_to_resample: 0,
             gait: GaitClock::new(GaitParams {
                 cycle_time: 1.0,
@@ -198,6 +211,12 @@ impl EnvState {
     /// Overrides the command (evaluation, play, tests); it stays until the next resample.
     pub fn set_command(&mut self, c: [f64; 3]) {
         self.command = c;
+    }
+
+    /// Makes `c` the command of every episode from the next reset on, in place of the config's
+    /// draws (which are still made, so the env's random stream does not change); `None` undoes it.
+    pub fn pin_command(&mut self, c: Option<[f64; 3]>) {
+        self.pinned_command = c;
     }
 
     /// This episode's randomisation.
@@ -276,7 +295,8 @@ impl EnvState {
         self.ring_pos = 0;
         self.ring_sum = [0.0; 3];
 
-        self.command = commands::sample(&cfg.commands, &mut self.rng);
+        let drawn = commands::sample(&cfg.commands, &mut self.rng);
+        self.command = self.pinned_command.unwrap_or(drawn);
         self.steps_to_resample = resample_steps(world);
         self.action.iter_mut().for_each(|a| *a = 0.0);
         self.last_action.iter_mut().for_each(|a| *a = 0.0);
@@ -288,6 +308,7 @@ impl EnvState {
         self.step = 0;
         self.ret = 0.0;
         self.term_sums = [0.0; NUM_TERMS];
+        self.tracking_error_sums = [0.0; 3];
         self.distance_walked = 0.0;
         self.commanded_distance = 0.0;
 
@@ -382,10 +403,14 @@ impl EnvState {
         for (s, v) in self.term_sums.iter_mut().zip(&terms.values) {
             *s += v * world.dt;
         }
+        for (i, e) in self.tracking_error_sums.iter_mut().enumerate() {
+            *e += (self.command[i] - base.yaw_frame_vel[i]).abs();
+        }
 
         self.steps_to_resample -= 1;
         if self.steps_to_resample == 0 {
-            self.command = commands::sample(&cfg.commands, &mut self.rng);
+            let drawn = commands::sample(&cfg.commands, &mut self.rng);
+            self.command = self.pinned_command.unwrap_or(drawn);
             self.steps_to_resample = resample_steps(world);
         }
         self.write_observations(world, &base, rows, false);
@@ -490,6 +515,11 @@ impl EnvState {
             .map(|(n, s)| (format!("rew_{n}"), s / secs))
             .collect();
         extras.push(("terrain_level".into(), self.tile.0 as f64));
+        extras.push(("distance_m".into(), self.distance_walked));
+        let steps = self.step.max(1) as f64;
+        for (name, sum) in TRACKING_ERROR_NAMES.iter().zip(self.tracking_error_sums) {
+            extras.push((name.to_string(), sum / steps));
+        }
         EpisodeInfo {
             env: self.env_id,
             return_: self.ret,

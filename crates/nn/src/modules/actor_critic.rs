@@ -110,6 +110,10 @@ pub struct ActorCriticConfig {
     pub critic: NetworkConfig,
     /// Initial standard deviation of the Gaussian policy.
     pub init_noise_std: f32,
+    /// Factor on the initial weights and bias of the actor's output layer (1: PyTorch's default
+    /// initialisation). A small factor starts the policy near the zero action, i.e. the robot's
+    /// default pose, instead of a random posture (as Brax and CleanRL initialise policy heads).
+    pub actor_output_init_scale: f32,
 }
 
 impl Default for ActorCriticConfig {
@@ -118,6 +122,7 @@ impl Default for ActorCriticConfig {
             actor: NetworkConfig::teacher_actor(),
             critic: NetworkConfig::teacher_critic(),
             init_noise_std: 1.0,
+            actor_output_init_scale: 1.0,
         }
     }
 }
@@ -302,8 +307,23 @@ impl ActorCritic {
                 cfg.init_noise_std
             )));
         }
+        let scale = cfg.actor_output_init_scale;
+        if !(scale > 0.0 && scale.is_finite()) {
+            return Err(Error::Config(format!(
+                "actor_output_init_scale must be > 0, got {scale}"
+            )));
+        }
         let mut store = ParamStore::new(dtype);
         let actor = Network::new(&mut store, "actor", &cfg.actor, spec, spec.action_dim, rng)?;
+        if scale != 1.0 {
+            let last = format!("actor.mlp.{}", 2 * cfg.actor.hidden.len());
+            for part in ["weight", "bias"] {
+                let var = store
+                    .get(&format!("{last}.{part}"))
+                    .expect("the actor's output layer exists");
+                var.set(&(var.as_tensor() * scale as f64)?)?;
+            }
+        }
         let log_std = store.add_const(
             "actor.log_std",
             &[spec.action_dim],
@@ -481,6 +501,41 @@ mod tests {
         let mlp = |d_in: usize, out: usize| d_in * 512 + 512 * 256 + 256 * 128 + 128 * out;
         assert_eq!(ac.actor().macs(), scan + history + mlp(70 + 32 + 32, 18));
         assert_eq!(ac.critic().macs(), scan + mlp(70 + 24 + 32, 1));
+    }
+
+    #[test]
+    fn output_init_scale_shrinks_only_the_actor_head() {
+        let spec = locomotion_spec();
+        let build = |scale: f32| {
+            let cfg = ActorCriticConfig {
+                actor_output_init_scale: scale,
+                ..ActorCriticConfig::default()
+            };
+            ActorCritic::new(&cfg, &spec, DType::F32, &mut ChaCha8Rng::seed_from_u64(9)).unwrap()
+        };
+        let (full, small) = (build(1.0), build(0.01));
+        let head = format!(
+            "actor.mlp.{}",
+            2 * NetworkConfig::teacher_actor().hidden.len()
+        );
+        for ((name, a), (_, b)) in full.params().iter().zip(small.params().iter()) {
+            let x = a.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+            let y = b.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+            let factor = if name.starts_with(&head) { 0.01 } else { 1.0 };
+            for (p, q) in x.iter().zip(&y) {
+                assert!((p * factor - q).abs() <= 1e-7 * p.abs().max(1.0), "{name}");
+            }
+        }
+        let bad = ActorCriticConfig {
+            actor_output_init_scale: 0.0,
+            ..ActorCriticConfig::default()
+        };
+        let err = ActorCritic::new(&bad, &spec, DType::F32, &mut ChaCha8Rng::seed_from_u64(9));
+        assert!(
+            err.unwrap_err()
+                .to_string()
+                .contains("actor_output_init_scale")
+        );
     }
 
     #[test]

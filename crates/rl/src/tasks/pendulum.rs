@@ -201,6 +201,7 @@ pub fn ppo_config(seed: u64) -> TrainConfig {
             actor: NetworkConfig::mlp(&["proprio"], &[64, 64], Activation::Elu),
             critic: NetworkConfig::mlp(&["proprio"], &[64, 64], Activation::Elu),
             init_noise_std: 1.0,
+            actor_output_init_scale: 1.0,
         },
         ppo: PpoConfig {
             gamma: 0.95,

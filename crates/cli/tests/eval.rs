@@ -1,0 +1,120 @@
+//! `dppo eval` end to end on a freshly trained checkpoint: JSON of the documented shape, the
+//! same numbers for the same seed, and one-line errors for bad rows and missing checkpoints.
+
+use std::path::Path;
+use std::process::Command;
+
+fn dppo() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_dppo"))
+}
+
+fn tiny_run(out: &Path) {
+    let o = dppo()
+        .args([
+            "train",
+            "--envs",
+            "4",
+            "--iterations",
+            "1",
+            "--threads",
+            "2",
+        ])
+        .args(["--set", "train.num_steps_per_env=8", "--out"])
+        .arg(out)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+}
+
+fn eval(args: &[&str]) -> std::process::Output {
+    dppo()
+        .args([
+            "eval",
+            "--threads",
+            "2",
+            "--set",
+            "env.episode_length_s=2.0",
+        ])
+        .args(args)
+        .output()
+        .unwrap()
+}
+
+#[test]
+fn eval_reports_every_row_as_json_and_repeats_for_the_same_seed() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = dir.path().join("run");
+    tiny_run(&run);
+    let run_s = run.to_str().unwrap();
+    let args = [
+        "--checkpoint",
+        run_s,
+        "--terrain",
+        "flat:0",
+        "--terrain",
+        "stairs_up:6",
+        "--episodes",
+        "3",
+        "--json",
+    ];
+    let o = eval(&args);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert!(
+        v["checkpoint"].as_str().unwrap().ends_with("model_1"),
+        "{v}"
+    );
+    let rows = v["rows"].as_array().unwrap();
+    assert_eq!(rows.len(), 2);
+    assert_eq!(rows[0]["terrain"], "flat");
+    assert_eq!(rows[1]["terrain"], "stairs_up");
+    assert_eq!(rows[1]["level"], 6);
+    assert!((rows[1]["parameter"].as_f64().unwrap() - 0.12).abs() < 1e-9);
+    for r in rows {
+        assert_eq!(r["episodes"], 3);
+        let p = r["success_rate"].as_f64().unwrap();
+        let ci = r["success_ci95"].as_array().unwrap();
+        let (lo, hi) = (ci[0].as_f64().unwrap(), ci[1].as_f64().unwrap());
+        assert!(lo <= p && p <= hi, "{r}");
+        assert!((0.0..=1.0).contains(&r["fall_rate"].as_f64().unwrap()));
+        assert!(r["mean_distance_m"].as_f64().unwrap() >= 0.0);
+        for k in ["vx", "vy", "yaw"] {
+            assert!(r["tracking_error"][k].as_f64().unwrap() >= 0.0, "{r}");
+        }
+    }
+    let again = eval(&args);
+    assert_eq!(o.stdout, again.stdout, "same seed, same report");
+
+    // The Markdown table names every row.
+    let md = eval(&args[..args.len() - 1]);
+    let text = String::from_utf8_lossy(&md.stdout);
+    assert!(
+        text.contains("| flat | 0 |") && text.contains("| stairs_up | 6 |"),
+        "{text}"
+    );
+}
+
+#[test]
+fn bad_rows_and_missing_checkpoints_are_one_line_errors() {
+    let dir = tempfile::tempdir().unwrap();
+    let empty = dir.path().to_str().unwrap();
+    let o = eval(&["--checkpoint", empty]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !o.status.success() && err.contains("holds no checkpoint"),
+        "{err}"
+    );
+    assert_eq!(err.trim().lines().count(), 1, "{err}");
+
+    let run = dir.path().join("run");
+    tiny_run(&run);
+    let o = eval(&["--checkpoint", run.to_str().unwrap(), "--terrain", "stairs"]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !o.status.success() && err.contains("unknown terrain type `stairs`"),
+        "{err}"
+    );
+    let o = eval(&["--checkpoint", run.to_str().unwrap(), "--terrain", "gap:12"]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && err.contains("level 12"), "{err}");
+}
