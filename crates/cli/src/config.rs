@@ -41,6 +41,9 @@ pub struct RunnerConfig {
     /// Iterations between checkpoints. Envs restart from a seed at every checkpoint boundary, so
     /// a run resumed from a checkpoint continues exactly as one that never stopped.
     pub save_interval: u64,
+    /// Stop the run (without saving) after this many consecutive iterations in which every
+    /// minibatch was skipped for a non-finite loss or gradient.
+    pub max_skipped_iterations: u64,
 }
 
 impl Default for RunnerConfig {
@@ -48,6 +51,7 @@ impl Default for RunnerConfig {
         Self {
             iterations: 1500,
             save_interval: 50,
+            max_skipped_iterations: 3,
         }
     }
 }
@@ -67,6 +71,9 @@ impl Config {
         for set in sets {
             apply_set(&mut tree, set)?;
         }
+        if let Some(key) = first_non_finite(&tree, "") {
+            bail!("invalid config: `{key}` is not a finite number (NaN and inf are refused)");
+        }
         let config: Config = tree.try_into().map_err(|e: toml::de::Error| {
             let origin = file
                 .map(|p| p.display().to_string())
@@ -81,8 +88,10 @@ impl Config {
             .train
             .validate()
             .map_err(|e| anyhow::anyhow!("invalid config: train: {e}"))?;
-        if config.runner.save_interval == 0 {
-            bail!("invalid config: runner.save_interval must be ≥ 1");
+        if config.runner.save_interval == 0 || config.runner.max_skipped_iterations == 0 {
+            bail!(
+                "invalid config: runner.save_interval and runner.max_skipped_iterations must be ≥ 1"
+            );
         }
         config
             .terrain
@@ -93,6 +102,11 @@ impl Config {
             .validate(&config.terrain)
             .map_err(|e| anyhow::anyhow!("invalid config: curriculum: {e}"))?;
         Ok(config)
+    }
+
+    /// Parses a whole config (a run folder's `config.toml`); unknown keys are errors.
+    pub fn from_toml_str(text: &str) -> Result<Self> {
+        toml::from_str(text).map_err(|e| anyhow::anyhow!("{}", one_line(&e.to_string())))
     }
 
     /// The config as TOML (what `dppo config show` prints).
@@ -114,6 +128,26 @@ fn merge(base: &mut Value, over: Value) {
             }
         }
         (slot, v) => *slot = v,
+    }
+}
+
+/// The dotted key of the first NaN or infinite float in `v` (arrays index as `key[i]`).
+fn first_non_finite(v: &Value, key: &str) -> Option<String> {
+    match v {
+        Value::Float(x) if !x.is_finite() => Some(key.to_string()),
+        Value::Table(t) => t.iter().find_map(|(k, v)| {
+            let key = if key.is_empty() {
+                k.clone()
+            } else {
+                format!("{key}.{k}")
+            };
+            first_non_finite(v, &key)
+        }),
+        Value::Array(a) => a
+            .iter()
+            .enumerate()
+            .find_map(|(i, v)| first_non_finite(v, &format!("{key}[{i}]"))),
+        _ => None,
     }
 }
 
@@ -204,6 +238,33 @@ mod tests {
                 .to_string()
                 .contains("c.toml")
         );
+    }
+
+    #[test]
+    fn non_finite_numbers_are_refused_by_key() {
+        for (set, key) in [
+            ("env.rewards.termination=nan", "env.rewards.termination"),
+            (
+                "env.rewards.orientation.weight=inf",
+                "env.rewards.orientation.weight",
+            ),
+            (
+                "env.commands.lin_vel_x=[0.0, -inf]",
+                "env.commands.lin_vel_x[1]",
+            ),
+            ("train.ppo.learning_rate=nan", "train.ppo.learning_rate"),
+        ] {
+            let err = Config::load(None, &[set.into()]).unwrap_err().to_string();
+            assert!(
+                err.contains(&format!("`{key}`")) && err.contains("finite"),
+                "{err}"
+            );
+        }
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("c.toml");
+        std::fs::write(&p, "[env.rewards]\ncollision = { weight = nan }\n").unwrap();
+        let err = Config::load(Some(&p), &[]).unwrap_err().to_string();
+        assert!(err.contains("env.rewards.collision.weight"), "{err}");
     }
 
     #[test]

@@ -14,7 +14,7 @@ use clap::{Args, ValueEnum};
 use dppo_metrics::{CsvWriter, TensorBoardWriter};
 use dppo_rl::{IterationStats, OnPolicyRunner, checkpoint};
 use dppo_terrain::Curriculum;
-use dppo_vecenv::VecEnv;
+use dppo_vecenv::{EnvSpec, VecEnv};
 use indicatif::{ProgressBar, ProgressStyle};
 
 use crate::episode_log::EpisodeLog;
@@ -59,38 +59,30 @@ pub fn run(args: &TrainArgs) -> Result<()> {
     runtime::check_mujoco()?;
     dppo_nn::memory::keep_freed_memory();
     let threads = runtime::init_threads(args.common.threads)?;
-    let mut cfg = args.common.config()?;
-    if let Some(n) = args.envs {
-        cfg.env.num_envs = n;
-    }
-    if let Some(n) = args.iterations {
-        cfg.runner.iterations = n;
-    }
-    cfg.train.seed = cfg.seed;
-    let robot = runtime::robot(&args.common)?;
     let out = &args.out;
     std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
-    let newest = newest_checkpoint(out)?;
+    let has_run = !checkpoints(out)?.is_empty();
+    let resume = args.resume || (args.resume_or_start && has_run);
+    let cfg = run_config(args, resume)?;
+    let robot = runtime::robot(&args.common)?;
 
     let mut env = runtime::env(&cfg, &robot)?;
     let spec = env.spec().clone();
-    let resume = args.resume || (args.resume_or_start && newest.is_some());
-    let mut runner = match (&newest, resume) {
-        (Some((_, stem)), true) => {
+    let mut runner = match (has_run, resume) {
+        (true, true) => {
             check_same_run(out, &cfg)?;
-            let runner = checkpoint::load(stem, &spec)
-                .with_context(|| format!("cannot resume from {}", stem.display()))?;
-            env.set_curriculum(read_curriculum(stem)?)?;
+            let (runner, curriculum) = load_newest_intact(out, &spec)?;
+            env.set_curriculum(curriculum)?;
             runner
         }
-        (None, true) => bail!("--resume: no checkpoint in {}", out.display()),
-        (Some(_), false) => bail!(
+        (false, true) => bail!("--resume: no checkpoint in {}", out.display()),
+        (true, false) => bail!(
             "{} already holds a run: pass --resume to continue it, or choose another --out",
             out.display()
         ),
-        (None, false) => OnPolicyRunner::new(&spec, cfg.train.clone())?,
+        (false, false) => OnPolicyRunner::new(&spec, cfg.train.clone())?,
     };
-    write_atomic(&out.join(CONFIG_FILE), comparable(&cfg).as_bytes())?;
+    write_atomic(&out.join(CONFIG_FILE), cfg.to_toml().as_bytes())?;
 
     let total = cfg.runner.iterations;
     let start = runner.iteration();
@@ -114,6 +106,8 @@ pub fn run(args: &TrainArgs) -> Result<()> {
     );
     let mut log = EpisodeLog::new(&mut env);
     let t0 = Instant::now();
+    let mut all_skipped = 0u64;
+    let mut unstable_before = log.inner().counters().unstable_resets;
     while runner.iteration() < total {
         let it = runner.iteration();
         if it % cfg.runner.save_interval == 0 || it == start {
@@ -122,6 +116,23 @@ pub fn run(args: &TrainArgs) -> Result<()> {
         }
         runner.collect(&mut log)?;
         let stats = runner.update()?;
+        if stats.update.minibatches == 0 && stats.update.skipped_minibatches > 0 {
+            all_skipped += 1;
+        } else {
+            all_skipped = 0;
+        }
+        if all_skipped >= cfg.runner.max_skipped_iterations {
+            bar.finish_and_clear();
+            let kept = newest_checkpoint(out)?.map_or("none was written".to_string(), |(_, s)| {
+                s.display().to_string()
+            });
+            bail!(
+                "iteration {}: every minibatch of the last {all_skipped} iterations had a non-finite loss or gradient (check the reward weights and observation scales); stopped without saving, the newest checkpoint is {kept}",
+                stats.iteration
+            );
+        }
+        let unstable = log.inner().counters().unstable_resets - unstable_before;
+        unstable_before += unstable;
         let episodes = log.take();
         let level = log.inner().curriculum().mean_level();
         let row = scalars(&stats, level, &episodes);
@@ -143,9 +154,9 @@ pub fn run(args: &TrainArgs) -> Result<()> {
         )?;
         // Without a terminal the bar is hidden and would swallow the line.
         if bar.is_hidden() {
-            println!("{}", line(&stats, total, level));
+            println!("{}", line(&stats, total, level, unstable));
         } else {
-            bar.println(line(&stats, total, level));
+            bar.println(line(&stats, total, level, unstable));
         }
         bar.inc(1);
         if stats.iteration % cfg.runner.save_interval == 0 || stats.iteration == total {
@@ -208,16 +219,24 @@ fn scalars(s: &IterationStats, level: f64, episodes: &[(String, f64)]) -> Vec<(S
     v
 }
 
-fn line(s: &IterationStats, total: u64, level: f64) -> String {
+fn line(s: &IterationStats, total: u64, level: f64, unstable: u64) -> String {
     let u = &s.update;
+    // No episode has ended yet: a dash, not NaN.
+    let or_dash = |x: f64, width: usize, digits: usize| {
+        if x.is_finite() {
+            format!("{x:width$.digits$}")
+        } else {
+            format!("{:>width$}", "–")
+        }
+    };
     format!(
-        "it {:>5}/{total} | collect {:5.1}s learn {:5.1}s | {:6.0} steps/s | return {:8.3} len {:6.1} | level {:4.2} | value {:.4} surr {:+.4} ent {:6.2} | kl {:.4} lr {:.1e} | std {:.3}{}",
+        "it {:>5}/{total} | collect {:5.1}s learn {:5.1}s | {:6.0} steps/s | return {} len {} | level {:4.2} | value {:.4} surr {:+.4} ent {:6.2} | kl {:.4} lr {:.1e} | std {:.3}{}{}",
         s.iteration,
         s.collect_s,
         s.learn_s,
         s.steps_per_s,
-        s.mean_return,
-        s.mean_episode_length,
+        or_dash(s.mean_return, 8, 3),
+        or_dash(s.mean_episode_length, 6, 1),
         level,
         u.value_loss,
         u.surrogate_loss,
@@ -230,6 +249,11 @@ fn line(s: &IterationStats, total: u64, level: f64) -> String {
                 " | skipped {} non-finite minibatches",
                 u.skipped_minibatches
             )
+        } else {
+            String::new()
+        },
+        if unstable > 0 {
+            format!(" | {unstable} unstable resets")
         } else {
             String::new()
         }
@@ -263,29 +287,89 @@ fn read_curriculum(stem: &Path) -> Result<Curriculum> {
         .with_context(|| format!("{} is not a curriculum state", p.display()))
 }
 
-/// The newest complete checkpoint `model_N` in `dir`: `(N, stem)`.
-pub fn newest_checkpoint(dir: &Path) -> Result<Option<(u64, PathBuf)>> {
+/// Every checkpoint `model_N` in `dir` whose sidecar exists, newest first: `(N, stem)`.
+pub fn checkpoints(dir: &Path) -> Result<Vec<(u64, PathBuf)>> {
     let Ok(entries) = std::fs::read_dir(dir) else {
-        return Ok(None);
+        return Ok(Vec::new());
     };
-    let mut best: Option<(u64, PathBuf)> = None;
+    let mut found = Vec::new();
     for e in entries {
         let name = e
             .with_context(|| format!("cannot list {}", dir.display()))?
             .file_name();
         let name = name.to_string_lossy();
-        let Some(n) = name
+        if let Some(n) = name
             .strip_prefix("model_")
             .and_then(|r| r.strip_suffix(".json"))
             .and_then(|n| n.parse::<u64>().ok())
-        else {
-            continue;
-        };
-        if best.as_ref().is_none_or(|(b, _)| n > *b) {
-            best = Some((n, dir.join(format!("model_{n}"))));
+        {
+            found.push((n, dir.join(format!("model_{n}"))));
         }
     }
-    Ok(best)
+    found.sort_by_key(|f| std::cmp::Reverse(f.0));
+    Ok(found)
+}
+
+/// The newest checkpoint `model_N` in `dir` (by its sidecar): `(N, stem)`.
+pub fn newest_checkpoint(dir: &Path) -> Result<Option<(u64, PathBuf)>> {
+    Ok(checkpoints(dir)?.into_iter().next())
+}
+
+/// The learner and curriculum of the newest checkpoint in `dir` that loads whole; each newer one
+/// that does not (a truncated or corrupt file) is named on stderr with the reason, and skipped.
+fn load_newest_intact(dir: &Path, spec: &EnvSpec) -> Result<(OnPolicyRunner, Curriculum)> {
+    let mut skipped = Vec::new();
+    for (_, stem) in checkpoints(dir)? {
+        let loaded = checkpoint::load(&stem, spec)
+            .map_err(anyhow::Error::from)
+            .and_then(|runner| Ok((runner, read_curriculum(&stem)?)));
+        match loaded {
+            Ok(found) => {
+                if !skipped.is_empty() {
+                    eprintln!(
+                        "resuming from {} (skipped {})",
+                        stem.display(),
+                        skipped.join("; ")
+                    );
+                }
+                return Ok(found);
+            }
+            Err(e) => skipped.push(format!(
+                "{}: {}",
+                stem.display(),
+                runtime::one_line_error(&e)
+            )),
+        }
+    }
+    bail!(
+        "no checkpoint in {} can be loaded: {}",
+        dir.display(),
+        skipped.join("; ")
+    )
+}
+
+/// The config of this invocation. A resumed run starts from its folder's saved `config.toml`
+/// (unless `--config` names a file), so resuming needs no options; the command's own options
+/// apply on top, and [`check_same_run`] refuses any that change the run.
+fn run_config(args: &TrainArgs, resume: bool) -> Result<crate::config::Config> {
+    let mut common = args.common.clone();
+    let saved = args.out.join(CONFIG_FILE);
+    if resume && common.config.is_none() && saved.is_file() {
+        common.config = Some(saved);
+    }
+    let mut cfg = common.config()?;
+    if let Some(n) = args.envs {
+        cfg.env.num_envs = n;
+    }
+    if let Some(n) = args.iterations {
+        cfg.runner.iterations = n;
+    }
+    // Folders written before the run length was saved hold 0: the default then.
+    if cfg.runner.iterations == 0 {
+        cfg.runner.iterations = crate::config::RunnerConfig::default().iterations;
+    }
+    cfg.train.seed = cfg.seed;
+    Ok(cfg)
 }
 
 /// The config as saved in the run folder, without the run length (which `--resume` may change).
@@ -299,6 +383,10 @@ fn check_same_run(out: &Path, cfg: &crate::config::Config) -> Result<()> {
     let p = out.join(CONFIG_FILE);
     let Ok(saved) = std::fs::read_to_string(&p) else {
         return Ok(());
+    };
+    let saved = match crate::config::Config::from_toml_str(&saved) {
+        Ok(c) => comparable(&c),
+        Err(e) => bail!("{}: {e}", p.display()),
     };
     let now = comparable(cfg);
     if saved != now {

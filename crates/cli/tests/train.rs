@@ -122,7 +122,8 @@ fn a_killed_and_resumed_run_matches_a_straight_run_bit_for_bit() {
 
 #[test]
 fn bad_input_is_a_one_line_error() {
-    let cases: [&[&str]; 5] = [
+    let cases: [&[&str]; 6] = [
+        &["config", "show", "--set", "env.rewards.termination=nan"],
         &["config", "show", "--set", "env.num_env=3"],
         &["config", "show", "--set", "env.sim_dt=-1"],
         &["config", "show", "--config", "/nonexistent.toml"],

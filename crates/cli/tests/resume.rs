@@ -1,0 +1,127 @@
+//! Resuming a run as a user would: no options needed, changed options refused, a damaged newest
+//! checkpoint skipped by name, and a run whose every minibatch fails stopped with a clear error.
+
+use std::path::Path;
+use std::process::{Command, Output};
+
+fn dppo() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_dppo"))
+}
+
+fn train(out: &Path, args: &[&str]) -> Output {
+    dppo()
+        .args(["train", "--threads", "2", "--out"])
+        .arg(out)
+        .args(args)
+        .output()
+        .unwrap()
+}
+
+const START: [&str; 8] = [
+    "--envs",
+    "4",
+    "--iterations",
+    "2",
+    "--set",
+    "runner.save_interval=1",
+    "--set",
+    "train.num_steps_per_env=8",
+];
+
+fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+#[test]
+fn resume_needs_no_options_and_refuses_changed_ones() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = dir.path().join("run");
+    let o = train(&run, &START);
+    assert!(o.status.success(), "{}", stderr(&o));
+    // The saved config supplies envs, steps and the save interval.
+    let o = train(&run, &["--resume", "--iterations", "3"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(run.join("model_3.json").exists());
+    assert!(String::from_utf8_lossy(&o.stdout).contains("4 envs × 8 steps"));
+    // An explicit option that changes the run is an error naming it.
+    let o = train(
+        &run,
+        &[
+            "--resume",
+            "--iterations",
+            "4",
+            "--set",
+            "runner.save_interval=3",
+        ],
+    );
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("save_interval"), "{}", stderr(&o));
+    // Repeating the original options is fine.
+    let mut same = START.to_vec();
+    same[3] = "4";
+    same.push("--resume");
+    let o = train(&run, &same);
+    assert!(o.status.success(), "{}", stderr(&o));
+}
+
+#[test]
+fn a_damaged_newest_checkpoint_is_skipped_by_name() {
+    let dir = tempfile::tempdir().unwrap();
+    let base = dir.path().join("base");
+    let o = train(&base, &START);
+    assert!(o.status.success(), "{}", stderr(&o));
+    for file in [
+        "model_2.safetensors",
+        "model_2.optim.safetensors",
+        "model_2.json",
+        "model_2.curriculum.json",
+    ] {
+        let run = dir.path().join(file);
+        std::fs::create_dir(&run).unwrap();
+        for e in std::fs::read_dir(&base).unwrap() {
+            let p = e.unwrap().path();
+            std::fs::copy(&p, run.join(p.file_name().unwrap())).unwrap();
+        }
+        let victim = run.join(file);
+        let len = std::fs::metadata(&victim).unwrap().len();
+        let f = std::fs::OpenOptions::new()
+            .write(true)
+            .open(&victim)
+            .unwrap();
+        f.set_len(len / 2).unwrap();
+        let o = train(&run, &["--resume", "--iterations", "3"]);
+        let err = stderr(&o);
+        assert!(o.status.success(), "{file}: {err}");
+        assert!(
+            err.contains("resuming from") && err.contains("model_1") && err.contains("skipped"),
+            "{file}: {err}"
+        );
+        assert!(err.contains("model_2"), "{file}: {err}");
+        // The run went on from iteration 1 and rewrote model_2 whole.
+        assert!(run.join("model_3.json").exists(), "{file}");
+        let o = train(&run, &["--resume", "--iterations", "3"]);
+        assert!(!stderr(&o).contains("skipped"), "{file}: {}", stderr(&o));
+    }
+}
+
+#[test]
+fn a_run_whose_every_minibatch_fails_stops_and_keeps_its_checkpoints() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = dir.path().join("run");
+    let mut args = START.to_vec();
+    args[3] = "8";
+    args.extend(["--set", "env.rewards.orientation.weight=1e30"]);
+    let o = train(&run, &args);
+    let err = stderr(&o);
+    assert!(!o.status.success(), "{err}");
+    assert!(
+        err.contains("non-finite") && err.contains("last 3 iterations"),
+        "{err}"
+    );
+    let errors: Vec<&str> = err.lines().filter(|l| l.starts_with("error: ")).collect();
+    assert_eq!(errors.len(), 1, "{err}");
+    assert!(errors[0].contains("model_2"), "{err}");
+    // Stopped at iteration 3, before saving it; the earlier checkpoints are intact.
+    assert!(run.join("model_2.json").exists());
+    assert!(!run.join("model_3.json").exists());
+}
