@@ -205,3 +205,35 @@ fn restart_depends_only_on_the_seed_and_the_curriculum() {
     }
     assert_eq!(a.observations(), b.observations());
 }
+
+#[test]
+fn resets_place_the_lowest_foot_point_just_above_the_terrain() {
+    // Every type and level, with the reset's joint randomisation on: the robot neither starts
+    // inside the ground nor drops from a height.
+    let mut env = common::env(common::quiet_config(64), &TerrainConfig::default(), 9);
+    env.reset();
+    let clearance = dppo_locomotion::robot::config::FOOT_CLEARANCE;
+    let feet: Vec<usize> = env
+        .world()
+        .index
+        .feet
+        .iter()
+        .flat_map(|f| f.geoms.clone())
+        .collect();
+    for e in env.envs() {
+        let data = e.data();
+        let lowest = feet
+            .iter()
+            .map(|&g| {
+                let p = data.geom_xpos()[g];
+                let ground = env.world().terrain.field().height_at(p[0], p[1]);
+                dppo_locomotion::env::geom_lowest_z(data, g) - ground
+            })
+            .fold(f64::INFINITY, f64::min);
+        assert!(
+            (lowest - clearance).abs() < 1e-9,
+            "env {}: {lowest}",
+            e.env_id
+        );
+    }
+}

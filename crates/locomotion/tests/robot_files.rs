@@ -116,7 +116,7 @@ fn error_for(xml: &str, toml: &str) -> String {
 #[test]
 fn bad_robot_descriptions_give_one_line_errors() {
     let cases = [
-        (DEFAULT_MJCF.to_string(), DEFAULT_ROBOT_TOML.replace("\"knee_pitch_l_joint\"\ndefault", "\"knee_l\"\ndefault"), "knee_l"),
+        (DEFAULT_MJCF.to_string(), DEFAULT_ROBOT_TOML.replace("\"knee_pitch_l_joint\"", "\"knee_l\""), "knee_l"),
         (DEFAULT_MJCF.to_string(), DEFAULT_ROBOT_TOML.replace("base_body = \"pelvis\"", "base_body = \"torso\""), "torso"),
         (DEFAULT_MJCF.to_string(), DEFAULT_ROBOT_TOML.replace("base_body = \"pelvis\"", "base_body = \"hip_roll_l_link\""), "free joint"),
         (DEFAULT_MJCF.to_string(), DEFAULT_ROBOT_TOML.replace("\"foot_l_toe_l\"", "\"thigh_l\""), "thigh_l"),

@@ -16,7 +16,7 @@ use dppo_terrain::{Curriculum, CurriculumConfig, Terrain, TerrainConfig};
 use dppo_vecenv::{EnvSpec, EpisodeInfo, Observations, StepOut, VecEnv};
 use rayon::prelude::*;
 
-pub use sensing::{BodyRole, Data};
+pub use sensing::{BodyRole, Data, geom_lowest_z};
 pub use state::{EnvState, Rows, StepFlags, TRACKING_ERROR_NAMES};
 pub use world::World;
 

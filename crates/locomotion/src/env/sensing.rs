@@ -165,6 +165,28 @@ pub fn contacts(
     }
 }
 
+/// Height of geom `g`'s lowest point (world z, m) in the current kinematics: exact for spheres,
+/// capsules and boxes; other shapes use the corners of their bounding box (an underestimate).
+pub fn geom_lowest_z(data: &Data, g: usize) -> f64 {
+    let model = data.model();
+    let c = data.geom_xpos()[g];
+    let m = data.geom_xmat()[g];
+    let size = model.geom_size()[g];
+    // Row 2 of the rotation: how much each local axis points up.
+    let up = [m[6].abs(), m[7].abs(), m[8].abs()];
+    let depth = match model.geom_type()[g] {
+        MjtGeomBase::mjGEOM_SPHERE => size[0],
+        MjtGeomBase::mjGEOM_CAPSULE => size[0] + up[2] * size[1],
+        MjtGeomBase::mjGEOM_BOX => up[0] * size[0] + up[1] * size[1] + up[2] * size[2],
+        _ => {
+            let aabb = model.geom_aabb()[g];
+            let local_z = m[6] * aabb[0] + m[7] * aabb[1] + m[8] * aabb[2];
+            return c[2] + local_z - (up[0] * aabb[3] + up[1] * aabb[4] + up[2] * aabb[5]);
+        }
+    };
+    c[2] - depth
+}
+
 /// Speed (m/s) and heading (rad) of each foot.
 pub fn feet(data: &Data, index: &RobotIndex, speed: &mut [f64], yaw: &mut [f64]) {
     let xmat = data.xmat();

@@ -18,6 +18,7 @@ use crate::gait::{GaitClock, GaitParams};
 use crate::math::{wrap_angle, yaw_quat};
 use crate::observations::{self, ObsLayout, PrivilegedInputs, ProprioInputs};
 use crate::rewards::{self, NUM_TERMS, RewardState, TERM_NAMES};
+use crate::robot::config::FOOT_CLEARANCE;
 use crate::robot::{Drive, JointIndex};
 
 /// The observation rows of one env, borrowed from the batch buffers.
@@ -265,7 +266,7 @@ impl EnvState {
             qpos[a..a + 3].copy_from_slice(&[
                 self.spawn[0],
                 self.spawn[1],
-                ground + world.base_init_height,
+                ground + world.base_init_height.unwrap_or(1.0),
             ]);
             qpos[a + 3..a + 7].copy_from_slice(&yaw_quat(yaw));
             for (i, j) in idx.joints.iter().enumerate() {
@@ -277,6 +278,9 @@ impl EnvState {
             }
         }
         self.data.qvel_mut().iter_mut().for_each(|v| *v = 0.0);
+        if world.base_init_height.is_none() {
+            self.place_feet_above_ground(world);
+        }
         self.target.copy_from_slice(&world.q_default);
         self.prev_target.copy_from_slice(&world.q_default);
         self.apply_drives(world, 0);
@@ -314,6 +318,27 @@ impl EnvState {
 
         let base = self.sense(world);
         self.write_observations(world, &base, rows, true);
+    }
+
+    /// Shifts the base vertically so that the lowest foot point of the pose in `qpos` is
+    /// [`FOOT_CLEARANCE`] above the terrain beneath it.
+    fn place_feet_above_ground(&mut self, world: &World) {
+        self.data.kinematics();
+        let field = world.terrain.field();
+        let clearance = world
+            .index
+            .feet
+            .iter()
+            .flat_map(|f| &f.geoms)
+            .map(|&g| {
+                let p = self.data.geom_xpos()[g];
+                sensing::geom_lowest_z(&self.data, g) - field.height_at(p[0], p[1])
+            })
+            .fold(f64::INFINITY, f64::min);
+        if clearance.is_finite() {
+            let z = world.index.base_qpos + 2;
+            self.data.qpos_mut()[z] += FOOT_CLEARANCE - clearance;
+        }
     }
 
     /// Applies `action` (one row, policy order) for one env step.

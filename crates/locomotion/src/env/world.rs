@@ -36,7 +36,7 @@ pub struct World {
     /// `q_target = q_default + action_scale · a`.
     pub action_scale: f64,
     /// Base height at reset, above the terrain.
-    pub base_init_height: f64,
+    pub base_init_height: Option<f64>,
     /// Total mass times gravity (N), the unit of foot forces.
     pub body_weight: f64,
     /// Env steps per episode.

@@ -55,6 +55,10 @@ pub struct SwingReferenceJoint {
     pub scale: f64,
 }
 
+/// Gap between the lowest foot point and the terrain when a robot is placed from forward
+/// kinematics at reset (m): it lands within a few physics steps, without starting in contact.
+pub const FOOT_CLEARANCE: f64 = 0.015;
+
 /// Everything the env needs to know about a robot beyond its MJCF.
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields)]
@@ -71,8 +75,11 @@ pub struct RobotConfig {
     /// Bodies whose contact with the terrain is penalised.
     #[serde(default)]
     pub penalised_contacts: Vec<String>,
-    /// Base height above the terrain at reset (m).
-    pub base_init_height: f64,
+    /// Base height above the terrain at reset (m). When absent, every reset places the robot
+    /// from forward kinematics of its (randomised) initial pose so that its lowest foot point is
+    /// [`FOOT_CLEARANCE`] above the terrain under it.
+    #[serde(default)]
+    pub base_init_height: Option<f64>,
     /// `q_target = q_default + action_scale · action`.
     pub action_scale: f64,
     /// Arm joints (for the arm DoF penalty); each must be in `joints`.
@@ -221,7 +228,7 @@ impl RobotConfig {
                 return Err(format!("foot `{}` has no geoms", f.body));
             }
         }
-        if !(self.action_scale > 0.0 && self.base_init_height > 0.0) {
+        if !(self.action_scale > 0.0 && self.base_init_height.is_none_or(|h| h > 0.0)) {
             return Err("action_scale and base_init_height must be > 0".into());
         }
         Ok(())
