@@ -5,7 +5,7 @@
 //! The crate knows nothing of MuJoCo: it is handed a [`VecEnv`](dppo_vecenv::VecEnv) and reads
 //! the observation groups its config names. The layout follows rsl_rl, one concept per file
 //! named after the algorithm's nouns: [`storage`] (rollout buffer, GAE), [`algorithms`] (PPO),
-//! [`runner`] (collect + update), [`checkpoint`], [`tasks`] and [`config`]; [`bench`] times
+//! [`runner`] (collect + update), [`checkpoint`], [`tasks`] and [`config`]; [`bench`](mod@bench) times
 //! learning on the paper's networks.
 //!
 //! ```no_run

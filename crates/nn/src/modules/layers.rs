@@ -8,7 +8,7 @@
 //!
 //! Convolutions run **channels-last** (`[batch, length, channels]`): every window is a row of
 //! consecutive values, and channels-last needs no transposes between layers. Each layer with
-//! its activation is one fused op of [`kernels`](crate::kernels) (one `gemm` plus one point-wise
+//! its activation is one fused op, [`crate::kernels::linear`] (one `gemm` plus one point-wise
 //! pass forward, a hand-written backward), which is where the CPU time of the networks goes.
 
 use candle_core::{D, Tensor};
