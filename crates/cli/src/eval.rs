@@ -1,17 +1,16 @@
 //! `dppo eval`: the evaluation suite of `dppo_locomotion::eval` on a checkpoint's
 //! deterministic policy, as a Markdown table or JSON.
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
 use anyhow::{Context, Result, bail};
 use clap::Args;
 use dppo_locomotion::eval::{self, EvalCase, EvalRow, SuiteConfig};
-use dppo_rl::{OnPolicyRunner, checkpoint};
-use dppo_vecenv::VecEnv;
 use serde::Serialize;
 
 use crate::config::Config;
-use crate::{CommonArgs, runtime, train};
+use crate::policy::{load_policy, resolve_checkpoint, run_config};
+use crate::{CommonArgs, runtime};
 
 /// Options of `dppo eval`.
 #[derive(Args)]
@@ -79,48 +78,6 @@ pub fn run(args: &EvalArgs) -> Result<()> {
         print!("{}", markdown(&report));
     }
     Ok(())
-}
-
-/// A checkpoint stem from a path: a run folder gives its newest complete checkpoint.
-pub fn resolve_checkpoint(path: &Path) -> Result<PathBuf> {
-    if path.is_dir() {
-        return match train::newest_checkpoint(path)? {
-            Some((_, stem)) => Ok(stem),
-            None => bail!("{} holds no checkpoint (model_N.json)", path.display()),
-        };
-    }
-    let paths = checkpoint::CheckpointPaths::new(path);
-    if !paths.sidecar.is_file() {
-        bail!(
-            "no checkpoint at {} ({} is missing)",
-            path.display(),
-            paths.sidecar.display()
-        );
-    }
-    Ok(paths.sidecar.with_extension(""))
-}
-
-/// The config a checkpoint was trained with: its run folder's `config.toml` unless `--config`
-/// names another, then `--set` and `--seed` on top.
-fn run_config(common: &CommonArgs, stem: &Path) -> Result<Config> {
-    let saved = stem.parent().map(|d| d.join(train::CONFIG_FILE));
-    let mut common = common.clone();
-    if common.config.is_none() {
-        common.config = saved.filter(|p| p.is_file());
-    }
-    common.config()
-}
-
-/// Loads the checkpoint's learner for the env of `cfg` (built with one env, for its layout).
-fn load_policy(
-    cfg: &Config,
-    robot: &dppo_locomotion::RobotDescription,
-    stem: &Path,
-) -> Result<OnPolicyRunner> {
-    let mut one = cfg.clone();
-    one.env.num_envs = 1;
-    let spec = runtime::env(&one, robot)?.spec().clone();
-    checkpoint::load(stem, &spec).with_context(|| format!("cannot load {}", stem.display()))
 }
 
 /// `TYPE` or `TYPE:LEVEL` rows; none means the default suite of the run's terrain.

@@ -6,6 +6,8 @@ mod config;
 mod demo;
 mod episode_log;
 mod eval;
+mod play;
+mod policy;
 mod runtime;
 mod train;
 
@@ -39,6 +41,9 @@ enum Command {
     /// Evaluate a checkpoint's deterministic policy on the terrain suite (success, falls,
     /// distance, tracking error per terrain type and level).
     Eval(eval::EvalArgs),
+    /// Run one episode of a checkpoint's policy and write its trajectory (CSV), plots of velocity
+    /// and foot contacts (PNG) and a video (GIF).
+    Play(play::PlayArgs),
     /// Run the teacher env for a while with a standing policy and report what happens.
     Demo(DemoArgs),
     /// Measure speed.
@@ -128,6 +133,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         }
         Command::Train(args) => train::run(&args),
         Command::Eval(args) => eval::run(&args),
+        Command::Play(args) => play::run(&args),
         Command::Demo(args) => demo::run(&args.common, args.envs, args.seconds),
         Command::Bench {
             what: BenchWhat::Env(args),

@@ -25,6 +25,9 @@ pub enum Error {
     /// The terrain could not be built.
     #[error("terrain error: {0}")]
     Terrain(String),
+    /// Frames could not be rendered (no OpenGL context, a bad frame size).
+    #[error("render error: {0}")]
+    Render(String),
     /// The policy driving an evaluation failed.
     #[error("policy error: {0}")]
     Policy(String),

@@ -17,9 +17,10 @@ pub mod eval;
 pub mod gait;
 pub mod math;
 pub mod observations;
+pub mod render;
 pub mod rewards;
 
 pub use config::EnvConfig;
-pub use env::LocomotionEnv;
+pub use env::{LocomotionEnv, TRACKING_ERROR_NAMES};
 pub use robot::RobotDescription;
 pub mod bench;

@@ -1,12 +1,15 @@
-//! Scalar logs of a training run, in the two forms users open: TensorBoard event files
-//! ([`TensorBoardWriter`]) and a CSV with one row per iteration ([`CsvWriter`]).
+//! What a run shows its user: scalar logs in the two forms users open — TensorBoard event files
+//! ([`TensorBoardWriter`]) and a CSV with one row per iteration ([`CsvWriter`]) —, PNG charts
+//! ([`plot`]) and GIF videos ([`video`]).
 //!
 //! Both append and flush after every record, so a killed run leaves readable logs up to its
 //! last iteration, and a resumed run appends to them.
 #![warn(missing_docs)]
 
 mod csv;
+pub mod plot;
 mod tensorboard;
+pub mod video;
 
 pub use csv::CsvWriter;
 pub use tensorboard::{TensorBoardWriter, read_scalars};

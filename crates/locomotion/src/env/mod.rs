@@ -17,7 +17,7 @@ use dppo_vecenv::{EnvSpec, EpisodeInfo, Observations, StepOut, VecEnv};
 use rayon::prelude::*;
 
 pub use sensing::{BodyRole, Data, geom_lowest_z};
-pub use state::{EnvState, Rows, StepFlags, TRACKING_ERROR_NAMES};
+pub use state::{EnvState, Probe, Rows, StepFlags, TRACKING_ERROR_NAMES};
 pub use world::World;
 
 use crate::config::EnvConfig;

@@ -55,6 +55,27 @@ impl StepFlags {
     }
 }
 
+/// One env's state as a trajectory log sees it.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Probe {
+    /// Base position (world, m).
+    pub pos: [f64; 3],
+    /// Base roll, pitch, yaw (rad).
+    pub rpy: [f64; 3],
+    /// Measured `(vx, vy, ωz)` in the yaw frame.
+    pub velocity: [f64; 3],
+    /// Commanded `(vx, vy, ωz)`.
+    pub command: [f64; 3],
+    /// Contact force of each foot, in body weights.
+    pub foot_force: Vec<f64>,
+    /// The gait's expected stance indicator of each foot, `E[I_stance]` in `[0, 1]`.
+    pub expected_stance: Vec<f64>,
+    /// Gait phase φ ∈ [0, 1).
+    pub phase: f64,
+    /// Planar distance from the spawn point (m).
+    pub distance: f64,
+}
+
 /// Episode extras with the mean absolute tracking error of vx, vy (m/s) and ωz (rad/s).
 pub const TRACKING_ERROR_NAMES: [&str; 3] = [
     "tracking_error_vx",
@@ -79,6 +100,8 @@ pub struct EnvState {
     command: [f64; 3],
     /// A command that replaces every draw (evaluation, play).
     pinned_command: Option<[f64; 3]>,
+    /// A spawn heading (rad) that replaces every draw (play).
+    pinned_heading: Option<f64>,
     steps_to_resample: usize,
     gait: GaitClock,
     action: Vec<f64>,
@@ -146,6 +169,7 @@ impl EnvState {
             tracking_error_sums: [0.0; 3],
             command: [0.0; 3],
             pinned_command: None,
+            pinned_heading: None,
             steps_to_resample: 0,
             gait: GaitClock::new(GaitParams {
                 cycle_time: 1.0,
@@ -220,6 +244,12 @@ impl EnvState {
         self.pinned_command = c;
     }
 
+    /// Makes `yaw` (rad, 0 faces +x, the level axis) the spawn heading from the next reset on;
+    /// `None` goes back to random headings. The draw is still made, as for [`Self::pin_command`].
+    pub fn pin_heading(&mut self, yaw: Option<f64>) {
+        self.pinned_heading = yaw;
+    }
+
     /// This episode's randomisation.
     pub fn draw(&self) -> &EpisodeDraw {
         &self.draw
@@ -228,6 +258,28 @@ impl EnvState {
     /// The gait clock.
     pub fn gait(&self) -> &GaitClock {
         &self.gait
+    }
+
+    /// What a trajectory log records of this env now (after a step or a reset).
+    pub fn probe(&self, world: &World) -> Probe {
+        let base = sensing::base_state(&self.data, &world.index);
+        let expected_stance = world
+            .cfg
+            .gait
+            .leg_offsets
+            .iter()
+            .map(|&o| self.gait.expected_indicators(&world.vm, o).1)
+            .collect();
+        Probe {
+            pos: base.pos,
+            rpy: base.rpy,
+            velocity: base.yaw_frame_vel,
+            command: self.command,
+            foot_force: self.foot_force_bw.clone(),
+            expected_stance,
+            phase: self.gait.phase,
+            distance: self.distance_walked,
+        }
     }
 
     /// Starts a new episode on tile `tile` and writes its first observations.
@@ -254,7 +306,8 @@ impl EnvState {
             center[0] + uniform(&mut self.rng, [-0.5, 0.5]),
             center[1] + uniform(&mut self.rng, [-0.5, 0.5]),
         ];
-        let yaw = uniform(&mut self.rng, [-std::f64::consts::PI, std::f64::consts::PI]);
+        let drawn = uniform(&mut self.rng, [-std::f64::consts::PI, std::f64::consts::PI]);
+        let yaw = self.pinned_heading.unwrap_or(drawn);
         let ground = world
             .terrain
             .field()

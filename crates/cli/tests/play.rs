@@ -1,0 +1,116 @@
+//! `dppo play` end to end: one episode of a fresh checkpoint gives a trajectory, two charts and
+//! a video whose frames show the robot on the terrain (rendered by MuJoCo, headless).
+
+use std::path::Path;
+use std::process::Command;
+
+fn dppo() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_dppo"))
+}
+
+fn tiny_run(out: &Path) {
+    let o = dppo()
+        .args([
+            "train",
+            "--envs",
+            "4",
+            "--iterations",
+            "1",
+            "--threads",
+            "2",
+        ])
+        .args(["--set", "train.num_steps_per_env=8", "--out"])
+        .arg(out)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+}
+
+/// Luminance of every pixel of each frame.
+fn frames(path: &Path) -> (usize, usize, Vec<Vec<u8>>) {
+    let mut opts = gif::DecodeOptions::new();
+    opts.set_color_output(gif::ColorOutput::RGBA);
+    let mut d = opts.read_info(std::fs::File::open(path).unwrap()).unwrap();
+    let (w, h) = (d.width() as usize, d.height() as usize);
+    let mut out = Vec::new();
+    while let Some(f) = d.read_next_frame().unwrap() {
+        assert_eq!((f.width as usize, f.height as usize), (w, h));
+        out.push(
+            f.buffer
+                .chunks(4)
+                .map(|p| ((p[0] as u32 * 3 + p[1] as u32 * 6 + p[2] as u32) / 10) as u8)
+                .collect(),
+        );
+    }
+    (w, h, out)
+}
+
+#[test]
+fn play_writes_a_trajectory_charts_and_a_video_of_the_robot() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = dir.path().join("run");
+    tiny_run(&run);
+    let out = dir.path().join("play");
+    let o = dppo()
+        .args([
+            "play",
+            "--threads",
+            "2",
+            "--seconds",
+            "1",
+            "--terrain",
+            "stairs_up:6",
+        ])
+        .args(["--command", "0.5,0,0.1", "--checkpoint"])
+        .arg(&run)
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(
+        stdout.contains("ended by") && stdout.contains("distance"),
+        "{stdout}"
+    );
+
+    let csv = std::fs::read_to_string(out.join("trajectory.csv")).unwrap();
+    let mut lines = csv.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    assert!(header.contains(&"cmd_wz") && header.contains(&"ankle_roll_l_link_contact"));
+    let rows: Vec<Vec<f64>> = lines
+        .map(|l| l.split(',').map(|v| v.parse().unwrap()).collect())
+        .collect();
+    assert!(!rows.is_empty() && rows.len() <= 51, "{} rows", rows.len());
+    let wz = header.iter().position(|h| *h == "cmd_wz").unwrap();
+    assert!(rows.iter().all(|r| r.len() == header.len() && r[wz] == 0.1));
+
+    for chart in ["velocity.png", "contacts.png"] {
+        let bytes = std::fs::read(out.join(chart)).unwrap();
+        assert_eq!(&bytes[1..4], b"PNG", "{chart}");
+    }
+
+    let (w, h, video) = frames(&out.join("video.gif"));
+    assert_eq!((w, h), (640, 360));
+    assert!(video.len() >= 10, "{} frames", video.len());
+    let first = &video[0];
+    // The sky (top rows) and the terrain (bottom rows) differ: the ground is drawn.
+    let mean = |rows: std::ops::Range<usize>| {
+        let px: Vec<u32> = rows
+            .flat_map(|y| (0..w).map(move |x| y * w + x))
+            .map(|i| first[i] as u32)
+            .collect();
+        px.iter().sum::<u32>() as f64 / px.len() as f64
+    };
+    let (sky, ground) = (mean(0..10), mean(h - 10..h));
+    assert!(
+        (ground - sky).abs() > 10.0,
+        "sky {sky:.0}, ground {ground:.0}"
+    );
+    // The robot, tracked by the camera, stands out from the ground in the middle of the frame.
+    let robot_px = (h / 4..3 * h / 4)
+        .flat_map(|y| (w / 3..2 * w / 3).map(move |x| y * w + x))
+        .filter(|&i| (first[i] as f64 - ground).abs() > 25.0)
+        .count();
+    assert!(robot_px > 500, "{robot_px} robot pixels");
+}

@@ -1,0 +1,143 @@
+//! Animated GIFs from RGB frames (a video anyone can open, with no encoder to install).
+//!
+//! Frames are quantised to a 256-colour palette each (NeuQuant, the `gif` crate's); the file is
+//! written under a temporary name and renamed when finished, so a killed run leaves no
+//! half-written video.
+
+use std::fs::File;
+use std::io::BufWriter;
+use std::path::{Path, PathBuf};
+
+use crate::{Error, Result};
+
+/// Writes RGB frames of one size to a looping GIF.
+pub struct GifWriter {
+    encoder: Option<gif::Encoder<BufWriter<File>>>,
+    path: PathBuf,
+    tmp: PathBuf,
+    width: u16,
+    height: u16,
+    delay_cs: u16,
+    frames: usize,
+}
+
+impl GifWriter {
+    /// A GIF of `width × height` frames shown `1/fps` s each (rounded to GIF's 10 ms steps).
+    pub fn create(path: &Path, width: usize, height: usize, fps: f64) -> Result<Self> {
+        let corrupt = |why: String| Error::Corrupt {
+            path: path.to_path_buf(),
+            why,
+        };
+        let (Ok(w), Ok(h)) = (u16::try_from(width), u16::try_from(height)) else {
+            return Err(corrupt(format!("{width}×{height} is too large for a GIF")));
+        };
+        if !(fps > 0.0 && fps <= 100.0) {
+            return Err(corrupt(format!(
+                "{fps} frames per second: must be in (0, 100]"
+            )));
+        }
+        let tmp = path.with_extension("gif.tmp");
+        let file = File::create(&tmp).map_err(|source| Error::Io {
+            path: tmp.clone(),
+            source,
+        })?;
+        let mut encoder = gif::Encoder::new(BufWriter::new(file), w, h, &[])
+            .map_err(|e| corrupt(e.to_string()))?;
+        encoder
+            .set_repeat(gif::Repeat::Infinite)
+            .map_err(|e| corrupt(e.to_string()))?;
+        Ok(Self {
+            encoder: Some(encoder),
+            path: path.to_path_buf(),
+            tmp,
+            width: w,
+            height: h,
+            delay_cs: (100.0 / fps).round().max(1.0) as u16,
+            frames: 0,
+        })
+    }
+
+    /// Appends one frame: `width × height × 3` bytes, RGB, top row first.
+    pub fn push_rgb(&mut self, rgb: &[u8]) -> Result<()> {
+        let expected = self.width as usize * self.height as usize * 3;
+        let corrupt = |why: String| Error::Corrupt {
+            path: self.path.clone(),
+            why,
+        };
+        if rgb.len() != expected {
+            return Err(corrupt(format!(
+                "frame has {} bytes, expected {expected}",
+                rgb.len()
+            )));
+        }
+        // Speed 30, NeuQuant's fastest sampling: flat-shaded scenes of a few dozen colours lose
+        // nothing visible to it.
+        let mut frame = gif::Frame::from_rgb_speed(self.width, self.height, rgb, 30);
+        frame.delay = self.delay_cs;
+        let encoder = self.encoder.as_mut().expect("not finished");
+        encoder
+            .write_frame(&frame)
+            .map_err(|e| corrupt(e.to_string()))?;
+        self.frames += 1;
+        Ok(())
+    }
+
+    /// Frames written so far.
+    pub fn frames(&self) -> usize {
+        self.frames
+    }
+
+    /// Ends the file and moves it to its name.
+    pub fn finish(mut self) -> Result<()> {
+        let encoder = self.encoder.take().expect("finished once");
+        let writer = encoder.into_inner().map_err(|source| Error::Io {
+            path: self.tmp.clone(),
+            source,
+        })?;
+        writer
+            .into_inner()
+            .map_err(|e| Error::Io {
+                path: self.tmp.clone(),
+                source: e.into_error(),
+            })?
+            .sync_all()
+            .map_err(|source| Error::Io {
+                path: self.tmp.clone(),
+                source,
+            })?;
+        std::fs::rename(&self.tmp, &self.path).map_err(|source| Error::Io {
+            path: self.path.clone(),
+            source,
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn frames_round_trip_through_a_gif_decoder() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("v.gif");
+        let (w, h) = (32, 16);
+        let mut g = GifWriter::create(&p, w, h, 25.0).unwrap();
+        for k in 0..3u8 {
+            let rgb: Vec<u8> = (0..w * h).flat_map(|_| [80 * k, 200, 30]).collect();
+            g.push_rgb(&rgb).unwrap();
+        }
+        assert!(g.push_rgb(&[0; 5]).is_err());
+        g.finish().unwrap();
+        let mut opts = gif::DecodeOptions::new();
+        opts.set_color_output(gif::ColorOutput::RGBA);
+        let mut d = opts.read_info(File::open(&p).unwrap()).unwrap();
+        let mut n = 0;
+        while let Some(f) = d.read_next_frame().unwrap() {
+            assert_eq!((f.width, f.height, f.delay), (32, 16, 4));
+            let px = &f.buffer[..4];
+            assert!((px[0] as i32 - 80 * n).abs() <= 8 && (px[1] as i32 - 200).abs() <= 8);
+            n += 1;
+        }
+        assert_eq!(n, 3);
+    }
+}
