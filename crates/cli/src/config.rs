@@ -44,6 +44,11 @@ pub struct RunnerConfig {
     /// Stop the run (without saving) after this many consecutive iterations in which every
     /// minibatch was skipped for a non-finite loss or gradient.
     pub max_skipped_iterations: u64,
+    /// Iterations between evaluations on the suite (`dppo eval`'s, smaller): every terrain type
+    /// at its easiest level and at two thirds of the way up, logged as `Eval/…`; 0 turns it off.
+    pub eval_interval: u64,
+    /// Episodes per row of those evaluations.
+    pub eval_episodes: usize,
 }
 
 impl Default for RunnerConfig {
@@ -52,6 +57,8 @@ impl Default for RunnerConfig {
             iterations: 1500,
             save_interval: 50,
             max_skipped_iterations: 3,
+            eval_interval: 50,
+            eval_episodes: 6,
         }
     }
 }

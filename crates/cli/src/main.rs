@@ -7,6 +7,7 @@ mod demo;
 mod episode_log;
 mod eval;
 mod play;
+mod plot;
 mod policy;
 mod runtime;
 mod train;
@@ -44,6 +45,9 @@ enum Command {
     /// Run one episode of a checkpoint's policy and write its trajectory (CSV), plots of velocity
     /// and foot contacts (PNG) and a video (GIF).
     Play(play::PlayArgs),
+    /// Draw a run's learning curves (return, episode length, terrain level, evaluation success,
+    /// tracking error, action σ) as PNGs from its progress.csv.
+    Plot(plot::PlotArgs),
     /// Run the teacher env for a while with a standing policy and report what happens.
     Demo(DemoArgs),
     /// Measure speed.
@@ -134,6 +138,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Train(args) => train::run(&args),
         Command::Eval(args) => eval::run(&args),
         Command::Play(args) => play::run(&args),
+        Command::Plot(args) => plot::run(&args),
         Command::Demo(args) => demo::run(&args.common, args.envs, args.seconds),
         Command::Bench {
             what: BenchWhat::Env(args),

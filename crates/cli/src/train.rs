@@ -96,7 +96,9 @@ pub fn run(args: &TrainArgs) -> Result<()> {
     let mut tb = TensorBoardWriter::create(out)?;
     let csv_path = out.join("progress.csv");
     drop_rows_after(&csv_path, start)?;
-    let mut csv = CsvWriter::open(&csv_path, &COLUMNS)?;
+    let columns = columns();
+    let column_refs: Vec<&str> = columns.iter().map(String::as_str).collect();
+    let mut csv = CsvWriter::open(&csv_path, &column_refs)?;
     let bar = ProgressBar::new(total).with_position(start);
     bar.set_style(
         ProgressStyle::with_template(
@@ -135,7 +137,27 @@ pub fn run(args: &TrainArgs) -> Result<()> {
         unstable_before += unstable;
         let episodes = log.take();
         let level = log.inner().curriculum().mean_level();
-        let row = scalars(&stats, level, &episodes);
+        let mut row = scalars(&stats, level, &episodes);
+        let every = cfg.runner.eval_interval;
+        if every > 0 && stats.iteration % every == 0 {
+            let report = evaluate(&cfg, &robot, &runner)?;
+            let msg = format!(
+                "eval at iteration {}: success {:.2}, falls {:.2}, distance {:.2} m, vx error {:.3} m/s ({} episodes, {:.1} s)",
+                stats.iteration,
+                report.success_rate,
+                report.fall_rate,
+                report.distance_m,
+                report.tracking_error_vx,
+                report.episodes,
+                report.seconds
+            );
+            if bar.is_hidden() {
+                println!("{msg}");
+            } else {
+                bar.println(msg);
+            }
+            row.extend(report.scalars());
+        }
         tb.scalars(
             stats.iteration as i64,
             &row.iter()
@@ -143,7 +165,7 @@ pub fn run(args: &TrainArgs) -> Result<()> {
                 .collect::<Vec<_>>(),
         )?;
         csv.row(
-            &COLUMNS
+            &columns
                 .iter()
                 .map(|c| {
                     row.iter()
@@ -172,7 +194,119 @@ pub fn run(args: &TrainArgs) -> Result<()> {
     Ok(())
 }
 
-/// Columns of `progress.csv` (the same names as the TensorBoard tags).
+/// Columns of `progress.csv` (the same names as the TensorBoard tags): the learner's, the
+/// episode means of every reward term, distance and tracking error, and the evaluation's
+/// (empty between evaluations).
+fn columns() -> Vec<String> {
+    let mut c: Vec<String> = COLUMNS.iter().map(|s| s.to_string()).collect();
+    c.extend(
+        dppo_locomotion::rewards::TERM_NAMES
+            .iter()
+            .map(|n| format!("Episode/rew_{n}")),
+    );
+    c.push("Episode/distance_m".into());
+    c.extend(
+        dppo_locomotion::TRACKING_ERROR_NAMES
+            .iter()
+            .map(|n| format!("Episode/{n}")),
+    );
+    c.extend(EVAL_COLUMNS.iter().map(|s| s.to_string()));
+    c
+}
+
+/// The evaluation's means over its rows.
+const EVAL_COLUMNS: [&str; 5] = [
+    "Eval/success_rate",
+    "Eval/fall_rate",
+    "Eval/distance_m",
+    "Eval/tracking_error_vx",
+    "Eval/episodes",
+];
+
+/// What a training-time evaluation logs.
+struct EvalReport {
+    rows: Vec<dppo_locomotion::eval::EvalRow>,
+    success_rate: f64,
+    fall_rate: f64,
+    distance_m: f64,
+    tracking_error_vx: f64,
+    episodes: usize,
+    seconds: f64,
+}
+
+impl EvalReport {
+    fn scalars(&self) -> Vec<(String, f64)> {
+        let mut v: Vec<(String, f64)> = EVAL_COLUMNS
+            .iter()
+            .zip([
+                self.success_rate,
+                self.fall_rate,
+                self.distance_m,
+                self.tracking_error_vx,
+                self.episodes as f64,
+            ])
+            .map(|(k, x)| (k.to_string(), x))
+            .collect();
+        v.extend(self.rows.iter().map(|r| {
+            (
+                format!("Eval/success/{}_{}", r.terrain, r.level),
+                r.success_rate,
+            )
+        }));
+        v
+    }
+}
+
+/// The suite of `dppo eval`, small: every terrain type at level 0 and at two thirds of the
+/// way up, `runner.eval_episodes` episodes each, on the learner's deterministic policy. It
+/// builds its own env and draws nothing from the run's random streams, so resuming stays exact.
+fn evaluate(
+    cfg: &crate::config::Config,
+    robot: &dppo_locomotion::RobotDescription,
+    runner: &OnPolicyRunner,
+) -> Result<EvalReport> {
+    use dppo_locomotion::eval::{self, EvalCase, SuiteConfig};
+    let t0 = Instant::now();
+    let levels = eval::default_levels(&cfg.terrain);
+    let hard = levels[levels.len().saturating_sub(2)];
+    let mut types = cfg.terrain.types.clone();
+    types.dedup();
+    let mut cases = Vec::new();
+    for t in types {
+        for level in [0, hard] {
+            let case = EvalCase { terrain: t, level };
+            if !cases.contains(&case) {
+                cases.push(case);
+            }
+        }
+    }
+    let suite = SuiteConfig {
+        cases,
+        episodes: cfg.runner.eval_episodes.max(1),
+        commands: eval::DEFAULT_COMMANDS.to_vec(),
+        noise_scale: 1.0,
+        seed: cfg.seed,
+    };
+    let rows = eval::evaluate(&cfg.env, &cfg.terrain, robot, &suite, |obs, actions| {
+        runner
+            .act_deterministic(obs, actions)
+            .map_err(|e| e.to_string())
+    })?;
+    let mean = |f: &dyn Fn(&eval::EvalRow) -> f64| {
+        rows.iter().map(f).sum::<f64>() / rows.len().max(1) as f64
+    };
+    Ok(EvalReport {
+        success_rate: mean(&|r| r.success_rate),
+        fall_rate: mean(&|r| r.fall_rate),
+        distance_m: mean(&|r| r.mean_distance_m),
+        tracking_error_vx: mean(&|r| r.tracking_error.vx),
+        episodes: rows.iter().map(|r| r.episodes).sum(),
+        seconds: t0.elapsed().as_secs_f64(),
+        rows,
+    })
+}
+
+/// The learner's columns of `progress.csv`.
 const COLUMNS: [&str; 16] = [
     "iteration",
     "Train/total_env_steps",

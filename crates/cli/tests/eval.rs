@@ -118,3 +118,70 @@ fn bad_rows_and_missing_checkpoints_are_one_line_errors() {
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(!o.status.success() && err.contains("level 12"), "{err}");
 }
+
+#[test]
+fn training_logs_the_suite_every_eval_interval_and_plot_draws_the_curves() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = dir.path().join("run");
+    let o = dppo()
+        .args([
+            "train",
+            "--envs",
+            "4",
+            "--iterations",
+            "3",
+            "--threads",
+            "2",
+        ])
+        .args([
+            "--set",
+            "train.num_steps_per_env=8",
+            "--set",
+            "runner.eval_interval=2",
+        ])
+        .args([
+            "--set",
+            "runner.eval_episodes=2",
+            "--set",
+            "env.episode_length_s=0.2",
+        ])
+        .arg("--out")
+        .arg(&run)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        stdout.contains("eval at iteration 2") && !stdout.contains("eval at iteration 3"),
+        "{stdout}"
+    );
+    let csv = std::fs::read_to_string(run.join("progress.csv")).unwrap();
+    let header: Vec<&str> = csv.lines().next().unwrap().split(',').collect();
+    let col = header.iter().position(|h| *h == "Eval/episodes").unwrap();
+    let evals: Vec<String> = csv
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').nth(col).unwrap().to_string())
+        .collect();
+    // Every default terrain type at two levels, two episodes each; none at iteration 1.
+    assert_eq!(evals, ["NaN", "36", "NaN"], "{csv}");
+    assert!(header.contains(&"Episode/rew_tracking_x") && header.contains(&"Episode/distance_m"));
+
+    let o = dppo().arg("plot").arg(&run).output().unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    for f in [
+        "return.png",
+        "episode_length.png",
+        "eval.png",
+        "action_std.png",
+    ] {
+        let bytes = std::fs::read(run.join("plots").join(f)).unwrap();
+        assert_eq!(&bytes[1..4], b"PNG", "{f}");
+    }
+    let o = dppo().arg("plot").arg(dir.path()).output().unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !o.status.success() && err.contains("no progress.csv"),
+        "{err}"
+    );
+}
