@@ -35,21 +35,26 @@ pub fn run(common: &CommonArgs, envs: usize, seconds: f64) -> Result<()> {
     let per_second = (1.0 / spec.step_dt).round() as usize;
     let total = (seconds / spec.step_dt).round() as usize;
     let (mut reward_sum, mut episodes, mut steps) = (0.0f64, 0usize, 0usize);
+    let mut causes = FallCauses::default();
     let t = Instant::now();
     for k in 1..=total {
         let out = env.step(&actions);
         reward_sum += out.rewards.iter().map(|&r| r as f64).sum::<f64>();
         episodes += out.episodes.len();
+        for ep in out.episodes {
+            causes.add(ep);
+        }
         steps += spec.num_envs;
         if k % per_second == 0 || k == total {
             let c = env.counters();
             println!(
-                "t={:5.1}s  env steps/s {:8.0}  mean reward/step {:+.4}  episodes {:4}  falls {:4}  time-outs {:4}  unstable {}  terrain level {:.2}",
+                "t={:5.1}s  env steps/s {:8.0}  mean reward/step {:+.4}  episodes {:4}  falls {:4}{}  time-outs {:4}  unstable {}  terrain level {:.2}",
                 k as f64 * spec.step_dt,
                 steps as f64 / t.elapsed().as_secs_f64(),
                 reward_sum / steps as f64,
                 episodes,
                 c.terminations,
+                causes.describe(),
                 c.time_outs,
                 c.unstable_resets,
                 env.curriculum().mean_level(),
@@ -57,4 +62,55 @@ pub fn run(common: &CommonArgs, envs: usize, seconds: f64) -> Result<()> {
         }
     }
     Ok(())
+}
+
+/// Counts of why episodes failed, from the episodes' `fall_*` extras.
+#[derive(Default)]
+struct FallCauses {
+    tilt: usize,
+    height: usize,
+    contact: std::collections::BTreeMap<String, usize>,
+}
+
+impl FallCauses {
+    fn add(&mut self, ep: &dppo_vecenv::EpisodeInfo) {
+        for (k, v) in &ep.extras {
+            if *v < 0.5 {
+                continue;
+            }
+            match k.as_str() {
+                "fall_tilt" => self.tilt += 1,
+                "fall_height" => self.height += 1,
+                _ => {
+                    if let Some(body) = k.strip_prefix("fall_contact/") {
+                        *self.contact.entry(body.to_string()).or_default() += 1;
+                    }
+                }
+            }
+        }
+    }
+
+    /// ` (tilt 3, base height 1, contact: pelvis 2, knee_pitch_l_link 1)`, or nothing.
+    fn describe(&self) -> String {
+        let mut parts = Vec::new();
+        if self.tilt > 0 {
+            parts.push(format!("tilt {}", self.tilt));
+        }
+        if self.height > 0 {
+            parts.push(format!("base height {}", self.height));
+        }
+        if !self.contact.is_empty() {
+            let bodies: Vec<String> = self
+                .contact
+                .iter()
+                .map(|(b, n)| format!("{b} {n}"))
+                .collect();
+            parts.push(format!("contact: {}", bodies.join(", ")));
+        }
+        if parts.is_empty() {
+            String::new()
+        } else {
+            format!(" ({})", parts.join(", "))
+        }
+    }
 }

@@ -206,6 +206,11 @@ fn columns() -> Vec<String> {
     );
     c.push("Episode/distance_m".into());
     c.extend(
+        ["fall_tilt", "fall_height", "fall_contact"]
+            .iter()
+            .map(|n| format!("Episode/{n}")),
+    );
+    c.extend(
         dppo_locomotion::TRACKING_ERROR_NAMES
             .iter()
             .map(|n| format!("Episode/{n}")),

@@ -3,6 +3,7 @@
 
 mod common;
 
+use dppo_locomotion::RobotDescription;
 use dppo_terrain::TerrainConfig;
 use dppo_vecenv::{EpisodeEnd, VecEnv};
 use rand::{Rng, SeedableRng};
@@ -94,6 +95,17 @@ fn same_seed_gives_identical_runs_on_one_and_two_threads() {
     );
 }
 
+/// The episode's `fall_tilt`, `fall_height`, `fall_contact` extras.
+fn fall_causes(ep: &dppo_vecenv::EpisodeInfo) -> [f64; 3] {
+    ["fall_tilt", "fall_height", "fall_contact"].map(|name| {
+        ep.extras
+            .iter()
+            .find(|(k, _)| k == name)
+            .map(|(_, v)| *v)
+            .unwrap_or_else(|| panic!("no {name} in {:?}", ep.extras))
+    })
+}
+
 #[test]
 fn time_outs_and_falls_are_reported_apart() {
     let mut cfg = common::quiet_config(4);
@@ -116,6 +128,7 @@ fn time_outs_and_falls_are_reported_apart() {
             for ep in out.episodes {
                 assert_eq!(ep.end, EpisodeEnd::TimeOut);
                 assert_eq!(ep.length, 25);
+                assert_eq!(fall_causes(ep), [0.0; 3], "a time-out has no fall cause");
                 time_outs += 1;
             }
             // final_obs holds the last state before the reset, obs the new episode's first.
@@ -147,6 +160,25 @@ fn time_outs_and_falls_are_reported_apart() {
                 out.terminated[ep.env] && !out.truncated[ep.env],
                 "episode {i}"
             );
+            // Exactly one cause; a contact names a termination body.
+            let causes = fall_causes(ep);
+            assert_eq!(causes.iter().sum::<f64>(), 1.0, "{:?}", ep.extras);
+            let bodies: Vec<&str> = ep
+                .extras
+                .iter()
+                .filter_map(|(k, _)| k.strip_prefix("fall_contact/"))
+                .collect();
+            assert_eq!(bodies.len(), causes[2] as usize, "{:?}", ep.extras);
+            for b in bodies {
+                assert!(
+                    RobotDescription::default_humanoid()
+                        .config
+                        .termination_contacts
+                        .iter()
+                        .any(|t| t == b),
+                    "{b}"
+                );
+            }
             falls += 1;
         }
     }

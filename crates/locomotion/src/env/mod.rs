@@ -17,7 +17,7 @@ use dppo_vecenv::{EnvSpec, EpisodeInfo, Observations, StepOut, VecEnv};
 use rayon::prelude::*;
 
 pub use sensing::{BodyRole, Data, geom_lowest_z};
-pub use state::{EnvState, Probe, Rows, StepFlags, TRACKING_ERROR_NAMES};
+pub use state::{EnvState, FallCause, Probe, Rows, StepFlags, TRACKING_ERROR_NAMES};
 pub use world::World;
 
 use crate::config::EnvConfig;
@@ -89,6 +89,13 @@ impl LocomotionEnv {
         };
         let (model, index) = build_model(robot, &hf, sim)?;
         let roles = sensing::body_roles(&model, &index);
+        let body_names = (0..model.ffi().nbody as usize)
+            .map(|b| {
+                model
+                    .id_to_name(mujoco_rs::prelude::MjtObjBase::mjOBJ_BODY, b)
+                    .map_or_else(|| format!("body{b}"), str::to_string)
+            })
+            .collect();
         let variants = build_variants(model, index.base_body, &cfg.domain_rand, seed)?;
         let layout = ObsLayout {
             joints: index.joints.len(),
@@ -108,6 +115,7 @@ impl LocomotionEnv {
             max_steps: cfg.max_episode_steps(),
             dt,
             max_cycle_steps: ((cfg.gait.cycle_time[1] / dt).round() as usize).max(1),
+            body_names,
             terrain,
             variants,
             index,

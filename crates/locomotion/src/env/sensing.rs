@@ -118,8 +118,8 @@ pub fn joint_state(
 pub struct ContactSummary {
     /// Force magnitude on each foot (N).
     pub foot_force: Vec<f64>,
-    /// A termination body touches the terrain with more than the threshold force.
-    pub terminating: bool,
+    /// The first termination body touching the terrain with more than the threshold force.
+    pub terminating: Option<usize>,
     /// Number of penalised bodies in contact (counted per contact point).
     pub penalised: usize,
 }
@@ -133,7 +133,7 @@ pub fn contacts(
     out: &mut ContactSummary,
 ) {
     out.foot_force.iter_mut().for_each(|f| *f = 0.0);
-    out.terminating = false;
+    out.terminating = None;
     out.penalised = 0;
     let geom_body = data.model().geom_bodyid();
     for (i, c) in data.contact().iter().enumerate() {
@@ -156,8 +156,8 @@ pub fn contacts(
         if let Some(foot) = role.foot {
             out.foot_force[foot] += mag;
         }
-        if role.terminates && mag > threshold {
-            out.terminating = true;
+        if role.terminates && mag > threshold && out.terminating.is_none() {
+            out.terminating = Some(geom_body[other as usize] as usize);
         }
         if role.penalised && mag > threshold {
             out.penalised += 1;

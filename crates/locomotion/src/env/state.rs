@@ -55,6 +55,17 @@ impl StepFlags {
     }
 }
 
+/// Why an episode failed.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum FallCause {
+    /// Roll or pitch beyond `termination.max_tilt`.
+    Tilt,
+    /// The base below `termination.min_base_height` above the terrain.
+    Height,
+    /// A termination body (its MuJoCo id) touched the terrain.
+    Contact(usize),
+}
+
 /// One env's state as a trajectory log sees it.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Probe {
@@ -130,6 +141,8 @@ pub struct EnvState {
     foot_force_bw: Vec<f64>,
     contacts: ContactSummary,
     warnings: [i32; mjtWarning::mjNWARNING as usize],
+    /// Why the episode failed, on its last step.
+    fall: Option<FallCause>,
     /// The episode that ended on the last step, if any.
     pub finished: Option<EpisodeInfo>,
     /// What the last step produced.
@@ -204,6 +217,7 @@ impl EnvState {
                 ..Default::default()
             },
             warnings: [0; mjtWarning::mjNWARNING as usize],
+            fall: None,
             finished: None,
             flags: StepFlags::default(),
             distance_walked: 0.0,
@@ -366,6 +380,7 @@ impl EnvState {
         self.ret = 0.0;
         self.term_sums = [0.0; NUM_TERMS];
         self.tracking_error_sums = [0.0; 3];
+        self.fall = None;
         self.distance_walked = 0.0;
         self.commanded_distance = 0.0;
 
@@ -468,10 +483,16 @@ impl EnvState {
             },
         );
         let t = &cfg.termination;
-        let terminated = self.contacts.terminating
-            || base.rpy[0].abs() > t.max_tilt
-            || base.rpy[1].abs() > t.max_tilt
-            || base_height < t.min_base_height;
+        self.fall = if let Some(body) = self.contacts.terminating {
+            Some(FallCause::Contact(body))
+        } else if base.rpy[0].abs() > t.max_tilt || base.rpy[1].abs() > t.max_tilt {
+            Some(FallCause::Tilt)
+        } else if base_height < t.min_base_height {
+            Some(FallCause::Height)
+        } else {
+            None
+        };
+        let terminated = self.fall.is_some();
         let truncated = !terminated && self.step >= world.max_steps;
         let mut reward = terms.total(&cfg.rewards, world.dt);
         if terminated {
@@ -594,6 +615,23 @@ impl EnvState {
             .collect();
         extras.push(("terrain_level".into(), self.tile.0 as f64));
         extras.push(("distance_m".into(), self.distance_walked));
+        // 0/1 per episode, so their means over episodes are the shares of each cause.
+        for (name, cause) in [
+            ("fall_tilt", Some(FallCause::Tilt)),
+            ("fall_height", Some(FallCause::Height)),
+            ("fall_contact", None),
+        ] {
+            let hit = match (self.fall, cause) {
+                (Some(FallCause::Contact(_)), None) => true,
+                (Some(f), Some(c)) => f == c,
+                _ => false,
+            };
+            extras.push((name.into(), f64::from(u8::from(hit))));
+        }
+        if let Some(FallCause::Contact(body)) = self.fall {
+            let name = world.body_name(body);
+            extras.push((format!("fall_contact/{name}"), 1.0));
+        }
         let steps = self.step.max(1) as f64;
         for (name, sum) in TRACKING_ERROR_NAMES.iter().zip(self.tracking_error_sums) {
             extras.push((name.to_string(), sum / steps));

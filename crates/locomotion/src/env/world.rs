@@ -45,9 +45,16 @@ pub struct World {
     pub dt: f64,
     /// Longest gait cycle in env steps (the velocity-average window's capacity).
     pub max_cycle_steps: usize,
+    /// Body names by MuJoCo id (for episode reports).
+    pub body_names: Vec<String>,
 }
 
 impl World {
+    /// The name of body `id` (`body<id>` for an unnamed one).
+    pub fn body_name(&self, id: usize) -> &str {
+        self.body_names.get(id).map_or("?", String::as_str)
+    }
+
     /// Soft limits: the middle `fraction` of each joint's range (legged_gym's `soft_dof_pos_limit`).
     pub fn soft_limits(index: &RobotIndex, fraction: f64) -> Vec<[f64; 2]> {
         index
