@@ -206,7 +206,7 @@ fn columns() -> Vec<String> {
     );
     c.push("Episode/distance_m".into());
     c.extend(
-        ["fall_tilt", "fall_height", "fall_contact"]
+        ["fall_tilt", "fall_height", "fall_contact", "out_of_bounds"]
             .iter()
             .map(|n| format!("Episode/{n}")),
     );

@@ -269,3 +269,25 @@ fn resets_place_the_lowest_foot_point_just_above_the_terrain() {
         );
     }
 }
+
+#[test]
+fn leaving_the_terrain_ends_the_episode_as_a_time_out() {
+    let mut env = common::env(common::quiet_config(2), &common::flat_terrain(), 4);
+    env.reset();
+    // Carry env 0 to 0.3 m from the terrain's edge, standing: the next step ends its episode.
+    let base = env.world().index.base_qpos;
+    let [ex, _] = env.world().terrain.field().extent();
+    env.envs_mut()[0].data_mut().qpos_mut()[base] = ex - 0.3;
+    let out = env.step(&vec![0.0f32; 2 * 18]);
+    assert!(out.truncated[0] && !out.terminated[0]);
+    assert!(!out.truncated[1]);
+    let ep = &out.episodes[0];
+    assert_eq!((ep.env, ep.end), (0, EpisodeEnd::TimeOut));
+    let oob = ep
+        .extras
+        .iter()
+        .find(|(k, _)| k == "out_of_bounds")
+        .unwrap()
+        .1;
+    assert_eq!(oob, 1.0);
+}

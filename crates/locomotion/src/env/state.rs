@@ -143,6 +143,8 @@ pub struct EnvState {
     warnings: [i32; mjtWarning::mjNWARNING as usize],
     /// Why the episode failed, on its last step.
     fall: Option<FallCause>,
+    /// The base came within [`World::out_of_bounds`]'s margin of the terrain's edge.
+    out_of_bounds: bool,
     /// The episode that ended on the last step, if any.
     pub finished: Option<EpisodeInfo>,
     /// What the last step produced.
@@ -218,6 +220,7 @@ impl EnvState {
             },
             warnings: [0; mjtWarning::mjNWARNING as usize],
             fall: None,
+            out_of_bounds: false,
             finished: None,
             flags: StepFlags::default(),
             distance_walked: 0.0,
@@ -381,6 +384,7 @@ impl EnvState {
         self.term_sums = [0.0; NUM_TERMS];
         self.tracking_error_sums = [0.0; 3];
         self.fall = None;
+        self.out_of_bounds = false;
         self.distance_walked = 0.0;
         self.commanded_distance = 0.0;
 
@@ -493,7 +497,8 @@ impl EnvState {
             None
         };
         let terminated = self.fall.is_some();
-        let truncated = !terminated && self.step >= world.max_steps;
+        self.out_of_bounds = world.out_of_bounds(base.pos);
+        let truncated = !terminated && (self.step >= world.max_steps || self.out_of_bounds);
         let mut reward = terms.total(&cfg.rewards, world.dt);
         if terminated {
             reward += cfg.rewards.termination;
@@ -615,6 +620,10 @@ impl EnvState {
             .collect();
         extras.push(("terrain_level".into(), self.tile.0 as f64));
         extras.push(("distance_m".into(), self.distance_walked));
+        extras.push((
+            "out_of_bounds".into(),
+            f64::from(u8::from(self.out_of_bounds)),
+        ));
         // 0/1 per episode, so their means over episodes are the shares of each cause.
         for (name, cause) in [
             ("fall_tilt", Some(FallCause::Tilt)),

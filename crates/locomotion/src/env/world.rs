@@ -50,6 +50,17 @@ pub struct World {
 }
 
 impl World {
+    /// Whether a base at `pos` is so close to the terrain's edge that its scan would read past
+    /// it: the episode then ends as a time-out (bootstrapped, not a failure), as in mjlab.
+    pub fn out_of_bounds(&self, pos: [f64; 3]) -> bool {
+        let scan = &self.cfg.scan;
+        let reach = 0.5 * (scan.num_x.max(scan.num_y) as f64 - 1.0) * scan.spacing
+            + scan.forward_offset.abs();
+        let margin = reach.max(0.5) + 0.25;
+        let [ex, ey] = self.terrain.field().extent();
+        pos[0] < margin || pos[1] < margin || pos[0] > ex - margin || pos[1] > ey - margin
+    }
+
     /// The name of body `id` (`body<id>` for an unnamed one).
     pub fn body_name(&self, id: usize) -> &str {
         self.body_names.get(id).map_or("?", String::as_str)
