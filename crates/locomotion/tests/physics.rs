@@ -278,7 +278,7 @@ fn leaving_the_terrain_ends_the_episode_as_a_time_out() {
     let base = env.world().index.base_qpos;
     let [ex, _] = env.world().terrain.field().extent();
     env.envs_mut()[0].data_mut().qpos_mut()[base] = ex - 0.3;
-    let out = env.step(&vec![0.0f32; 2 * 18]);
+    let out = env.step(&[0.0f32; 2 * 18]);
     assert!(out.truncated[0] && !out.terminated[0]);
     assert!(!out.truncated[1]);
     let ep = &out.episodes[0];
