@@ -194,3 +194,54 @@ fn meshes_resolve_relative_to_the_mjcf() {
     let env = build(&path, 1).expect("a robot with a mesh in a subfolder loads");
     assert_eq!(env.world().index.joints.len(), 18);
 }
+
+#[test]
+fn unnamed_foot_geoms_are_found_by_what_touches_the_terrain() {
+    let dir = tempfile::tempdir().unwrap();
+    // Menagerie style: feet given by body only; the collision geoms' names are not needed.
+    let mut toml = String::new();
+    for line in DEFAULT_ROBOT_TOML.lines() {
+        if line.trim_start().starts_with("{ body = \"ankle_roll_") {
+            let body = line.split('"').nth(1).unwrap();
+            toml.push_str(&format!("  {{ body = \"{body}\" }},\n"));
+        } else {
+            toml.push_str(line);
+            toml.push('\n');
+        }
+    }
+    assert_ne!(toml, DEFAULT_ROBOT_TOML);
+    let by_name = build(
+        &write_robot(dir.path(), DEFAULT_MJCF, DEFAULT_ROBOT_TOML),
+        1,
+    )
+    .unwrap();
+    let by_body = build(&write_robot(dir.path(), DEFAULT_MJCF, &toml), 1).unwrap();
+    let geoms = |e: &LocomotionEnv| -> Vec<Vec<usize>> {
+        e.world()
+            .index
+            .feet
+            .iter()
+            .map(|f| {
+                let mut g = f.geoms.clone();
+                g.sort();
+                g
+            })
+            .collect()
+    };
+    assert_eq!(geoms(&by_body), geoms(&by_name));
+    assert!(geoms(&by_body).iter().all(|g| g.len() == 4));
+
+    // A foot body with no colliding geom is named.
+    let no_collision = DEFAULT_MJCF.replace(
+        "class=\"foot\" pos=",
+        "class=\"foot\" contype=\"0\" conaffinity=\"0\" pos=",
+    );
+    let err = match build(&write_robot(dir.path(), &no_collision, &toml), 1) {
+        Ok(_) => panic!("expected an error"),
+        Err(e) => e,
+    };
+    assert!(
+        err.contains("ankle_roll_l_link") && err.contains("collides"),
+        "{err}"
+    );
+}

@@ -38,7 +38,9 @@ pub struct JointConfig {
 pub struct FootConfig {
     /// Foot body name.
     pub body: String,
-    /// Contact geoms of the foot (all of them belong to `body`).
+    /// Contact geoms of the foot (all of them belong to `body`). When absent, every geom of
+    /// `body` that collides with the terrain (by contype / conaffinity) is one.
+    #[serde(default)]
     pub geoms: Vec<String>,
 }
 
@@ -221,11 +223,6 @@ impl RobotConfig {
         for a in &self.arm_joints {
             if !self.joints.iter().any(|j| &j.name == a) {
                 return Err(format!("arm joint `{a}` is not in `joints`"));
-            }
-        }
-        for f in &self.feet {
-            if f.geoms.is_empty() {
-                return Err(format!("foot `{}` has no geoms", f.body));
             }
         }
         if !(self.action_scale > 0.0 && self.base_init_height.is_none_or(|h| h > 0.0)) {

@@ -253,9 +253,23 @@ fn resolve(model: &mut MjModel, cfg: &RobotConfig) -> std::result::Result<RobotI
         configure_drive(model, ji);
     }
 
+    let terrain_geom = model
+        .name_to_id(MjtObjBase::mjOBJ_GEOM, TERRAIN_NAME)
+        .expect("added above");
     let mut feet = Vec::new();
     for f in &cfg.feet {
         let b = body(model, &f.body)?;
+        if f.geoms.is_empty() {
+            let geoms = terrain_touching_geoms(model, b, terrain_geom);
+            if geoms.is_empty() {
+                return Err(format!(
+                    "foot body `{}` has no geom that collides with the terrain (contype/conaffinity)",
+                    f.body
+                ));
+            }
+            feet.push(FootIndex { body: b, geoms });
+            continue;
+        }
         let mut geoms = Vec::new();
         for g in &f.geoms {
             let gid = model
@@ -302,9 +316,6 @@ fn resolve(model: &mut MjModel, cfg: &RobotConfig) -> std::result::Result<RobotI
             )
         })
         .collect();
-    let terrain_geom = model
-        .name_to_id(MjtObjBase::mjOBJ_GEOM, TERRAIN_NAME)
-        .expect("added above");
     let total_mass = model.body_subtreemass()[0];
     Ok(RobotIndex {
         base_body,
@@ -321,6 +332,16 @@ fn resolve(model: &mut MjModel, cfg: &RobotConfig) -> std::result::Result<RobotI
         terrain_geom,
         total_mass,
     })
+}
+
+/// The geoms of `body` that MuJoCo collides with the terrain geom: those whose contype /
+/// conaffinity bits meet the terrain's (Menagerie models leave foot collision geoms unnamed).
+fn terrain_touching_geoms(model: &MjModel, body: usize, terrain: usize) -> Vec<usize> {
+    let (ct, ca) = (model.geom_contype(), model.geom_conaffinity());
+    (0..model.ffi().ngeom as usize)
+        .filter(|&g| model.geom_bodyid()[g] as usize == body)
+        .filter(|&g| (ct[g] & ca[terrain]) != 0 || (ct[terrain] & ca[g]) != 0)
+        .collect()
 }
 
 fn base_free_joint(
