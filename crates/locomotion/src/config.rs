@@ -22,6 +22,8 @@ pub struct EnvConfig {
     pub episode_length_s: f64,
     /// Arena memory per env's `MjData` (bytes).
     pub mujoco_memory_bytes: usize,
+    /// Actions are clipped to ±this before scaling (legged_gym's `clip_actions`).
+    pub action_clip: f64,
     /// Velocity commands.
     pub commands: CommandConfig,
     /// Periodic gait.
@@ -48,6 +50,7 @@ impl Default for EnvConfig {
             decimation: 4,
             episode_length_s: 20.0,
             mujoco_memory_bytes: 1 << 20,
+            action_clip: 100.0,
             commands: CommandConfig::default(),
             gait: GaitConfig::default(),
             rewards: RewardConfig::default(),
@@ -82,6 +85,7 @@ impl EnvConfig {
             ),
             ("env.gait.kappa", self.gait.kappa),
             ("env.scan.spacing", self.scan.spacing),
+            ("env.action_clip", self.action_clip),
         ];
         for (name, v) in positive {
             if !(v > 0.0 && v.is_finite()) {
@@ -210,17 +214,6 @@ pub struct Term {
     /// Exponential rate; 0 selects the linear penalty.
     #[serde(default)]
     pub k: f64,
-}
-
-impl Term {
-    /// Weighted value of the term for the raw quantity `x`.
-    pub fn eval(&self, x: f64) -> f64 {
-        if self.k > 0.0 {
-            self.weight * (-self.k * x).exp()
-        } else {
-            self.weight * x
-        }
-    }
 }
 
 pub(crate) const fn term(weight: f64, k: f64) -> Term {

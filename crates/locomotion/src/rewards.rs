@@ -7,7 +7,7 @@
 //! swing; the physically meaningful pairing, used here, is the opposite — a swinging foot should
 //! carry no force, a standing foot should not move (Siekmann et al.).
 
-use crate::config::RewardConfig;
+use crate::config::{RewardConfig, Term};
 use crate::gait::{GaitClock, VonMisesCdf};
 
 /// Names of the reward terms, in the order of [`RewardTerms::values`].
@@ -54,7 +54,7 @@ pub struct RewardState<'a> {
     pub torso_yaw: f64,
     /// Base height above the terrain under it (m).
     pub base_height: f64,
-    /// Action now and one step before.
+    /// The action of this step (policy order, clipped).
     pub action: &'a [f64],
     /// Previous action.
     pub last_action: &'a [f64],
@@ -100,6 +100,18 @@ impl RewardTerms {
     pub fn total(&self, cfg: &RewardConfig, dt: f64) -> f64 {
         let sum: f64 = self.values.iter().sum::<f64>() * dt;
         if cfg.only_positive { sum.max(0.0) } else { sum }
+    }
+}
+
+impl Term {
+    /// Weighted value of the term for the raw quantity `x`: `weight · exp(−k·x)` (bounded) when
+    /// `k > 0`, else `weight · x` (a plain penalty).
+    pub fn eval(&self, x: f64) -> f64 {
+        if self.k > 0.0 {
+            self.weight * (-self.k * x).exp()
+        } else {
+            self.weight * x
+        }
     }
 }
 

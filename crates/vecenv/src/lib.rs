@@ -122,7 +122,7 @@ pub struct StepOut<'a> {
     pub rewards: &'a [f32],
     /// The episode ended in failure (do not bootstrap).
     pub terminated: &'a [bool],
-    /// The episode hit its time limit (bootstrap from `truncated_values_obs`).
+    /// The episode hit its time limit (bootstrap from `final_obs`).
     pub truncated: &'a [bool],
     /// The transition is invalid (unstable simulation): drop it from the learner's data.
     pub invalid: &'a [bool],

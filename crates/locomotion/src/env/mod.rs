@@ -3,9 +3,10 @@
 //!
 //! A step runs in three phases: (1) every env steps in parallel and writes its own rows of the
 //! shared observation buffers; (2) serially, finished episodes are collected, time-out rows are
-//! copied to `final_obs`, and the curriculum moves robots between levels (its random stream is
-//! shared, so this must be serial to stay reproducible); (3) finished envs reset in parallel.
-//! Each env has its own random stream, so results do not depend on the thread count.
+//! copied to `final_obs`, and the curriculum moves robots between levels (in env order, so the
+//! bookkeeping does not depend on thread scheduling); (3) finished envs reset in parallel.
+//! Each env, and each env's curriculum draws, has its own random stream, so results do not
+//! depend on the thread count.
 
 mod sensing;
 mod state;

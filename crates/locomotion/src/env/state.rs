@@ -416,7 +416,7 @@ impl EnvState {
     /// Applies `action` (one row, policy order) for one env step.
     pub fn step(&mut self, world: &World, action: &[f32], rows: Rows<'_>) -> StepFlags {
         let cfg = &world.cfg;
-        let clip = cfg.observations.clip;
+        let clip = cfg.action_clip;
         std::mem::swap(&mut self.last_action, &mut self.action);
         std::mem::swap(&mut self.prev_target, &mut self.target);
         debug_assert_eq!(action.len(), self.action.len());
@@ -535,8 +535,6 @@ impl EnvState {
         }
     }
 
-    /// PD control of every driven joint for physics sub-step `sub` (latency: the first
-    /// `latency_steps` sub-steps still track the previous target).
     /// Reads the base, the joints and the contacts from the current MuJoCo state.
     fn sense(&mut self, world: &World) -> BaseState {
         let idx = &world.index;
@@ -558,6 +556,8 @@ impl EnvState {
         sensing::base_state(&self.data, idx)
     }
 
+    /// PD control of every driven joint for physics sub-step `sub` (latency: the first
+    /// `latency_steps` sub-steps still track the previous target).
     fn apply_drives(&mut self, world: &World, sub: usize) {
         let idx = &world.index;
         let delayed = sub < self.draw.latency_steps;

@@ -11,10 +11,32 @@
 
 use candle_core::backend::BackendStorage;
 use candle_core::{CpuStorage, CustomOp1, DType, Layout, Shape, Tensor};
+use serde::{Deserialize, Serialize};
 
 use super::rows::{act_grad_inplace, act_inplace};
 use super::{Float, cpu_slice, float_dtype, tensor_from, with_tensor};
-use crate::modules::Activation;
+
+/// A point-wise non-linearity.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum Activation {
+    /// `x` for `x > 0`, `exp(x) − 1` otherwise (legged_gym's choice).
+    #[default]
+    Elu,
+    /// `max(x, 0)`.
+    Relu,
+    /// `tanh(x)`.
+    Tanh,
+    /// No non-linearity.
+    Identity,
+}
+
+impl Activation {
+    /// Applies the activation.
+    pub fn apply(self, x: &Tensor) -> crate::Result<Tensor> {
+        Ok(activation(x, self)?)
+    }
+}
 
 /// `act(x)` element by element, any shape, f32 or f64.
 pub fn activation(x: &Tensor, act: Activation) -> candle_core::Result<Tensor> {

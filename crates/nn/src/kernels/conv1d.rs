@@ -18,11 +18,11 @@ use candle_core::backend::BackendStorage;
 use candle_core::{CpuStorage, CustomOp3, DType, Layout, Shape, Tensor};
 use rayon::prelude::*;
 
+use super::Activation;
 use super::rows::{BLOCK_ROWS, bias_act, grad_colsum_from};
 use super::{
     Float, MatRef, cpu_slice, float_dtype, matmul_new, tensor_from, with_grad, with_tensor,
 };
-use crate::modules::Activation;
 
 /// `act(conv(x, weight) + bias)`: `x` `[batch, len, c_in]` (channels-last), `weight`
 /// PyTorch's `[c_out, c_in, kernel]`, `bias` `[c_out]`; returns `[batch, l_out, c_out]` with

@@ -20,10 +20,10 @@ use candle_core::backend::BackendStorage;
 use candle_core::{CpuStorage, CustomOp2, DType, Layout, Shape, Tensor};
 use rayon::prelude::*;
 
+use super::Activation;
 use super::conv1d::Conv;
 use super::rows::{bias_act_block, grad_colsum_block};
 use super::{Float, MatRef, cpu_slice, float_dtype, matmul_serial, tensor_from, with_tensor};
-use crate::modules::Activation;
 
 /// Samples per block.
 pub(crate) const BLOCK: usize = 32;

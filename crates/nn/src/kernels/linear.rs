@@ -13,11 +13,11 @@
 use candle_core::backend::BackendStorage;
 use candle_core::{CpuStorage, CustomOp3, DType, Layout, Shape, Tensor};
 
+use super::Activation;
 use super::rows::{bias_act, grad_colsum_from};
 use super::{
     Float, MatRef, cpu_slice, float_dtype, matmul_new, tensor_from, with_grad, with_tensor,
 };
-use crate::modules::Activation;
 
 /// `act(x Wᵀ + b)` for `x` `[n, in]`, `weight` `[out, in]` (PyTorch's layout), `bias` `[out]`;
 /// returns `[n, out]`. Any strides are accepted; f32 or f64.

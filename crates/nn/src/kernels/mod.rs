@@ -29,14 +29,12 @@ mod embed_conv1d;
 mod linear;
 mod rows;
 
-pub use activation::activation;
+pub use activation::{Activation, activation};
 pub use conv1d::conv1d;
 pub use embed_conv1d::embed_conv1d;
 pub use linear::linear;
 
 use candle_core::{CpuStorage, DType, Layout, Storage, Tensor, WithDType};
-
-use crate::modules::Activation;
 
 /// The element types the kernels run on (f32 for training, f64 for gradient checks).
 pub(crate) trait Float:

@@ -8,8 +8,8 @@
 
 use rayon::prelude::*;
 
+use super::Activation;
 use super::{Float, act_grad, act_value};
-use crate::modules::Activation;
 
 /// Rows per parallel block.
 pub(crate) const BLOCK_ROWS: usize = 128;

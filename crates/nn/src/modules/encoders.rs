@@ -1,12 +1,13 @@
 //! The two perception encoders of the paper's actor: scan dots → 32-d latent, and 50 frames of
 //! proprioception → 32-d latent.
 //!
-//! **Scan encoder.** The 441 scan dots are a 21 × 21 grid flattened row by row. A Conv1D over
-//! that flat vector whose kernel crosses a row boundary would mix dots that are not neighbours,
-//! so the default first layer has kernel = stride = 21: it reads one row of the grid per output
-//! position (a shared linear map of each cross-track row to 16 channels). The second layer
-//! convolves along the direction of travel over those 21 row features (kernel 3, stride 2), and
-//! a linear layer maps the flattened result to the latent. Every channel count, kernel and
+//! **Scan encoder.** The 441 scan dots are a 21 × 21 grid flattened row by row, a row being
+//! the 21 dots along the heading at one lateral offset (`index = iy · 21 + ix`, x along the
+//! heading). A Conv1D over that flat vector whose kernel crosses a row boundary would mix dots
+//! that are not neighbours, so the default first layer has kernel = stride = 21: it reads one
+//! row per output position (a shared linear map of each along-track row to 16 channels). The
+//! second layer convolves across the heading over those 21 row features (kernel 3, stride 2),
+//! and a linear layer maps the flattened result to the latent. Every channel count, kernel and
 //! stride is config.
 //!
 //! **History encoder.** The shape of the published 50-step history encoders (the

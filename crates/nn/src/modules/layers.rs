@@ -13,32 +13,10 @@
 
 use candle_core::{D, Tensor};
 use rand_chacha::ChaCha8Rng;
-use serde::{Deserialize, Serialize};
 
 use super::params::{ParamStore, torch_default_bound};
+pub use crate::kernels::Activation;
 use crate::{Result, kernels};
-
-/// A point-wise non-linearity.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
-#[serde(rename_all = "lowercase")]
-pub enum Activation {
-    /// `x` for `x > 0`, `exp(x) − 1` otherwise (legged_gym's choice).
-    #[default]
-    Elu,
-    /// `max(x, 0)`.
-    Relu,
-    /// `tanh(x)`.
-    Tanh,
-    /// No non-linearity.
-    Identity,
-}
-
-impl Activation {
-    /// Applies the activation.
-    pub fn apply(self, x: &Tensor) -> Result<Tensor> {
-        Ok(kernels::activation(x, self)?)
-    }
-}
 
 /// A dense layer `y = x Wᵀ + b` with PyTorch's weight layout `[out, in]`.
 #[derive(Clone, Debug)]
