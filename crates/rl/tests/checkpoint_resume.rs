@@ -153,7 +153,10 @@ fn broken_checkpoints_are_refused_with_the_reason() {
         Some(Tensor::new(&[f32::NAN; 16], &Device::Cpu).unwrap()),
     );
     match load() {
-        Err(Error::NonFinite { name, .. }) => assert_eq!(name, "actor.mlp.0.bias"),
+        // The weight file's checks are the network crate's.
+        Err(Error::Nn(dppo_nn::Error::NonFinite { name, .. })) => {
+            assert_eq!(name, "actor.mlp.0.bias")
+        }
         other => panic!("expected NonFinite, got {other:?}"),
     }
 
@@ -203,7 +206,9 @@ fn broken_checkpoints_are_refused_with_the_reason() {
     v.set(&Tensor::new(&[f32::NAN], &Device::Cpu).unwrap())
         .unwrap();
     match r.save_checkpoint(&stem) {
-        Err(Error::NonFinite { name, .. }) => assert_eq!(name, "actor.log_std"),
+        Err(Error::Nn(dppo_nn::Error::NonFinite { name, .. })) => {
+            assert_eq!(name, "actor.log_std")
+        }
         other => panic!("expected NonFinite, got {other:?}"),
     }
     load().unwrap();
