@@ -276,6 +276,9 @@ pub struct RewardConfig {
     pub swing_reference: Term,
     /// Amplitude A of the swing reference (rad).
     pub swing_reference_amplitude: f64,
+    /// Stride S of the swing reference: hip swing (rad) per m/s of commanded forward speed;
+    /// 0 folds the legs in place.
+    pub swing_reference_stride: f64,
     /// Reward per step on the step that fails (not scaled by dt).
     pub termination: f64,
     /// Clip the per-step sum at zero before the termination term (legged_gym).
@@ -309,6 +312,7 @@ impl Default for RewardConfig {
             contact_threshold: 0.05,
             swing_reference: term(0.0, 2.0),
             swing_reference_amplitude: 0.25,
+            swing_reference_stride: 0.0,
             termination: -2.0,
             only_positive: true,
         }

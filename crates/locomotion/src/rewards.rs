@@ -82,8 +82,8 @@ pub struct RewardState<'a> {
     pub gait: &'a GaitClock,
     /// Phase offset of each foot.
     pub leg_offsets: &'a [f64],
-    /// Swing reference of the robot: `(joint, foot, scale)`.
-    pub swing_reference: &'a [(usize, usize, f64)],
+    /// Swing reference of the robot: `(joint, foot, scale, stride)`.
+    pub swing_reference: &'a [(usize, usize, f64, f64)],
     /// Policy period (s).
     pub dt: f64,
 }
@@ -205,19 +205,25 @@ pub fn contact_schedule(cfg: &RewardConfig, vm: &VonMisesCdf, s: &RewardState<'_
 
 /// `‖q − q_ref‖₂` over the swing-reference joints, where `q_ref` folds a leg by
 /// `scale · A · sin(π · φ_leg / ρ)` while it swings and is the default pose while it stands
-/// (humanoid-gym's reference gait, a dense hint of *which* joints make a step).
+/// (humanoid-gym's reference gait, a dense hint of *which* joints make a step). With a stride
+/// `S` (rad per m/s of commanded vx) a joint with a `stride` share also swings the leg: from
+/// behind to in front during the swing (`−cos(π φ/ρ)`), back linearly during the stance, by
+/// `stride · S · vx` — a reference that stepping in place does not satisfy.
 pub fn swing_reference_error(cfg: &RewardConfig, s: &RewardState<'_>) -> f64 {
     let rho = s.gait.params.swing_ratio;
+    let pi = std::f64::consts::PI;
     s.swing_reference
         .iter()
-        .map(|&(j, foot, scale)| {
+        .map(|&(j, foot, scale, stride)| {
             let p = s.gait.leg_phase(s.leg_offsets[foot]);
-            let lift = if p < rho {
-                (std::f64::consts::PI * p / rho).sin()
+            let (lift, forward) = if p < rho {
+                ((pi * p / rho).sin(), -(pi * p / rho).cos())
             } else {
-                0.0
+                (0.0, 1.0 - 2.0 * (p - rho) / (1.0 - rho))
             };
-            let target = s.q_default[j] + scale * cfg.swing_reference_amplitude * lift;
+            let target = s.q_default[j]
+                + scale * cfg.swing_reference_amplitude * lift
+                + stride * cfg.swing_reference_stride * s.command[0] * forward;
             (s.q[j] - target).powi(2)
         })
         .sum::<f64>()
@@ -309,7 +315,7 @@ mod tests {
                 collisions: 0,
                 gait: &self.gait,
                 leg_offsets: &[0.0, 0.5],
-                swing_reference: &[(0, 0, -1.0), (1, 0, 2.0)],
+                swing_reference: &[(0, 0, -1.0, -1.0), (1, 0, 2.0, 0.0)],
                 dt: 0.02,
             }
         }
@@ -467,6 +473,21 @@ mod tests {
         let mut h = Fixture::new();
         h.gait.phase = 0.7;
         assert!(swing_reference_error(&cfg, &h.state()) < 1e-12);
+        // With a stride, the hip of a leg at mid-swing is at its neutral point (−cos = 0), at
+        // the end of the swing forward (negative here) by S · vx, and back there at the end of
+        // the stance.
+        let striding = RewardConfig {
+            swing_reference_stride: 0.3,
+            ..cfg.clone()
+        };
+        assert!(swing_reference_error(&striding, &f.state()) < 1e-12);
+        let mut e = Fixture::new();
+        e.gait.phase = 0.4 - 1e-9; // end of the left swing; the command is vx = 0.5
+        e.q = vec![-0.3 * 0.5, 0.0, 0.0, 0.0];
+        assert!(swing_reference_error(&striding, &e.state()) < 1e-6);
+        e.gait.phase = 1.0 - 1e-9; // end of the left stance: the foot is back behind
+        e.q = vec![0.3 * 0.5, 0.0, 0.0, 0.0];
+        assert!(swing_reference_error(&striding, &e.state()) < 1e-6);
     }
 
     #[test]

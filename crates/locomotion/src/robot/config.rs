@@ -55,6 +55,10 @@ pub struct SwingReferenceJoint {
     pub foot: usize,
     /// Share of the amplitude, with the sign that folds the leg (knee ≈ 2, hip and ankle ≈ −1).
     pub scale: f64,
+    /// Share of the stride angle, with the sign that swings the foot forward (hip pitch ≈ ±1,
+    /// 0 for joints that do not swing the leg); see `rewards.swing_reference_stride`.
+    #[serde(default)]
+    pub stride: f64,
 }
 
 /// Gap between the lowest foot point and the terrain when a robot is placed from forward
@@ -213,7 +217,7 @@ impl RobotConfig {
                     self.feet.len()
                 ));
             }
-            if !r.scale.is_finite() {
+            if !(r.scale.is_finite() && r.stride.is_finite()) {
                 return Err(format!(
                     "swing_reference joint `{}`: scale must be finite",
                     r.joint

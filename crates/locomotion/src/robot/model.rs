@@ -84,8 +84,8 @@ pub struct RobotIndex {
     pub arm_joints: Vec<usize>,
     /// Policy index of the torso yaw joint.
     pub torso_yaw: Option<usize>,
-    /// Swing reference: `(policy joint index, foot, scale)`.
-    pub swing_reference: Vec<(usize, usize, f64)>,
+    /// Swing reference: `(policy joint index, foot, scale, stride)`.
+    pub swing_reference: Vec<(usize, usize, f64, f64)>,
     /// The terrain geom id.
     pub terrain_geom: usize,
     /// Total mass (kg).
@@ -309,11 +309,8 @@ fn resolve(model: &mut MjModel, cfg: &RobotConfig) -> std::result::Result<RobotI
         .swing_reference
         .iter()
         .map(|r| {
-            (
-                cfg.joint_index(&r.joint).expect("validated"),
-                r.foot,
-                r.scale,
-            )
+            let j = cfg.joint_index(&r.joint).expect("validated");
+            (j, r.foot, r.scale, r.stride)
         })
         .collect();
     let total_mass = model.body_subtreemass()[0];
