@@ -6,10 +6,14 @@ use std::time::Instant;
 
 use anyhow::Result;
 use dppo_vecenv::VecEnv;
+use rand::{Rng, SeedableRng};
 
 use crate::{CommonArgs, runtime};
 
-pub fn run(common: &CommonArgs, envs: usize, seconds: f64) -> Result<()> {
+pub fn run(common: &CommonArgs, envs: usize, seconds: f64, action_noise: f64) -> Result<()> {
+    if !(action_noise >= 0.0 && action_noise.is_finite()) {
+        anyhow::bail!("--action-noise must be ≥ 0 (got {action_noise})");
+    }
     runtime::check_mujoco()?;
     let threads = runtime::init_threads(common.threads)?;
     let mut cfg = common.config()?;
@@ -31,28 +35,44 @@ pub fn run(common: &CommonArgs, envs: usize, seconds: f64) -> Result<()> {
         t0.elapsed().as_secs_f64()
     );
     env.reset();
-    let actions = vec![0.0f32; spec.num_envs * spec.action_dim];
+    let mut actions = vec![0.0f32; spec.num_envs * spec.action_dim];
+    // Seeded from the run's seed, so the same command gives the same numbers.
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(cfg.seed ^ 0xD3E0);
+    let (mut lengths, mut ended) = (0usize, 0usize);
     let per_second = (1.0 / spec.step_dt).round() as usize;
     let total = (seconds / spec.step_dt).round() as usize;
     let (mut reward_sum, mut episodes, mut steps) = (0.0f64, 0usize, 0usize);
     let mut causes = FallCauses::default();
     let t = Instant::now();
     for k in 1..=total {
+        if action_noise > 0.0 {
+            for a in actions.iter_mut() {
+                let z: f64 = rng.sample(rand_distr::StandardNormal);
+                *a = (action_noise * z) as f32;
+            }
+        }
         let out = env.step(&actions);
         reward_sum += out.rewards.iter().map(|&r| r as f64).sum::<f64>();
         episodes += out.episodes.len();
         for ep in out.episodes {
             causes.add(ep);
+            lengths += ep.length;
+            ended += 1;
         }
         steps += spec.num_envs;
         if k % per_second == 0 || k == total {
             let c = env.counters();
             println!(
-                "t={:5.1}s  env steps/s {:8.0}  mean reward/step {:+.4}  episodes {:4}  falls {:4}{}  time-outs {:4}  unstable {}  terrain level {:.2}",
+                "t={:5.1}s  env steps/s {:8.0}  mean reward/step {:+.4}  episodes {:4} (mean {} steps)  falls {:4}{}  time-outs {:4}  unstable {}  terrain level {:.2}",
                 k as f64 * spec.step_dt,
                 steps as f64 / t.elapsed().as_secs_f64(),
                 reward_sum / steps as f64,
                 episodes,
+                if ended > 0 {
+                    format!("{:.0}", lengths as f64 / ended as f64)
+                } else {
+                    "–".to_string()
+                },
                 c.terminations,
                 causes.describe(),
                 c.time_outs,

@@ -48,7 +48,8 @@ enum Command {
     /// Draw a run's learning curves (return, episode length, terrain level, evaluation success,
     /// tracking error, action σ) as PNGs from its progress.csv.
     Plot(plot::PlotArgs),
-    /// Run the teacher env for a while with a standing policy and report what happens.
+    /// Run the teacher env for a while with a standing policy (optionally with open-loop action
+    /// noise) and report what happens.
     Demo(DemoArgs),
     /// Measure speed.
     Bench {
@@ -114,6 +115,10 @@ struct DemoArgs {
     /// Simulated seconds to run.
     #[arg(long, default_value_t = 10.0)]
     seconds: f64,
+    /// Open-loop Gaussian noise on the zero action, σ in action units (× action_scale rad):
+    /// how long a robot survives the exploration noise of a fresh policy.
+    #[arg(long, default_value_t = 0.0)]
+    action_noise: f64,
 }
 
 fn main() -> ExitCode {
@@ -139,7 +144,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Eval(args) => eval::run(&args),
         Command::Play(args) => play::run(&args),
         Command::Plot(args) => plot::run(&args),
-        Command::Demo(args) => demo::run(&args.common, args.envs, args.seconds),
+        Command::Demo(args) => demo::run(&args.common, args.envs, args.seconds, args.action_noise),
         Command::Bench {
             what: BenchWhat::Env(args),
         } => bench::env(&args),
