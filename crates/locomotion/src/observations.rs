@@ -14,73 +14,9 @@
 //! angular velocity, gravity, q and q̇ before they enter `proprio` (and so `history`). Every value
 //! is finally clipped to ±`clip`.
 
-use dppo_vecenv::ObsGroupSpec;
-
 use crate::config::ObservationConfig;
 
-/// Frames in `history`.
-pub const HISTORY_LEN: usize = 50;
-
-/// Group names, in buffer order.
-pub const GROUPS: [&str; 5] = ["proprio", "history", "scan_clean", "scan", "privileged"];
-
-/// Indices of the groups in the observation buffers.
-pub mod group {
-    /// `proprio`.
-    pub const PROPRIO: usize = 0;
-    /// `history`.
-    pub const HISTORY: usize = 1;
-    /// `scan_clean`.
-    pub const SCAN_CLEAN: usize = 2;
-    /// `scan`.
-    pub const SCAN: usize = 3;
-    /// `privileged`.
-    pub const PRIVILEGED: usize = 4;
-}
-
-/// Widths of the groups for a robot with `joints` actuated joints and `feet` feet.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub struct ObsLayout {
-    /// Actuated joints.
-    pub joints: usize,
-    /// Feet.
-    pub feet: usize,
-    /// Scan dots.
-    pub dots: usize,
-}
-
-impl ObsLayout {
-    /// Width of `proprio`.
-    pub fn proprio(&self) -> usize {
-        16 + 3 * self.joints
-    }
-    /// Width of `history`.
-    pub fn history(&self) -> usize {
-        HISTORY_LEN * self.proprio()
-    }
-    /// Width of `privileged`.
-    pub fn privileged(&self) -> usize {
-        9 + self.joints + self.feet
-    }
-    /// Group specs in buffer order.
-    pub fn groups(&self) -> Vec<ObsGroupSpec> {
-        let dims = [
-            self.proprio(),
-            self.history(),
-            self.dots,
-            self.dots,
-            self.privileged(),
-        ];
-        GROUPS
-            .iter()
-            .zip(dims)
-            .map(|(n, d)| ObsGroupSpec {
-                name: n.to_string(),
-                dim: d,
-            })
-            .collect()
-    }
-}
+pub use dppo_vecenv::layout::{GROUPS, HISTORY_LEN, ObsLayout, group};
 
 /// Inputs of one `proprio` frame (already noisy where noise applies).
 pub struct ProprioInputs<'a> {

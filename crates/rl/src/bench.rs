@@ -11,7 +11,8 @@
 use std::time::Instant;
 
 use candle_core::{DType, Device, Tensor};
-use dppo_vecenv::{EnvSpec, ObsGroupSpec};
+use dppo_vecenv::EnvSpec;
+use dppo_vecenv::layout::ObsLayout;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
@@ -96,22 +97,15 @@ pub struct LearnBench {
     pub gemm_runs_s: Vec<f64>,
 }
 
-/// The locomotion env's observation layout (proprio 70, 50-frame history 3500, clean scan 441,
-/// privileged 29) and 18 actions, for `num_envs` envs.
+/// The locomotion env's observation groups for the built-in humanoid
+/// ([`ObsLayout::DEFAULT_ROBOT`]: proprio 70, 50-frame history 3500, scans 441, privileged 29)
+/// and its 18 actions, for `num_envs` envs.
 pub fn locomotion_spec(num_envs: usize) -> EnvSpec {
-    let g = |n: &str, dim| ObsGroupSpec {
-        name: n.into(),
-        dim,
-    };
+    let layout = ObsLayout::DEFAULT_ROBOT;
     EnvSpec {
         num_envs,
-        action_dim: 18,
-        obs_groups: vec![
-            g("proprio", 70),
-            g("history", 50 * 70),
-            g("scan_clean", 441),
-            g("privileged", 29),
-        ],
+        action_dim: layout.joints,
+        obs_groups: layout.groups(),
         step_dt: 0.02,
         max_episode_steps: 1000,
     }

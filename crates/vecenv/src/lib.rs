@@ -8,6 +8,8 @@
 //! depend on it and not on each other.
 #![warn(missing_docs)]
 
+pub mod layout;
+
 use std::fmt;
 
 /// Name and width of one observation group.

@@ -431,24 +431,14 @@ pub fn gaussian_entropy(log_std: &Tensor) -> Result<Tensor> {
 mod tests {
     use super::*;
     use crate::modules::testing::{assert_grads_match_fd, random_tensor};
-    use dppo_vecenv::ObsGroupSpec;
     use rand::SeedableRng;
 
     fn locomotion_spec() -> EnvSpec {
-        let g = |n: &str, d| ObsGroupSpec {
-            name: n.into(),
-            dim: d,
-        };
+        let layout = dppo_vecenv::layout::ObsLayout::DEFAULT_ROBOT;
         EnvSpec {
             num_envs: 4,
-            action_dim: 18,
-            obs_groups: vec![
-                g("proprio", 70),
-                g("history", 3500),
-                g("scan_clean", 441),
-                g("scan", 441),
-                g("privileged", 24),
-            ],
+            action_dim: layout.joints,
+            obs_groups: layout.groups(),
             step_dt: 0.02,
             max_episode_steps: 1000,
         }
@@ -477,7 +467,7 @@ mod tests {
         assert_eq!(p.get("actor.mlp.6.weight").unwrap().dims(), &[18, 128]);
         assert_eq!(
             p.get("critic.mlp.0.weight").unwrap().dims(),
-            &[512, 70 + 24 + 32]
+            &[512, 70 + 29 + 32]
         );
         assert_eq!(p.get("critic.mlp.6.weight").unwrap().dims(), &[1, 128]);
         assert!(p.get("critic.history_encoder.embed.weight").is_none());
@@ -500,7 +490,7 @@ mod tests {
         let history = 50 * 70 * 30 + 11 * 240 * 20 + 7 * 100 * 10 + 3 * 50 * 10 + 30 * 32;
         let mlp = |d_in: usize, out: usize| d_in * 512 + 512 * 256 + 256 * 128 + 128 * out;
         assert_eq!(ac.actor().macs(), scan + history + mlp(70 + 32 + 32, 18));
-        assert_eq!(ac.critic().macs(), scan + mlp(70 + 24 + 32, 1));
+        assert_eq!(ac.critic().macs(), scan + mlp(70 + 29 + 32, 1));
     }
 
     #[test]
