@@ -1,30 +1,9 @@
 //! `dppo eval` end to end on a freshly trained checkpoint: JSON of the documented shape, the
 //! same numbers for the same seed, and one-line errors for bad rows and missing checkpoints.
 
-use std::path::Path;
-use std::process::Command;
+mod common;
 
-fn dppo() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_dppo"))
-}
-
-fn tiny_run(out: &Path) {
-    let o = dppo()
-        .args([
-            "train",
-            "--envs",
-            "4",
-            "--iterations",
-            "1",
-            "--threads",
-            "2",
-        ])
-        .args(["--set", "train.num_steps_per_env=8", "--out"])
-        .arg(out)
-        .output()
-        .unwrap();
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-}
+use common::{dppo, tiny_run};
 
 fn eval(args: &[&str]) -> std::process::Output {
     dppo()

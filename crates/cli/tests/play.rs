@@ -2,29 +2,10 @@
 //! a video whose frames show the robot on the terrain (rendered by MuJoCo, headless).
 
 use std::path::Path;
-use std::process::Command;
 
-fn dppo() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_dppo"))
-}
+mod common;
 
-fn tiny_run(out: &Path) {
-    let o = dppo()
-        .args([
-            "train",
-            "--envs",
-            "4",
-            "--iterations",
-            "1",
-            "--threads",
-            "2",
-        ])
-        .args(["--set", "train.num_steps_per_env=8", "--out"])
-        .arg(out)
-        .output()
-        .unwrap();
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-}
+use common::{dppo, tiny_run};
 
 /// Luminance of every pixel of each frame.
 fn frames(path: &Path) -> (usize, usize, Vec<Vec<u8>>) {
