@@ -169,10 +169,11 @@ pub fn save(runner: &OnPolicyRunner, stem: impl AsRef<Path>) -> Result<Checkpoin
         episode_lengths: runner.episode_lengths.iter().copied().collect(),
     };
     if !meta.learning_rate.is_finite() {
-        return Err(Error::NonFinite {
+        return Err(dppo_nn::Error::NonFinite {
             path: paths.sidecar.clone(),
             name: "learning_rate".into(),
-        });
+        }
+        .into());
     }
     let json = serde_json::to_vec_pretty(&meta).map_err(|source| Error::Json {
         path: paths.sidecar.clone(),
@@ -191,13 +192,14 @@ pub fn read_meta(stem: impl AsRef<Path>) -> Result<CheckpointMeta> {
         source,
     })?;
     if meta.format != FORMAT || meta.version != VERSION {
-        return Err(Error::CheckpointMismatch {
+        return Err(dppo_nn::Error::CheckpointMismatch {
             path: paths.sidecar,
             reason: format!(
                 "format `{}` v{}, this build reads `{FORMAT}` v{VERSION}",
                 meta.format, meta.version
             ),
-        });
+        }
+        .into());
     }
     Ok(meta)
 }
@@ -212,9 +214,11 @@ pub fn load(stem: impl AsRef<Path>, spec: &EnvSpec) -> Result<OnPolicyRunner> {
     let weights = dir.join(&meta.weights_file);
     let optim = dir.join(&meta.optimizer_file);
     let mut runner = OnPolicyRunner::new(spec, meta.config.clone())?;
-    let mismatch = |p: &Path, reason: String| Error::CheckpointMismatch {
-        path: p.to_path_buf(),
-        reason,
+    let mismatch = |p: &Path, reason: String| {
+        Error::from(dppo_nn::Error::CheckpointMismatch {
+            path: p.to_path_buf(),
+            reason,
+        })
     };
     if runner.policy.inputs() != meta.inputs.as_slice()
         || runner.policy.action_dim() != meta.action_dim
@@ -269,10 +273,11 @@ pub fn load(stem: impl AsRef<Path>, spec: &EnvSpec) -> Result<OnPolicyRunner> {
         .set_state(m, v, meta.adam_steps.clone())
         .map_err(|e| mismatch(&paths.sidecar, e.to_string()))?;
     if !meta.learning_rate.is_finite() {
-        return Err(Error::NonFinite {
+        return Err(dppo_nn::Error::NonFinite {
             path: paths.sidecar.clone(),
             name: "learning_rate".into(),
-        });
+        }
+        .into());
     }
     runner.ppo.set_learning_rate(meta.learning_rate);
     runner

@@ -41,46 +41,6 @@ pub enum Error {
     #[error("invalid config: {0}")]
     Config(String),
 
-    /// A network reads an observation group the environment does not provide.
-    #[error(
-        "observation group `{group}` is read by the {network} but the env provides only [{available}]"
-    )]
-    MissingGroup {
-        /// The group asked for.
-        group: String,
-        /// Which network asked (`actor`, `critic`).
-        network: String,
-        /// The groups the env has, comma-separated.
-        available: String,
-    },
-
-    /// An observation group's width does not fit the network built for it.
-    #[error("observation group `{group}`: {reason}")]
-    GroupShape {
-        /// The group.
-        group: String,
-        /// Why the width does not fit.
-        reason: String,
-    },
-
-    /// A checkpoint does not match the network described by its own config (or by the caller).
-    #[error("checkpoint {path}: {reason}")]
-    CheckpointMismatch {
-        /// The file that did not match.
-        path: PathBuf,
-        /// The tensor or field and what differs, e.g. "`actor.mlp.0.weight` has shape [64, 3], expected [64, 4]".
-        reason: String,
-    },
-
-    /// A checkpoint (or weights about to be saved) holds NaN or infinite values.
-    #[error("{path}: tensor `{name}` holds non-finite values (NaN or inf); refusing it")]
-    NonFinite {
-        /// The file.
-        path: PathBuf,
-        /// The tensor.
-        name: String,
-    },
-
     /// The environment handed back buffers of the wrong size.
     #[error("environment: {0}")]
     Env(String),

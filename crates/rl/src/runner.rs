@@ -235,13 +235,14 @@ impl OnPolicyRunner {
             match spec.group_dim(name) {
                 Some(x) if x == *d => {}
                 Some(x) => {
-                    return Err(Error::GroupShape {
+                    return Err(dppo_nn::Error::GroupShape {
                         group: name.clone(),
                         reason: format!("env gives width {x}, the networks expect {d}"),
-                    });
+                    }
+                    .into());
                 }
                 None => {
-                    return Err(Error::MissingGroup {
+                    return Err(dppo_nn::Error::MissingGroup {
                         group: name.clone(),
                         network: "policy".into(),
                         available: spec
@@ -250,7 +251,8 @@ impl OnPolicyRunner {
                             .map(|g| g.name.as_str())
                             .collect::<Vec<_>>()
                             .join(", "),
-                    });
+                    }
+                    .into());
                 }
             }
         }
