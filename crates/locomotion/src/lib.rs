@@ -16,6 +16,7 @@ pub mod env;
 pub mod eval;
 pub mod gait;
 pub mod math;
+pub mod mirror;
 pub mod observations;
 pub mod render;
 pub mod rewards;

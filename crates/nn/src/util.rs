@@ -2,6 +2,7 @@
 //! outputs without allocating a `Vec` per call.
 
 use candle_core::{CpuStorage, InplaceOp1, Layout, Storage, Tensor};
+use dppo_vecenv::SignedPermutation;
 use rayon::prelude::*;
 
 use crate::{Error, Result};
@@ -62,6 +63,8 @@ struct GatherRows<'a> {
     src: &'a [f32],
     rows: &'a [u32],
     width: usize,
+    /// Also write the mirrored rows after the plain ones.
+    mirror: Option<&'a SignedPermutation>,
 }
 
 impl InplaceOp1 for GatherRows<'_> {
@@ -75,7 +78,8 @@ impl InplaceOp1 for GatherRows<'_> {
         };
         let d = self.width;
         let n = self.rows.len() * d;
-        if !layout.is_contiguous() || layout.shape().elem_count() != n {
+        let copies = 1 + self.mirror.is_some() as usize;
+        if !layout.is_contiguous() || layout.shape().elem_count() != copies * n {
             candle_core::bail!("gather_rows_into: destination of the wrong shape");
         }
         if self
@@ -95,6 +99,17 @@ impl InplaceOp1 for GatherRows<'_> {
                     out.copy_from_slice(&self.src[i * d..(i + 1) * d]);
                 }
             });
+        if let Some(m) = self.mirror {
+            data[o + n..o + 2 * n]
+                .par_chunks_mut(GATHER_ROWS * d.max(1))
+                .zip(self.rows.par_chunks(GATHER_ROWS))
+                .for_each(|(dst, idx)| {
+                    for (out, &i) in dst.chunks_exact_mut(d).zip(idx) {
+                        let i = i as usize;
+                        m.apply(&self.src[i * d..(i + 1) * d], out);
+                    }
+                });
+        }
         Ok(())
     }
 }
@@ -117,13 +132,66 @@ pub fn gather_rows_into<'a>(
         )?);
     }
     let t = slot.as_ref().expect("allocated above");
-    t.inplace_op1(&GatherRows { src, rows, width })?;
+    t.inplace_op1(&GatherRows {
+        src,
+        rows,
+        width,
+        mirror: None,
+    })?;
+    Ok(t)
+}
+
+/// As [`gather_rows_into`], followed by the same rows mapped by `mirror`: a tensor
+/// `[2 · rows.len(), width]` whose row `rows.len() + r` is `mirror` applied to row `r` (a batch
+/// and its mirror image, for symmetry augmentation).
+pub fn gather_rows_mirrored_into<'a>(
+    slot: &'a mut Option<Tensor>,
+    src: &[f32],
+    rows: &[u32],
+    mirror: &SignedPermutation,
+) -> Result<&'a Tensor> {
+    let width = mirror.len();
+    let shape = (2 * rows.len(), width);
+    if slot.as_ref().is_none_or(|t| t.dims() != [shape.0, shape.1]) {
+        *slot = Some(Tensor::zeros(
+            shape,
+            candle_core::DType::F32,
+            &candle_core::Device::Cpu,
+        )?);
+    }
+    let t = slot.as_ref().expect("allocated above");
+    t.inplace_op1(&GatherRows {
+        src,
+        rows,
+        width,
+        mirror: Some(mirror),
+    })?;
     Ok(t)
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn gather_rows_mirrored_appends_the_mirror_images() {
+        let src: Vec<f32> = (0..9).map(|v| v as f32).collect(); // 3 rows of 3
+        let m = SignedPermutation {
+            src: vec![2, 1, 0],
+            sign: vec![-1.0, 1.0, -1.0],
+        };
+        let mut slot = None;
+        let t = gather_rows_mirrored_into(&mut slot, &src, &[2, 0], &m).unwrap();
+        assert_eq!(
+            t.to_vec2::<f32>().unwrap(),
+            [
+                [6.0, 7.0, 8.0],
+                [0.0, 1.0, 2.0],
+                [-8.0, 7.0, -6.0],
+                [-2.0, 1.0, 0.0]
+            ]
+        );
+    }
 
     #[test]
     fn gather_rows_into_reuses_the_slot_and_rejects_bad_indices() {

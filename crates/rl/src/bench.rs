@@ -108,6 +108,7 @@ pub fn locomotion_spec(num_envs: usize) -> EnvSpec {
         obs_groups: layout.groups(),
         step_dt: 0.02,
         max_episode_steps: 1000,
+        mirror: None,
     }
 }
 

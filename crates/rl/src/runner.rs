@@ -25,7 +25,7 @@ use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
 use serde::{Deserialize, Serialize};
 
-use crate::algorithms::{Ppo, UpdateStats};
+use crate::algorithms::{PolicyMirror, Ppo, UpdateStats};
 use crate::config::TrainConfig;
 use crate::storage::{RolloutStorage, StepFlags};
 use crate::{Error, Result};
@@ -133,7 +133,10 @@ impl OnPolicyRunner {
                 "actor output width differs from the action width".into(),
             ));
         }
-        let ppo = Ppo::new(cfg.ppo.clone(), &policy)?;
+        let mut ppo = Ppo::new(cfg.ppo.clone(), &policy)?;
+        if cfg.ppo.mirror_augmentation {
+            ppo.set_mirror(Some(policy_mirror(spec, &policy)?));
+        }
         let normalizer = ObsNormalizer::new(cfg.normalizer.clone(), policy.inputs());
         let dims: Vec<usize> = policy.inputs().iter().map(|g| g.1).collect();
         let storage =
@@ -289,6 +292,9 @@ impl OnPolicyRunner {
             let mut inputs = Vec::with_capacity(dims.len());
             for (g, &d) in dims.iter().enumerate() {
                 self.normalizer.update(g, &cur[g]);
+                if let Some(m) = self.ppo.mirror() {
+                    self.normalizer.symmetrize(g, &m.inputs[g]);
+                }
                 let slot = self.storage.slot(t, d);
                 self.normalizer
                     .normalize(g, &cur[g], &mut self.storage.obs[g][slot.clone()]);
@@ -577,4 +583,34 @@ fn copy_groups(
         out.push(src.to_vec());
     }
     Ok(())
+}
+
+/// The env's mirror maps for the policy's input groups, in its input order.
+fn policy_mirror(spec: &EnvSpec, policy: &ActorCritic) -> Result<PolicyMirror> {
+    let m = spec.mirror.as_ref().ok_or_else(|| {
+        Error::Config(
+            "ppo.mirror_augmentation is on but the env gives no mirror maps (its robot or gait \
+             is not left-right symmetric)"
+                .into(),
+        )
+    })?;
+    let inputs = policy
+        .inputs()
+        .iter()
+        .map(|(name, d)| match m.group(name) {
+            Some(g) if g.len() == *d => Ok(g.clone()),
+            _ => Err(Error::Config(format!(
+                "ppo.mirror_augmentation: the env has no mirror map of width {d} for group `{name}`"
+            ))),
+        })
+        .collect::<Result<Vec<_>>>()?;
+    if m.actions.len() != spec.action_dim {
+        return Err(Error::Config(
+            "ppo.mirror_augmentation: the env's action mirror has the wrong width".into(),
+        ));
+    }
+    Ok(PolicyMirror {
+        inputs,
+        actions: m.actions.clone(),
+    })
 }

@@ -42,6 +42,7 @@ impl StandIn {
             ],
             step_dt: 0.02,
             max_episode_steps: 20,
+            mirror: None,
         };
         let obs = Observations::zeros(&spec);
         Self {

@@ -9,6 +9,9 @@
 #![warn(missing_docs)]
 
 pub mod layout;
+pub mod mirror;
+
+pub use mirror::{Mirror, SignedPermutation};
 
 use std::fmt;
 
@@ -34,6 +37,9 @@ pub struct EnvSpec {
     pub step_dt: f64,
     /// Env steps after which an episode is truncated (time-out).
     pub max_episode_steps: usize,
+    /// How observations and actions reflect left ↔ right, for an env whose robot and task are
+    /// mirror-symmetric; `None` where they are not (or the env does not say).
+    pub mirror: Option<Mirror>,
 }
 
 impl EnvSpec {
@@ -176,6 +182,7 @@ mod tests {
             ],
             step_dt: 0.02,
             max_episode_steps: 10,
+            mirror: None,
         };
         let mut obs = Observations::zeros(&spec);
         obs.buffers[1][4..8].copy_from_slice(&[1.0, 2.0, 3.0, 4.0]);

@@ -25,6 +25,7 @@ use crate::config::EnvConfig;
 use crate::domain_rand::build_variants;
 use crate::error::{Error, Result};
 use crate::gait::VonMisesCdf;
+use crate::mirror::env_mirror;
 use crate::observations::ObsLayout;
 use crate::robot::{HeightfieldInput, RobotDescription, SimSettings, build_model};
 
@@ -54,6 +55,7 @@ pub struct LocomotionEnv {
     done: Vec<bool>,
     episodes: Vec<EpisodeInfo>,
     counters: EnvCounters,
+    mirror_unavailable: Option<String>,
 }
 
 impl LocomotionEnv {
@@ -124,12 +126,14 @@ impl LocomotionEnv {
             cfg,
         };
         let n = world.cfg.num_envs;
+        let mirror = env_mirror(&world.variants[0].model, &world.index, &world.cfg);
         let spec = EnvSpec {
             num_envs: n,
             action_dim: world.index.joints.len(),
             obs_groups: layout.groups(),
             step_dt: dt,
             max_episode_steps: world.max_steps,
+            mirror: mirror.as_ref().ok().cloned(),
         };
         let envs = (0..n).map(|i| EnvState::new(&world, i, seed)).collect();
         let obs = Observations::zeros(&spec);
@@ -147,7 +151,13 @@ impl LocomotionEnv {
             done: vec![false; n],
             episodes: Vec::new(),
             counters: EnvCounters::default(),
+            mirror_unavailable: mirror.err(),
         })
+    }
+
+    /// Why the env has no mirror maps (`spec().mirror` is `None`), if it has none.
+    pub fn mirror_unavailable(&self) -> Option<&str> {
+        self.mirror_unavailable.as_deref()
     }
 
     /// The shared read-only context.

@@ -441,6 +441,7 @@ mod tests {
             obs_groups: layout.groups(),
             step_dt: 0.02,
             max_episode_steps: 1000,
+            mirror: None,
         }
     }
 

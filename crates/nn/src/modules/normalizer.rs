@@ -11,6 +11,7 @@
 //! millions of samples. The state serialises (count, mean, variance per group) so that resumed
 //! training normalises exactly as the run that never stopped.
 
+use dppo_vecenv::SignedPermutation;
 use serde::{Deserialize, Serialize};
 
 /// Options of the observation normaliser.
@@ -113,6 +114,22 @@ impl RunningMeanStd {
         self.refresh(eps);
     }
 
+    /// Makes the statistics those of the samples seen *and their mirror images* under `m`:
+    /// `mean ← (mean + M·mean) / 2`, `var ← (var + P·var) / 2 + ((mean − M·mean) / 2)²` (`P` the
+    /// permutation without signs). Normalising then commutes with the mirror, so a mirrored
+    /// normalised row equals the normalised mirrored row.
+    pub fn symmetrize(&mut self, m: &SignedPermutation, eps: f32) {
+        debug_assert_eq!(m.len(), self.dim());
+        let (mean, var) = (self.mean.clone(), self.var.clone());
+        for i in 0..self.dim() {
+            let mirrored = m.sign[i] as f64 * mean[m.src[i]];
+            let half_gap = 0.5 * (mean[i] - mirrored);
+            self.mean[i] = 0.5 * (mean[i] + mirrored);
+            self.var[i] = 0.5 * (var[i] + var[m.src[i]]) + half_gap * half_gap;
+        }
+        self.refresh(eps);
+    }
+
     /// Recomputes the f32 factors used by [`normalize`](Self::normalize).
     pub fn refresh(&mut self, eps: f32) {
         self.cache.mean = self.mean.iter().map(|&m| m as f32).collect();
@@ -186,6 +203,14 @@ impl ObsNormalizer {
         }
     }
 
+    /// Symmetrises group `i` under the mirror `m` (see [`RunningMeanStd::symmetrize`]).
+    pub fn symmetrize(&mut self, i: usize, m: &SignedPermutation) {
+        if self.cfg.enabled {
+            let eps = self.cfg.eps;
+            self.groups[i].1.symmetrize(m, eps);
+        }
+    }
+
     /// Normalises the rows of `raw` for group `i` into `out` (a copy when disabled).
     pub fn normalize(&self, i: usize, raw: &[f32], out: &mut [f32]) {
         if self.cfg.enabled {
@@ -237,6 +262,36 @@ impl ObsNormalizer {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn symmetrized_statistics_are_those_of_the_rows_and_their_mirror_images() {
+        let m = SignedPermutation {
+            src: vec![1, 0, 2],
+            sign: vec![1.0, 1.0, -1.0],
+        };
+        let rows: Vec<f32> = (0..30).map(|i| ((i * 13) % 7) as f32 * 0.3 + 0.2).collect();
+        let mut mirrored = vec![0.0; rows.len()];
+        m.apply_rows(&rows, &mut mirrored);
+        let mut both = RunningMeanStd::new(3);
+        both.update(&rows, 0.01);
+        both.update(&mirrored, 0.01);
+        let mut sym = RunningMeanStd::new(3);
+        sym.update(&rows, 0.01);
+        sym.symmetrize(&m, 0.01);
+        for d in 0..3 {
+            assert!((sym.mean[d] - both.mean[d]).abs() < 1e-9, "mean {d}");
+            assert!((sym.var[d] - both.var[d]).abs() < 1e-9, "var {d}");
+        }
+        // Normalising now commutes with the mirror.
+        let (mut a, mut b, mut c) = (vec![0.0; 3], vec![0.0; 3], vec![0.0; 3]);
+        sym.normalize(&rows[..3], &mut a, 0.0);
+        m.apply(&a, &mut b);
+        m.apply(&rows[..3], &mut a);
+        sym.normalize(&a, &mut c, 0.0);
+        for d in 0..3 {
+            assert!((b[d] - c[d]).abs() < 1e-5);
+        }
+    }
 
     #[test]
     fn chan_merge_equals_statistics_of_all_rows() {

@@ -2,4 +2,4 @@
 
 pub mod ppo;
 
-pub use ppo::{LrSchedule, Ppo, PpoConfig, UpdateStats};
+pub use ppo::{LrSchedule, PolicyMirror, Ppo, PpoConfig, UpdateStats};

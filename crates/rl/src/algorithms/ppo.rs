@@ -17,6 +17,14 @@
 //! scale. Invalid transitions are left out of the minibatches altogether, so every loss is a
 //! plain mean over the transitions that may be learned from.
 //!
+//! With **mirror augmentation** every minibatch is learned together with its mirror image
+//! (observations and actions reflected left ↔ right by the env's maps), as rsl_rl's symmetry
+//! option does for bipeds: the mirrored transitions reuse the advantages, returns, old values and
+//! old log-probabilities of the originals (the policy is nearly symmetric, so its probability of
+//! the mirrored action in the mirrored state is nearly the same), and the KL of the schedule is
+//! measured on the originals only. Observations are stored normalised; the runner keeps the
+//! normaliser symmetric, so mirroring a normalised row is mirroring the raw one.
+//!
 //! A minibatch whose loss or gradient is NaN / inf is skipped (no parameter changes), counted in
 //! [`UpdateStats::skipped_minibatches`], and reported once on stderr.
 
@@ -29,7 +37,18 @@ use crate::storage::RolloutStorage;
 use crate::{Error, Result};
 use dppo_nn::modules::actor_critic::{ActorCritic, gaussian_entropy, gaussian_log_prob};
 use dppo_nn::optim::{Adam, AdamConfig, clip_coefficient, global_grad_norm};
-use dppo_nn::util::{gather_rows_into, with_f32_slice};
+use dppo_nn::util::{gather_rows_into, gather_rows_mirrored_into, with_f32_slice};
+use dppo_vecenv::SignedPermutation;
+
+/// The env's mirror maps in the policy's terms: one per input group (policy input order) and one
+/// for the actions.
+#[derive(Clone, Debug, PartialEq)]
+pub struct PolicyMirror {
+    /// Map of each input group.
+    pub inputs: Vec<SignedPermutation>,
+    /// Map of the actions.
+    pub actions: SignedPermutation,
+}
 
 /// How the learning rate changes during training.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
@@ -80,6 +99,9 @@ pub struct PpoConfig {
     pub normalize_advantage: bool,
     /// Adam's hyper-parameters.
     pub adam: AdamConfig,
+    /// Learn from every minibatch and its left–right mirror image (rsl_rl's symmetry
+    /// augmentation): needs an env that gives mirror maps.
+    pub mirror_augmentation: bool,
 }
 
 impl Default for PpoConfig {
@@ -102,6 +124,7 @@ impl Default for PpoConfig {
             max_grad_norm: 1.0,
             normalize_advantage: true,
             adam: AdamConfig::default(),
+            mirror_augmentation: false,
         }
     }
 }
@@ -258,6 +281,7 @@ pub struct Ppo {
     learning_rate: f64,
     indices: Vec<u32>,
     mb: Minibatch,
+    mirror: Option<PolicyMirror>,
     warned_non_finite: bool,
 }
 
@@ -273,6 +297,7 @@ impl Ppo {
             learning_rate,
             indices: Vec::new(),
             mb: Minibatch::default(),
+            mirror: None,
             warned_non_finite: false,
         })
     }
@@ -280,6 +305,18 @@ impl Ppo {
     /// The hyper-parameters.
     pub fn config(&self) -> &PpoConfig {
         &self.cfg
+    }
+
+    /// The mirror maps it augments with, when [`PpoConfig::mirror_augmentation`] is on.
+    pub fn mirror(&self) -> Option<&PolicyMirror> {
+        self.mirror
+            .as_ref()
+            .filter(|_| self.cfg.mirror_augmentation)
+    }
+
+    /// Sets the mirror maps that [`PpoConfig::mirror_augmentation`] learns with.
+    pub fn set_mirror(&mut self, mirror: Option<PolicyMirror>) {
+        self.mirror = mirror;
     }
 
     /// The current learning rate.
@@ -370,28 +407,55 @@ impl Ppo {
 
     fn gather(&mut self, storage: &RolloutStorage, mb: &[u32]) -> Result<Vec<Tensor>> {
         let a = storage.action_dim();
+        let mirror = if self.cfg.mirror_augmentation {
+            Some(self.mirror.as_ref().ok_or_else(|| {
+                Error::Config(
+                    "ppo.mirror_augmentation is on but the env gives no mirror maps".into(),
+                )
+            })?)
+        } else {
+            None
+        };
         let m = &mut self.mb;
         m.obs.resize(storage.group_dims().len(), None);
         let inputs = storage
             .group_dims()
             .iter()
+            .enumerate()
             .zip(&mut m.obs)
             .zip(&storage.obs)
-            .map(|((&d, slot), src)| Ok(gather_rows_into(slot, src, mb, d)?.clone()))
+            .map(|(((g, &d), slot), src)| {
+                Ok(match mirror {
+                    Some(mi) => gather_rows_mirrored_into(slot, src, mb, &mi.inputs[g])?.clone(),
+                    None => gather_rows_into(slot, src, mb, d)?.clone(),
+                })
+            })
             .collect::<Result<Vec<_>>>()?;
-        let rows = |dst: &mut Vec<f32>, src: &[f32], w: usize| {
-            dst.resize(mb.len() * w, 0.0);
-            for (r, &i) in mb.iter().enumerate() {
-                let i = i as usize;
-                dst[r * w..(r + 1) * w].copy_from_slice(&src[i * w..(i + 1) * w]);
+        // With the mirror, every per-transition quantity is laid out twice: originals, then
+        // their mirror images (which share advantages, returns and old values / log-probs).
+        let copies = 1 + mirror.is_some() as usize;
+        let rows = |dst: &mut Vec<f32>, src: &[f32], w: usize, copies: usize| {
+            dst.resize(copies * mb.len() * w, 0.0);
+            for c in 0..copies {
+                let at = c * mb.len() * w;
+                for (r, &i) in mb.iter().enumerate() {
+                    let i = i as usize;
+                    dst[at + r * w..at + (r + 1) * w].copy_from_slice(&src[i * w..(i + 1) * w]);
+                }
             }
         };
-        rows(&mut m.actions, &storage.actions, a);
-        rows(&mut m.old_mean, &storage.action_mean, a);
-        rows(&mut m.old_log_prob, &storage.log_probs, 1);
-        rows(&mut m.old_values, &storage.values, 1);
-        rows(&mut m.returns, &storage.returns, 1);
-        rows(&mut m.advantages, &storage.advantages, 1);
+        rows(&mut m.actions, &storage.actions, a, 1);
+        rows(&mut m.old_mean, &storage.action_mean, a, 1);
+        rows(&mut m.old_log_prob, &storage.log_probs, 1, copies);
+        rows(&mut m.old_values, &storage.values, 1, copies);
+        rows(&mut m.returns, &storage.returns, 1, copies);
+        rows(&mut m.advantages, &storage.advantages, 1, copies);
+        if let Some(mi) = mirror {
+            let n = mb.len() * a;
+            m.actions.resize(2 * n, 0.0);
+            let (orig, mirrored) = m.actions.split_at_mut(n);
+            mi.actions.apply_rows(orig, mirrored);
+        }
         Ok(inputs)
     }
 
@@ -404,18 +468,25 @@ impl Ppo {
     ) -> Result<()> {
         let inputs = self.gather(storage, mb)?;
         let dev = Device::Cpu;
-        let n = mb.len();
+        // Rows learned from: the minibatch, and its mirror image when augmenting.
+        let n = inputs[0].dims()[0];
+        let originals = mb.len();
         let a = storage.action_dim();
         let mean = policy.action_mean(&inputs)?;
         let values = policy.value(&inputs)?;
         let log_std = policy.log_std();
 
-        // KL of the policy before this step, and the learning rate for it.
+        // KL of the policy before this step (on the original rows), and the learning rate for it.
         let mut mean_buf = std::mem::take(&mut self.mb.mean);
         mean_buf.resize(n * a, 0.0);
         dppo_nn::util::copy_to_slice(&mean, &mut mean_buf)?;
         let kl = with_f32_slice(log_std, |ls| {
-            kl_diag_gaussian(&self.mb.old_mean, &storage.log_std, &mean_buf, ls)
+            kl_diag_gaussian(
+                &self.mb.old_mean,
+                &storage.log_std,
+                &mean_buf[..originals * a],
+                ls,
+            )
         })?;
         self.mb.mean = mean_buf;
         if self.cfg.schedule == LrSchedule::Adaptive && kl.is_finite() {
@@ -593,6 +664,140 @@ mod tests {
         assert_eq!(
             kl_diag_gaussian(&[0.3, 0.2], &[0.1], &[0.3, 0.2], &[0.1]),
             0.0
+        );
+    }
+
+    /// A rollout of `envs` envs over one `[proprio]` group of width 3, random contents.
+    fn random_storage(envs: usize, rng: &mut ChaCha8Rng) -> RolloutStorage {
+        use rand::Rng;
+        let mut s = RolloutStorage::new(2, envs, 2, &[3]);
+        let mut fill = |v: &mut [f32]| v.iter_mut().for_each(|x| *x = rng.random_range(-1.0..1.0));
+        fill(&mut s.obs[0]);
+        fill(&mut s.actions);
+        fill(&mut s.action_mean);
+        fill(&mut s.log_probs);
+        fill(&mut s.values);
+        fill(&mut s.returns);
+        fill(&mut s.advantages);
+        while !s.is_full() {
+            s.advance();
+        }
+        s
+    }
+
+    #[test]
+    fn mirror_augmentation_learns_as_if_the_mirror_images_were_in_the_batch() {
+        use dppo_nn::modules::{ActorCriticConfig, NetworkConfig, layers::Activation};
+        use dppo_vecenv::{EnvSpec, ObsGroupSpec};
+        let spec = EnvSpec {
+            num_envs: 4,
+            action_dim: 2,
+            obs_groups: vec![ObsGroupSpec {
+                name: "proprio".into(),
+                dim: 3,
+            }],
+            step_dt: 0.02,
+            max_episode_steps: 10,
+            mirror: None,
+        };
+        let net = ActorCriticConfig {
+            actor: NetworkConfig::mlp(&["proprio"], &[8], Activation::Elu),
+            critic: NetworkConfig::mlp(&["proprio"], &[8], Activation::Elu),
+            init_noise_std: 1.0,
+            actor_output_init_scale: 1.0,
+        };
+        let mirror = PolicyMirror {
+            inputs: vec![SignedPermutation {
+                src: vec![1, 0, 2],
+                sign: vec![1.0, 1.0, -1.0],
+            }],
+            actions: SignedPermutation {
+                src: vec![0, 1],
+                sign: vec![1.0, -1.0],
+            },
+        };
+        let cfg = PpoConfig {
+            num_learning_epochs: 1,
+            num_mini_batches: 1,
+            schedule: LrSchedule::Fixed,
+            normalize_advantage: false,
+            ..Default::default()
+        };
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        let mut batch = random_storage(4, &mut rng);
+        // The same batch with the mirror images written in as four more envs.
+        let mut doubled = RolloutStorage::new(2, 8, 2, &[3]);
+        for t in 0..2 {
+            for e in 0..8 {
+                let (src, dst) = ((t * 4 + e % 4) as usize, (t * 8 + e) as usize);
+                let m = e >= 4;
+                let obs = &batch.obs[0][src * 3..src * 3 + 3];
+                let act = &batch.actions[src * 2..src * 2 + 2];
+                if m {
+                    mirror.inputs[0].apply(obs, &mut doubled.obs[0][dst * 3..dst * 3 + 3]);
+                    mirror
+                        .actions
+                        .apply(act, &mut doubled.actions[dst * 2..dst * 2 + 2]);
+                } else {
+                    doubled.obs[0][dst * 3..dst * 3 + 3].copy_from_slice(obs);
+                    doubled.actions[dst * 2..dst * 2 + 2].copy_from_slice(act);
+                }
+                doubled.action_mean[dst * 2..dst * 2 + 2]
+                    .copy_from_slice(&batch.action_mean[src * 2..src * 2 + 2]);
+                doubled.log_probs[dst] = batch.log_probs[src];
+                doubled.values[dst] = batch.values[src];
+                doubled.returns[dst] = batch.returns[src];
+                doubled.advantages[dst] = batch.advantages[src];
+            }
+        }
+        while !doubled.is_full() {
+            doubled.advance();
+        }
+        let params_after = |storage: &mut RolloutStorage, augment: bool| {
+            let policy =
+                ActorCritic::new(&net, &spec, DType::F32, &mut ChaCha8Rng::seed_from_u64(9))
+                    .unwrap();
+            let mut ppo = Ppo::new(
+                PpoConfig {
+                    mirror_augmentation: augment,
+                    ..cfg.clone()
+                },
+                &policy,
+            )
+            .unwrap();
+            ppo.set_mirror(Some(mirror.clone()));
+            ppo.update(&policy, storage, &mut ChaCha8Rng::seed_from_u64(1))
+                .unwrap();
+            policy
+                .params()
+                .vars()
+                .iter()
+                .flat_map(|v| {
+                    v.as_tensor()
+                        .flatten_all()
+                        .unwrap()
+                        .to_vec1::<f32>()
+                        .unwrap()
+                })
+                .collect::<Vec<f32>>()
+        };
+        let augmented = params_after(&mut batch, true);
+        let explicit = params_after(&mut doubled, false);
+        let plain = params_after(&mut batch.clone(), false);
+        let diff = |a: &[f32], b: &[f32]| {
+            a.iter()
+                .zip(b)
+                .map(|(x, y)| (x - y).abs())
+                .fold(0.0, f32::max)
+        };
+        assert!(
+            diff(&augmented, &explicit) < 1e-6,
+            "{}",
+            diff(&augmented, &explicit)
+        );
+        assert!(
+            diff(&augmented, &plain) > 1e-4,
+            "the mirror images change the update"
         );
     }
 }

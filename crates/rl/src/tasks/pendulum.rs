@@ -67,6 +67,7 @@ impl Pendulum {
             }],
             step_dt: DT,
             max_episode_steps: 200,
+            mirror: None,
         };
         let rngs = (0..num_envs)
             .map(|i| {
