@@ -67,6 +67,12 @@ pub fn run(args: &TrainArgs) -> Result<()> {
     let robot = runtime::robot(&args.common)?;
 
     let mut env = runtime::env(&cfg, &robot)?;
+    env.set_stagger_first_episodes(true);
+    if cfg.train.ppo.mirror_augmentation
+        && let Some(why) = env.mirror_unavailable()
+    {
+        bail!("train.ppo.mirror_augmentation: the env has no mirror maps: {why}");
+    }
     let spec = env.spec().clone();
     let mut runner = match (has_run, resume) {
         (true, true) => {

@@ -9,7 +9,9 @@ fn dppo() -> Command {
     Command::new(env!("CARGO_BIN_EXE_dppo"))
 }
 
-const SMALL: [&str; 10] = [
+// With mirror augmentation on, so that the resume check covers the symmetric normaliser and
+// the augmented update too.
+const SMALL: [&str; 12] = [
     "--envs",
     "4",
     "--iterations",
@@ -20,6 +22,8 @@ const SMALL: [&str; 10] = [
     "runner.save_interval=2",
     "--set",
     "train.num_steps_per_env=8",
+    "--set",
+    "train.ppo.mirror_augmentation=true",
 ];
 
 fn train(out: &Path, extra: &[&str]) -> std::process::Output {

@@ -291,3 +291,39 @@ fn leaving_the_terrain_ends_the_episode_as_a_time_out() {
         .1;
     assert_eq!(oob, 1.0);
 }
+
+#[test]
+fn staggered_first_episodes_time_out_at_different_steps() {
+    let time_outs = |stagger: bool| {
+        let mut cfg = common::quiet_config(16);
+        cfg.episode_length_s = 1.0;
+        let mut env = common::env(cfg, &common::flat_terrain(), 5);
+        env.set_stagger_first_episodes(stagger);
+        env.reset();
+        let mut at = Vec::new();
+        for step in 1..=50 {
+            let out = env.step(&vec![0.0; 16 * 18]);
+            assert!(
+                out.terminated.iter().all(|t| !t),
+                "standing robots do not fall"
+            );
+            at.extend(out.episodes.iter().map(|e| (step, e.length)));
+        }
+        at
+    };
+    let together = time_outs(false);
+    assert_eq!(together.len(), 16);
+    assert!(together.iter().all(|&(step, len)| step == 50 && len == 50));
+    let staggered = time_outs(true);
+    assert_eq!(
+        staggered.len(),
+        16,
+        "every first episode ends within one length"
+    );
+    let distinct: std::collections::BTreeSet<_> = staggered.iter().map(|e| e.0).collect();
+    assert!(distinct.len() > 8, "time-outs spread over {distinct:?}");
+    assert!(
+        staggered.iter().all(|&(step, len)| step == len),
+        "lengths are true lengths"
+    );
+}

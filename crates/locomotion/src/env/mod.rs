@@ -56,6 +56,7 @@ pub struct LocomotionEnv {
     episodes: Vec<EpisodeInfo>,
     counters: EnvCounters,
     mirror_unavailable: Option<String>,
+    stagger_first_episodes: bool,
 }
 
 impl LocomotionEnv {
@@ -152,7 +153,17 @@ impl LocomotionEnv {
             episodes: Vec::new(),
             counters: EnvCounters::default(),
             mirror_unavailable: mirror.err(),
+            stagger_first_episodes: false,
         })
+    }
+
+    /// With `on`, every [`VecEnv::reset`] lets each env's first episode time out after a random
+    /// number of steps (uniform up to the episode length), as legged_gym starts training at
+    /// random episode lengths: otherwise all envs start together and, once robots stop falling,
+    /// time out together, so that whole rollouts hold only the first second of episodes and
+    /// every logged episode statistic swings with the wave. Off for evaluation.
+    pub fn set_stagger_first_episodes(&mut self, on: bool) {
+        self.stagger_first_episodes = on;
     }
 
     /// Why the env has no mirror maps (`spec().mirror` is `None`), if it has none.
@@ -263,6 +274,10 @@ impl VecEnv for LocomotionEnv {
             .map(|i| self.curriculum.tile(i))
             .collect();
         self.for_each_env(None, |world, i, env, rows| env.reset(world, tiles[i], rows));
+        if self.stagger_first_episodes {
+            let max = self.world.max_steps;
+            self.envs.iter_mut().for_each(|e| e.shorten_episode(max));
+        }
         &self.obs
     }
 

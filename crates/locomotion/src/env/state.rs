@@ -104,6 +104,9 @@ pub struct EnvState {
     pub tile: (usize, usize),
     spawn: [f64; 2],
     step: usize,
+    /// Steps after which this episode times out: the env's episode length, or less for an
+    /// episode shortened by [`EnvState::shorten_episode`].
+    time_limit: usize,
     ret: f64,
     term_sums: [f64; NUM_TERMS],
     /// Σ over the episode's steps of `|command − velocity|` for vx, vy, ωz.
@@ -179,6 +182,7 @@ impl EnvState {
             tile: (0, 0),
             spawn: [0.0; 2],
             step: 0,
+            time_limit: world.max_steps,
             ret: 0.0,
             term_sums: [0.0; NUM_TERMS],
             tracking_error_sums: [0.0; 3],
@@ -380,6 +384,7 @@ impl EnvState {
         self.since_push = 1e3;
         self.scan_noise.reset(&cfg.scan_noise, &mut self.rng);
         self.step = 0;
+        self.time_limit = world.max_steps;
         self.ret = 0.0;
         self.term_sums = [0.0; NUM_TERMS];
         self.tracking_error_sums = [0.0; 3];
@@ -390,6 +395,12 @@ impl EnvState {
 
         let base = self.sense(world);
         self.write_observations(world, &base, rows, true);
+    }
+
+    /// Lets the current episode time out after a uniformly drawn `1..=max_steps` steps instead of
+    /// `max_steps` (drawn from the env's own generator).
+    pub fn shorten_episode(&mut self, max_steps: usize) {
+        self.time_limit = self.rng.random_range(1..=max_steps.max(1));
     }
 
     /// Shifts the base vertically so that the lowest foot point of the pose in `qpos` is
@@ -498,7 +509,7 @@ impl EnvState {
         };
         let terminated = self.fall.is_some();
         self.out_of_bounds = world.out_of_bounds(base.pos);
-        let truncated = !terminated && (self.step >= world.max_steps || self.out_of_bounds);
+        let truncated = !terminated && (self.step >= self.time_limit || self.out_of_bounds);
         let mut reward = terms.total(&cfg.rewards, world.dt);
         if terminated {
             reward += cfg.rewards.termination;
