@@ -12,7 +12,7 @@ use std::time::Instant;
 use anyhow::{Context, Result, bail};
 use clap::{Args, ValueEnum};
 use dppo_metrics::{CsvWriter, TensorBoardWriter};
-use dppo_rl::{IterationStats, OnPolicyRunner, checkpoint};
+use dppo_rl::{IterationStats, OnPolicyRunner, TrainConfig, checkpoint};
 use dppo_terrain::Curriculum;
 use dppo_vecenv::{EnvSpec, VecEnv};
 use indicatif::{ProgressBar, ProgressStyle};
@@ -77,7 +77,7 @@ pub fn run(args: &TrainArgs) -> Result<()> {
     let mut runner = match (has_run, resume) {
         (true, true) => {
             check_same_run(out, &cfg)?;
-            let (runner, curriculum) = load_newest_intact(out, &spec)?;
+            let (runner, curriculum) = load_newest_intact(out, &spec, &cfg.train)?;
             env.set_curriculum(curriculum)?;
             runner
         }
@@ -462,10 +462,23 @@ pub fn newest_checkpoint(dir: &Path) -> Result<Option<(u64, PathBuf)>> {
 
 /// The learner and curriculum of the newest checkpoint in `dir` that loads whole; each newer one
 /// that does not (a truncated or corrupt file) is named on stderr with the reason, and skipped.
-fn load_newest_intact(dir: &Path, spec: &EnvSpec) -> Result<(OnPolicyRunner, Curriculum)> {
+fn load_newest_intact(
+    dir: &Path,
+    spec: &EnvSpec,
+    train: &TrainConfig,
+) -> Result<(OnPolicyRunner, Curriculum)> {
     let mut skipped = Vec::new();
     for (_, stem) in checkpoints(dir)? {
-        let loaded = checkpoint::load(&stem, spec)
+        if let Ok(saved) = checkpoint::saved_config(&stem)
+            && let Some(change) = first_change(&saved, train)
+        {
+            eprintln!(
+                "note: the run's config.toml trains with other settings than {} was saved with ({change}); \
+                 going on with the config's",
+                stem.display()
+            );
+        }
+        let loaded = checkpoint::load_with_config(&stem, spec, Some(train.clone()))
             .map_err(anyhow::Error::from)
             .and_then(|runner| Ok((runner, read_curriculum(&stem)?)));
         match loaded {
@@ -522,6 +535,15 @@ fn comparable(cfg: &crate::config::Config) -> String {
     let mut c = cfg.clone();
     c.runner.iterations = 0;
     c.to_toml()
+}
+
+/// The first line in which two training configs differ, as "`old` became `new`".
+fn first_change(old: &TrainConfig, new: &TrainConfig) -> Option<String> {
+    let (a, b) = (toml::to_string(old).ok()?, toml::to_string(new).ok()?);
+    a.lines()
+        .zip(b.lines())
+        .find(|(x, y)| x != y)
+        .map(|(x, y)| format!("`{x}` became `{y}`"))
 }
 
 fn check_same_run(out: &Path, cfg: &crate::config::Config) -> Result<()> {

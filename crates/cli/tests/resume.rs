@@ -65,6 +65,35 @@ fn resume_needs_no_options_and_refuses_changed_ones() {
 }
 
 #[test]
+fn an_edited_config_toml_trains_the_resumed_run() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = dir.path().join("run");
+    let o = train(&run, &START);
+    assert!(o.status.success(), "{}", stderr(&o));
+    // Going on from a checkpoint with other PPO settings: edit the run's config.toml.
+    let cfg = run.join("config.toml");
+    let text = std::fs::read_to_string(&cfg).unwrap();
+    assert!(text.contains("entropy_coef = 0.01\n"));
+    std::fs::write(
+        &cfg,
+        text.replace("entropy_coef = 0.01\n", "entropy_coef = 0.002\n"),
+    )
+    .unwrap();
+    let o = train(&run, &["--resume", "--iterations", "3"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains("entropy_coef = 0.002"),
+        "{}",
+        stderr(&o)
+    );
+    let sidecar = std::fs::read_to_string(run.join("model_3.json")).unwrap();
+    assert!(
+        sidecar.contains("\"entropy_coef\": 0.002") || sidecar.contains("\"entropy_coef\":0.002"),
+        "the new checkpoint saved the new setting"
+    );
+}
+
+#[test]
 fn a_damaged_newest_checkpoint_is_skipped_by_name() {
     let dir = tempfile::tempdir().unwrap();
     let base = dir.path().join("base");

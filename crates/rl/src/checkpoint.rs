@@ -208,12 +208,28 @@ pub fn read_meta(stem: impl AsRef<Path>) -> Result<CheckpointMeta> {
 /// weights, optimiser, normaliser, RNGs and counters. The next collect resets the env (or call
 /// [`OnPolicyRunner::set_observations`] to continue a running one).
 pub fn load(stem: impl AsRef<Path>, spec: &EnvSpec) -> Result<OnPolicyRunner> {
+    load_with_config(stem, spec, None)
+}
+
+/// The training config saved in the checkpoint `stem`.
+pub fn saved_config(stem: impl AsRef<Path>) -> Result<TrainConfig> {
+    Ok(read_meta(&CheckpointPaths::new(stem).sidecar)?.config)
+}
+
+/// As [`load`], but the runner learns with `config` (e.g. the run's edited `config.toml`, to go
+/// on from a checkpoint with other PPO settings) instead of the config saved with it; its
+/// networks must be those the checkpoint holds.
+pub fn load_with_config(
+    stem: impl AsRef<Path>,
+    spec: &EnvSpec,
+    config: Option<TrainConfig>,
+) -> Result<OnPolicyRunner> {
     let paths = CheckpointPaths::new(stem);
     let meta = read_meta(&paths.sidecar)?;
     let dir = paths.sidecar.parent().unwrap_or(Path::new(""));
     let weights = dir.join(&meta.weights_file);
     let optim = dir.join(&meta.optimizer_file);
-    let mut runner = OnPolicyRunner::new(spec, meta.config.clone())?;
+    let mut runner = OnPolicyRunner::new(spec, config.unwrap_or_else(|| meta.config.clone()))?;
     let mismatch = |p: &Path, reason: String| {
         Error::from(dppo_nn::Error::CheckpointMismatch {
             path: p.to_path_buf(),
