@@ -50,6 +50,11 @@ pub struct TrainArgs {
     /// Resume when `--out` holds a checkpoint, start a new run otherwise.
     #[arg(long)]
     pub resume_or_start: bool,
+    /// Start the new run from this checkpoint's networks, normaliser, optimiser and counters
+    /// (`model_N`, any of its files, or a run folder for its newest), trained with this run's
+    /// config: the next stage of a staged recipe.
+    #[arg(long, value_name = "CHECKPOINT", conflicts_with_all = ["resume", "resume_or_start"])]
+    pub init_from: Option<PathBuf>,
 }
 
 /// The run folder's copy of the run's config.
@@ -86,7 +91,21 @@ pub fn run(args: &TrainArgs) -> Result<()> {
             "{} already holds a run: pass --resume to continue it, or choose another --out",
             out.display()
         ),
-        (false, false) => OnPolicyRunner::new(&spec, cfg.train.clone())?,
+        (false, false) => match &args.init_from {
+            Some(path) => {
+                let stem = crate::policy::resolve_checkpoint(path)?;
+                let runner = checkpoint::load_with_config(&stem, &spec, Some(cfg.train.clone()))
+                    .with_context(|| format!("--init-from {}", path.display()))?;
+                println!(
+                    "starting from {} (iteration {}, {} env steps)",
+                    stem.display(),
+                    runner.iteration(),
+                    runner.total_env_steps()
+                );
+                runner
+            }
+            None => OnPolicyRunner::new(&spec, cfg.train.clone())?,
+        },
     };
     write_atomic(&out.join(CONFIG_FILE), cfg.to_toml().as_bytes())?;
 

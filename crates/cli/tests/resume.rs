@@ -154,3 +154,50 @@ fn a_run_whose_every_minibatch_fails_stops_and_keeps_its_checkpoints() {
     assert!(run.join("model_2.json").exists());
     assert!(!run.join("model_3.json").exists());
 }
+
+#[test]
+fn init_from_starts_a_new_run_from_a_checkpoint_with_its_own_config() {
+    let dir = tempfile::tempdir().unwrap();
+    let (first, next) = (dir.path().join("stage1"), dir.path().join("stage2"));
+    let o = train(&first, &START);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let o = dppo()
+        .args([
+            "train",
+            "--threads",
+            "2",
+            "--iterations",
+            "3",
+            "--init-from",
+        ])
+        .arg(&first)
+        .arg("--out")
+        .arg(&next)
+        .args(["--envs", "4", "--set", "train.num_steps_per_env=8"])
+        .args(["--set", "train.ppo.entropy_coef=0.002"])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", stderr(&o));
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        out.contains("starting from") && out.contains("model_2"),
+        "{out}"
+    );
+    assert!(out.contains("iterations 2→3"), "counters go on: {out}");
+    let sidecar = std::fs::read_to_string(next.join("model_3.json")).unwrap();
+    assert!(
+        sidecar.contains("\"total_env_steps\": 96"),
+        "3 × 4 × 8 env steps"
+    );
+    assert!(sidecar.contains("0.002"), "the new run's settings");
+    // A path that is no checkpoint is a one-line error.
+    let o = dppo()
+        .args(["train", "--iterations", "1", "--init-from"])
+        .arg(dir.path().join("missing"))
+        .arg("--out")
+        .arg(dir.path().join("x"))
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    assert_eq!(stderr(&o).trim().lines().count(), 1, "{}", stderr(&o));
+}

@@ -207,6 +207,11 @@ impl OnPolicyRunner {
         self.iteration
     }
 
+    /// Env steps collected so far.
+    pub fn total_env_steps(&self) -> u64 {
+        self.total_env_steps
+    }
+
     /// The raw observations (input groups, in [`ActorCritic::inputs`] order) the next step will
     /// act on; `None` until the first [`collect`](Self::collect) resets the env.
     pub fn observations(&self) -> Option<&[Vec<f32>]> {
