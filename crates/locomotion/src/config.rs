@@ -20,8 +20,10 @@ pub struct EnvConfig {
     pub decimation: usize,
     /// Episode time limit (s); reaching it is a time-out, not a failure.
     pub episode_length_s: f64,
-    /// Arena memory per env's `MjData` (bytes).
-    pub mujoco_memory_bytes: usize,
+    /// Arena memory per env's `MjData` (bytes, MuJoCo's `<size memory>`). Absent: sized from the
+    /// model for its worst case, every geom that collides with the terrain at MuJoCo's limit of
+    /// contacts per geom pair (a few MB; pages never written stay virtual).
+    pub mujoco_memory_bytes: Option<usize>,
     /// Actions are clipped to ±this before scaling (legged_gym's `clip_actions`).
     pub action_clip: f64,
     /// Velocity commands.
@@ -49,7 +51,7 @@ impl Default for EnvConfig {
             sim_dt: 0.005,
             decimation: 4,
             episode_length_s: 20.0,
-            mujoco_memory_bytes: 1 << 20,
+            mujoco_memory_bytes: None,
             action_clip: 100.0,
             commands: CommandConfig::default(),
             gait: GaitConfig::default(),
@@ -98,7 +100,7 @@ impl EnvConfig {
         if self.decimation == 0 {
             return Err("env.decimation must be ≥ 1".into());
         }
-        if self.mujoco_memory_bytes < 64 * 1024 {
+        if self.mujoco_memory_bytes.is_some_and(|b| b < 64 * 1024) {
             return Err("env.mujoco_memory_bytes must be ≥ 65536".into());
         }
         let ranges = [

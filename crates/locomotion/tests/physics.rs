@@ -327,3 +327,52 @@ fn staggered_first_episodes_time_out_at_different_steps() {
         "lengths are true lengths"
     );
 }
+
+#[test]
+fn the_arena_holds_fallen_robots_on_rough_terrain() {
+    use dppo_terrain::TerrainType;
+    let terrain = TerrainConfig {
+        types: vec![TerrainType::Obstacles, TerrainType::Rough],
+        border: 1.0,
+        ..Default::default()
+    };
+    let mut cfg = common::quiet_config(4);
+    cfg.termination.max_tilt = 10.0; // let the robots lie on the ground
+    cfg.termination.min_base_height = -1.0;
+    cfg.termination.contact_force = 1e9;
+    let mut env = common::env(cfg, &terrain, 7);
+    env.reset();
+    let narena = env.envs()[0].data().ffi().narena;
+    // Every env on its side, dropped from 0.3 m, legs and arms flailing into the ground.
+    for e in env.envs_mut() {
+        let q = e.data_mut().qpos_mut();
+        q[2] = 0.3;
+        let h = std::f64::consts::FRAC_1_SQRT_2;
+        q[3..7].copy_from_slice(&[h, h, 0.0, 0.0]);
+    }
+    let mut lcg = 99u64;
+    for _ in 0..150 {
+        let a: Vec<f32> = (0..4 * 18)
+            .map(|_| {
+                lcg = lcg.wrapping_mul(6364136223846793005).wrapping_add(1);
+                ((lcg >> 40) as f32 / (1u64 << 24) as f32 - 0.5) * 8.0
+            })
+            .collect();
+        env.step(&a);
+    }
+    let (mut arena, mut contacts) = (0, 0);
+    for e in env.envs() {
+        arena = arena.max(e.data().ffi().maxuse_arena);
+        contacts = contacts.max(e.data().ffi().maxuse_con);
+    }
+    eprintln!("{contacts} contacts, {arena} of {narena} arena bytes");
+    assert!(
+        contacts > 20,
+        "the robots lie on the ground ({contacts} contacts)"
+    );
+    assert!(
+        (arena as f64) < 0.25 * narena as f64,
+        "{arena} of {narena} bytes used with {contacts} contacts"
+    );
+    assert_eq!(env.counters().unstable_resets, 0);
+}

@@ -48,7 +48,7 @@ fn joint_ranges_torque_limits_and_mass_match_the_facts() {
         &hf,
         SimSettings {
             dt: 0.005,
-            memory_bytes: 1 << 20,
+            memory_bytes: Some(1 << 20),
         },
     )
     .unwrap();

@@ -110,8 +110,8 @@ pub struct HeightfieldInput<'a> {
 pub struct SimSettings {
     /// Physics time step (s).
     pub dt: f64,
-    /// Bytes of arena memory per `MjData` (MuJoCo's `<size memory>`).
-    pub memory_bytes: usize,
+    /// Bytes of arena memory per `MjData` (MuJoCo's `<size memory>`); `None`: [`arena_bytes`].
+    pub memory_bytes: Option<usize>,
 }
 
 /// Compiles `robot` with the terrain into one model and resolves the robot's names.
@@ -128,7 +128,9 @@ pub fn build_model(
 
     add_terrain(&mut spec, terrain);
     spec.option_mut().timestep = sim.dt;
-    spec.set_memory(sim.memory_bytes as _);
+    if let Some(bytes) = sim.memory_bytes {
+        spec.set_memory(bytes as _);
+    }
 
     let mut model = spec
         .compile()
@@ -136,7 +138,33 @@ pub fn build_model(
     upload_heights(&mut model, terrain);
     let index = resolve(&mut model, &robot.config)
         .map_err(|e| Error::Robot(format!("{}: {e}", mjcf_name(robot))))?;
+    if sim.memory_bytes.is_none() {
+        let bytes = arena_bytes(&model, index.terrain_geom);
+        // SAFETY: `narena` is only read when an `MjData` is made, and none exists yet.
+        unsafe { model.ffi_mut().narena = bytes as _ };
+    }
     Ok((model, index))
+}
+
+/// MuJoCo's limit of contacts between one pair of geoms (`mjMAXCONPAIR`).
+const MAX_CONTACTS_PER_PAIR: usize = 50;
+
+/// An arena that holds the model's worst case: every geom that collides with the terrain in
+/// contact at [`MAX_CONTACTS_PER_PAIR`] points. A contact of dimension 3 takes about 1.5 kB of
+/// arena (the contact and its four pyramid rows) and, during the solve, about 2.2 kB of stack
+/// for the default robot (nv = 24; measured with `maxuse_arena` / `maxuse_stack`); the rows'
+/// Jacobians grow with `nv`, so the estimate is `600 + 4 · (400 + 32 · nv)` bytes per contact
+/// (5.3 kB there), plus 1 MB for everything else. A fixed 1 MB arena overflowed — and MuJoCo then
+/// ends the process — once a few hundred contacts piled up in one env.
+pub fn arena_bytes(model: &MjModel, terrain: usize) -> usize {
+    let (ct, ca) = (model.geom_contype(), model.geom_conaffinity());
+    let colliding = (0..model.ffi().ngeom as usize)
+        .filter(|&g| g != terrain)
+        .filter(|&g| (ct[g] & ca[terrain]) != 0 || (ct[terrain] & ca[g]) != 0)
+        .count();
+    let nv = model.ffi().nv as usize;
+    let per_contact = 600 + 4 * (400 + 32 * nv);
+    (1 << 20) + colliding * MAX_CONTACTS_PER_PAIR * per_contact
 }
 
 fn mjcf_name(robot: &RobotDescription) -> String {
