@@ -231,3 +231,37 @@ pub fn learn(args: &LearnBenchArgs) -> Result<()> {
     }
     Ok(())
 }
+
+/// Options of `dppo bench perception`.
+#[derive(Args)]
+pub struct PerceptionBenchArgs {
+    /// Points per fused frame.
+    #[arg(long, default_value_t = 200_000)]
+    points: usize,
+    /// Timed frames; the median rate is reported.
+    #[arg(long, default_value_t = 20)]
+    rounds: usize,
+    /// Print one JSON object.
+    #[arg(long)]
+    json: bool,
+}
+
+/// Elevation-map fusion rate on the calling thread (`map_points_per_s`; target ≥ 5 million).
+pub fn perception(args: &PerceptionBenchArgs) -> Result<()> {
+    if args.points == 0 || args.rounds == 0 {
+        anyhow::bail!("--points and --rounds must be ≥ 1");
+    }
+    let r = dppo_perception::bench::map_benchmark(args.points, args.rounds, 0);
+    if args.json {
+        println!("{}", serde_json::to_string(&r)?);
+    } else {
+        println!(
+            "perception: elevation map fuses {:.2} M points/s on one core ({} points × {} frames, {}² cells)",
+            r.map_points_per_s / 1e6,
+            r.points_per_round,
+            r.rounds,
+            r.cells_per_side
+        );
+    }
+    Ok(())
+}

@@ -72,6 +72,8 @@ enum BenchWhat {
     Iteration(bench::IterationBenchArgs),
     /// The PPO update and actor inference of the paper's networks.
     Learn(bench::LearnBenchArgs),
+    /// The perception pipeline: elevation-map fusion on one core.
+    Perception(bench::PerceptionBenchArgs),
 }
 
 /// Options every command that builds an env takes.
@@ -154,5 +156,8 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Bench {
             what: BenchWhat::Learn(args),
         } => bench::learn(&args),
+        Command::Bench {
+            what: BenchWhat::Perception(args),
+        } => bench::perception(&args),
     }
 }

@@ -5,8 +5,11 @@
 //! The simulator's clean heights go in; what a student sees comes out.
 #![warn(missing_docs)]
 
+pub mod bench;
+pub mod elevation_map;
 pub mod scan_grid;
 pub mod scan_noise;
 
+pub use elevation_map::{ElevationMap, ElevationMapConfig};
 pub use scan_grid::{ScanGrid, ScanGridConfig};
 pub use scan_noise::{ScanNoise, ScanNoiseConfig};
