@@ -160,10 +160,12 @@ pub fn run(args: &PlayArgs) -> Result<()> {
     };
     let feet: Vec<String> = robot.config.feet.iter().map(|f| f.body.clone()).collect();
     let threshold = cfg.env.rewards.contact_threshold;
+    let joints: Vec<String> = robot.config.joints.iter().map(|j| j.name.clone()).collect();
     write_csv(
         &args.out.join("trajectory.csv"),
         &probes,
         &feet,
+        &joints,
         threshold,
         step_dt,
     )?;
@@ -238,6 +240,7 @@ fn write_csv(
     path: &std::path::Path,
     probes: &[Probe],
     feet: &[String],
+    joints: &[String],
     threshold: f64,
     dt: f64,
 ) -> Result<()> {
@@ -245,6 +248,9 @@ fn write_csv(
         String::from("t,x,y,z,roll,pitch,yaw,vx,vy,wz,cmd_vx,cmd_vy,cmd_wz,phase,distance");
     for f in feet {
         text.push_str(&format!(",{f}_force_bw,{f}_contact,{f}_expected_stance"));
+    }
+    for j in joints {
+        text.push_str(&format!(",q_{j},target_{j}"));
     }
     text.push('\n');
     for (i, p) in probes.iter().enumerate() {
@@ -256,6 +262,9 @@ fn write_csv(
         row.extend([p.phase, p.distance]);
         for (force, stance) in p.foot_force.iter().zip(&p.expected_stance) {
             row.extend([*force, f64::from(u8::from(*force > threshold)), *stance]);
+        }
+        for (q, t) in p.q.iter().zip(&p.target) {
+            row.extend([*q, *t]);
         }
         let cells: Vec<String> = row.iter().map(|v| format!("{v:.5}")).collect();
         text.push_str(&cells.join(","));

@@ -85,6 +85,10 @@ pub struct Probe {
     pub phase: f64,
     /// Planar distance from the spawn point (m).
     pub distance: f64,
+    /// Joint positions, policy order (rad).
+    pub q: Vec<f64>,
+    /// PD targets of the last action, policy order (rad).
+    pub target: Vec<f64>,
 }
 
 /// Episode extras with the mean absolute tracking error of vx, vy (m/s) and ωz (rad/s).
@@ -300,6 +304,13 @@ impl EnvState {
             expected_stance,
             phase: self.gait.phase,
             distance: self.distance_walked,
+            q: world
+                .index
+                .joints
+                .iter()
+                .map(|j| self.data.qpos()[j.qpos])
+                .collect(),
+            target: self.target.clone(),
         }
     }
 
