@@ -11,8 +11,9 @@ use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
 use clap::{Args, ValueEnum};
+use dppo_locomotion::LocomotionEnv;
 use dppo_metrics::{CsvWriter, TensorBoardWriter};
-use dppo_rl::{IterationStats, OnPolicyRunner, TrainConfig, checkpoint};
+use dppo_rl::{IterationHooks, IterationStats, OnPolicyRunner, TrainConfig, checkpoint};
 use dppo_terrain::Curriculum;
 use dppo_vecenv::{EnvSpec, VecEnv};
 use indicatif::{ProgressBar, ProgressStyle};
@@ -133,40 +134,106 @@ pub fn run(args: &TrainArgs) -> Result<()> {
     );
     let mut log = EpisodeLog::new(&mut env);
     let t0 = Instant::now();
-    let mut all_skipped = 0u64;
-    let mut unstable_before = log.inner().counters().unstable_resets;
-    while runner.iteration() < total {
+    let mut hooks = TrainHooks {
+        cfg: &cfg,
+        robot: &robot,
+        out,
+        start,
+        total,
+        tb: &mut tb,
+        csv: &mut csv,
+        columns: &columns,
+        bar: &bar,
+        all_skipped: 0,
+        unstable_before: log.inner().counters().unstable_resets,
+    };
+    runner.train(&mut log, total, &mut hooks)?;
+    bar.finish_and_clear();
+    println!(
+        "done: iterations {start}→{total} in {:.1} s; newest checkpoint in {}",
+        t0.elapsed().as_secs_f64(),
+        out.display()
+    );
+    Ok(())
+}
+
+/// What `dppo train` does around each iteration: restart the envs at checkpoint boundaries
+/// (exact resume), stop a run whose minibatches all fail, log, evaluate and checkpoint.
+struct TrainHooks<'a> {
+    cfg: &'a crate::config::Config,
+    robot: &'a dppo_locomotion::RobotDescription,
+    out: &'a Path,
+    start: u64,
+    total: u64,
+    tb: &'a mut TensorBoardWriter,
+    csv: &'a mut CsvWriter,
+    columns: &'a [String],
+    bar: &'a ProgressBar,
+    /// Consecutive iterations whose every minibatch was skipped.
+    all_skipped: u64,
+    unstable_before: u64,
+}
+
+impl TrainHooks<'_> {
+    /// Without a terminal the bar is hidden and would swallow the line.
+    fn print(&self, msg: String) {
+        if self.bar.is_hidden() {
+            println!("{msg}");
+        } else {
+            self.bar.println(msg);
+        }
+    }
+}
+
+impl IterationHooks<EpisodeLog<'_, LocomotionEnv>> for TrainHooks<'_> {
+    type Error = anyhow::Error;
+
+    fn before(
+        &mut self,
+        runner: &mut OnPolicyRunner,
+        log: &mut EpisodeLog<'_, LocomotionEnv>,
+    ) -> Result<()> {
         let it = runner.iteration();
-        if it % cfg.runner.save_interval == 0 || it == start {
-            let obs = log.inner_mut().restart(boundary_seed(cfg.seed, it));
+        if it.is_multiple_of(self.cfg.runner.save_interval) || it == self.start {
+            let obs = log.inner_mut().restart(boundary_seed(self.cfg.seed, it));
             runner.set_observations(obs)?;
         }
-        runner.collect(&mut log)?;
-        let stats = runner.update()?;
+        Ok(())
+    }
+
+    fn after(
+        &mut self,
+        runner: &OnPolicyRunner,
+        log: &mut EpisodeLog<'_, LocomotionEnv>,
+        stats: &IterationStats,
+    ) -> Result<bool> {
+        let cfg = self.cfg;
         if stats.update.minibatches == 0 && stats.update.skipped_minibatches > 0 {
-            all_skipped += 1;
+            self.all_skipped += 1;
         } else {
-            all_skipped = 0;
+            self.all_skipped = 0;
         }
-        if all_skipped >= cfg.runner.max_skipped_iterations {
-            bar.finish_and_clear();
-            let kept = newest_checkpoint(out)?.map_or("none was written".to_string(), |(_, s)| {
-                s.display().to_string()
-            });
+        if self.all_skipped >= cfg.runner.max_skipped_iterations {
+            self.bar.finish_and_clear();
+            let kept = newest_checkpoint(self.out)?
+                .map_or("none was written".to_string(), |(_, s)| {
+                    s.display().to_string()
+                });
             bail!(
-                "iteration {}: every minibatch of the last {all_skipped} iterations had a non-finite loss or gradient (check the reward weights and observation scales); stopped without saving, the newest checkpoint is {kept}",
-                stats.iteration
+                "iteration {}: every minibatch of the last {} iterations had a non-finite loss or gradient (check the reward weights and observation scales); stopped without saving, the newest checkpoint is {kept}",
+                stats.iteration,
+                self.all_skipped
             );
         }
-        let unstable = log.inner().counters().unstable_resets - unstable_before;
-        unstable_before += unstable;
+        let unstable = log.inner().counters().unstable_resets - self.unstable_before;
+        self.unstable_before += unstable;
         let episodes = log.take();
         let level = log.inner().curriculum().mean_level();
-        let mut row = scalars(&stats, level, &episodes);
+        let mut row = scalars(stats, level, &episodes);
         let every = cfg.runner.eval_interval;
-        if every > 0 && stats.iteration % every == 0 {
-            let report = evaluate(&cfg, &robot, &runner)?;
-            let msg = format!(
+        if every > 0 && stats.iteration.is_multiple_of(every) {
+            let report = evaluate(cfg, self.robot, runner)?;
+            self.print(format!(
                 "eval at iteration {}: success {:.2}, falls {:.2}, distance {:.2} m, vx error {:.3} m/s ({} episodes, {:.1} s)",
                 stats.iteration,
                 report.success_rate,
@@ -175,22 +242,18 @@ pub fn run(args: &TrainArgs) -> Result<()> {
                 report.tracking_error_vx,
                 report.episodes,
                 report.seconds
-            );
-            if bar.is_hidden() {
-                println!("{msg}");
-            } else {
-                bar.println(msg);
-            }
+            ));
             row.extend(report.scalars());
         }
-        tb.scalars(
+        self.tb.scalars(
             stats.iteration as i64,
             &row.iter()
                 .map(|(k, v)| (k.as_str(), *v))
                 .collect::<Vec<_>>(),
         )?;
-        csv.row(
-            &columns
+        self.csv.row(
+            &self
+                .columns
                 .iter()
                 .map(|c| {
                     row.iter()
@@ -199,24 +262,14 @@ pub fn run(args: &TrainArgs) -> Result<()> {
                 })
                 .collect::<Vec<_>>(),
         )?;
-        // Without a terminal the bar is hidden and would swallow the line.
-        if bar.is_hidden() {
-            println!("{}", line(&stats, total, level, unstable));
-        } else {
-            bar.println(line(&stats, total, level, unstable));
+        self.print(line(stats, self.total, level, unstable));
+        self.bar.inc(1);
+        if stats.iteration.is_multiple_of(cfg.runner.save_interval) || stats.iteration == self.total
+        {
+            save(self.out, runner, log.inner().curriculum())?;
         }
-        bar.inc(1);
-        if stats.iteration % cfg.runner.save_interval == 0 || stats.iteration == total {
-            save(out, &runner, log.inner().curriculum())?;
-        }
+        Ok(true)
     }
-    bar.finish_and_clear();
-    println!(
-        "done: iterations {start}→{total} in {:.1} s; newest checkpoint in {}",
-        t0.elapsed().as_secs_f64(),
-        out.display()
-    );
-    Ok(())
 }
 
 /// Columns of `progress.csv` (the same names as the TensorBoard tags): the learner's, the

@@ -31,4 +31,4 @@ pub mod tasks;
 pub use algorithms::{Ppo, PpoConfig, UpdateStats};
 pub use config::TrainConfig;
 pub use error::{Error, Result};
-pub use runner::{EvalStats, IterationStats, OnPolicyRunner};
+pub use runner::{EvalStats, IterationHooks, IterationStats, OnPolicyRunner};

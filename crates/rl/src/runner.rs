@@ -3,8 +3,10 @@
 //! Like rsl_rl's `OnPolicyRunner`, but the env is *handed in* at every call rather than owned,
 //! so the same runner trains on a built-in toy task, on the MuJoCo locomotion env, or resumes
 //! from a checkpoint with a fresh env, and knows nothing about any of them. One iteration is
-//! [`OnPolicyRunner::collect`] followed by [`OnPolicyRunner::update`]; [`OnPolicyRunner::learn`]
-//! loops over both.
+//! [`OnPolicyRunner::collect`] (per step: `act → env.step → process_env_step`, then the returns)
+//! followed by [`OnPolicyRunner::update`]; [`OnPolicyRunner::train`] is the one loop over both,
+//! with a program's [`IterationHooks`] around each iteration (`dppo train`'s restart, log,
+//! evaluate and save), and [`OnPolicyRunner::learn`] runs it with no hooks.
 //!
 //! All randomness comes from the config's seed through `ChaCha8Rng` streams: stream 0
 //! initialises the weights, stream 1 samples actions, stream 2 shuffles minibatches. With the
@@ -19,17 +21,16 @@ use std::collections::VecDeque;
 use std::time::Instant;
 
 use candle_core::{DType, Device, Tensor};
-use dppo_vecenv::{EnvSpec, Observations, VecEnv};
+use dppo_vecenv::{EnvSpec, Observations, StepOut, VecEnv};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use rand_distr::{Distribution, StandardNormal};
 use serde::{Deserialize, Serialize};
 
 use crate::algorithms::{PolicyMirror, Ppo, UpdateStats};
 use crate::config::TrainConfig;
 use crate::storage::{RolloutStorage, StepFlags};
 use crate::{Error, Result};
-use dppo_nn::modules::actor_critic::HALF_LN_2PI;
+use dppo_nn::modules::actor_critic::sample_gaussian;
 use dppo_nn::modules::{ActorCritic, ObsNormalizer};
 use dppo_nn::util::{copy_to_slice, with_f32_slice};
 
@@ -99,6 +100,27 @@ struct Scratch {
     values: Vec<f32>,
     /// `V` of the observations after the last step.
     last_values: Vec<f32>,
+}
+
+/// What a training program does around each iteration of [`OnPolicyRunner::train`].
+pub trait IterationHooks<E: VecEnv> {
+    /// The program's error type (it must hold the runner's).
+    type Error: From<Error>;
+    /// Before the next iteration collects (e.g. restart the env at a checkpoint boundary).
+    fn before(
+        &mut self,
+        _runner: &mut OnPolicyRunner,
+        _env: &mut E,
+    ) -> std::result::Result<(), Self::Error> {
+        Ok(())
+    }
+    /// After an iteration's update, with its stats (log, evaluate, save); `false` stops training.
+    fn after(
+        &mut self,
+        runner: &OnPolicyRunner,
+        env: &mut E,
+        stats: &IterationStats,
+    ) -> std::result::Result<bool, Self::Error>;
 }
 
 /// Collects rollouts and updates an actor-critic with PPO.
@@ -268,7 +290,8 @@ impl OnPolicyRunner {
     }
 
     /// Runs the policy in `env` for `num_steps_per_env` steps, filling the rollout storage and
-    /// computing advantages. The env is reset on the first call only.
+    /// computing advantages. The env is reset on the first call only. Each step is rsl_rl's
+    /// `act → env.step → process_env_step`; the rollout ends with the returns.
     pub fn collect(&mut self, env: &mut dyn VecEnv) -> Result<CollectStats> {
         let t0 = Instant::now();
         self.check_env(env.spec())?;
@@ -278,161 +301,168 @@ impl OnPolicyRunner {
             copy_groups(&self.policy, obs, self.spec.num_envs, &mut cur)?;
             self.current = Some(cur);
         }
-        let dev = Device::Cpu;
-        let e_n = self.spec.num_envs;
-        let a_n = self.spec.action_dim;
-        let dims: Vec<usize> = self.policy.inputs().iter().map(|g| g.1).collect();
-        let scale = self.cfg.reward_scale;
         let mut stats = CollectStats::default();
         self.storage.clear();
         with_f32_slice(self.policy.log_std(), |ls| {
             self.storage.log_std.copy_from_slice(ls)
         })?;
-        let log_std = self.storage.log_std.clone();
-        let std: Vec<f32> = log_std.iter().map(|l| l.exp()).collect();
-        let lp_const = log_std.iter().map(|&l| l as f64).sum::<f64>() + a_n as f64 * HALF_LN_2PI;
-
         for t in 0..self.cfg.num_steps_per_env {
-            let cur = self.current.as_ref().expect("observations present");
-            let mut inputs = Vec::with_capacity(dims.len());
-            for (g, &d) in dims.iter().enumerate() {
-                self.normalizer.update(g, &cur[g]);
-                if let Some(m) = self.ppo.mirror() {
-                    self.normalizer.symmetrize(g, &m.inputs[g]);
-                }
-                let slot = self.storage.slot(t, d);
-                self.normalizer
-                    .normalize(g, &cur[g], &mut self.storage.obs[g][slot.clone()]);
-                inputs.push(Tensor::from_slice(
-                    &self.storage.obs[g][slot],
-                    (e_n, d),
-                    &dev,
-                )?);
-            }
-            let mean = self.policy.action_mean(&inputs)?;
-            let values = self.policy.value(&inputs)?;
-            let aslot = self.storage.slot(t, a_n);
-            let sslot = self.storage.slot(t, 1);
-            copy_to_slice(&mean, &mut self.storage.action_mean[aslot.clone()])?;
-            copy_to_slice(&values, &mut self.storage.values[sslot.clone()])?;
-            {
-                let mu = &self.storage.action_mean[aslot.clone()];
-                let act = &mut self.storage.actions[aslot.clone()];
-                let lps = &mut self.storage.log_probs[sslot.clone()];
-                for e in 0..e_n {
-                    let mut quad = 0.0f64;
-                    for j in 0..a_n {
-                        let z: f32 = StandardNormal.sample(&mut self.sample_rng);
-                        act[e * a_n + j] = mu[e * a_n + j] + std[j] * z;
-                        quad += (z as f64) * (z as f64);
-                    }
-                    lps[e] = (-0.5 * quad - lp_const) as f32;
-                }
-            }
-
+            self.act(t)?;
             let t_env = Instant::now();
-            let out = env.step(&self.storage.actions[aslot]);
+            let out = env.step(&self.storage.actions[self.storage.slot(t, self.spec.action_dim)]);
             stats.env_seconds += t_env.elapsed().as_secs_f64();
-            if out.rewards.len() != e_n
-                || out.terminated.len() != e_n
-                || out.truncated.len() != e_n
-                || out.invalid.len() != e_n
-            {
-                return Err(Error::Env(format!(
-                    "step returned buffers of the wrong length for {e_n} envs"
-                )));
-            }
-            self.scratch.rows.clear();
-            for e in 0..e_n {
-                let i = sslot.start + e;
-                let f = StepFlags {
-                    terminated: out.terminated[e],
-                    truncated: out.truncated[e],
-                    invalid: out.invalid[e],
-                };
-                self.storage.flags[i] = f;
-                self.storage.rewards[i] = out.rewards[e] * scale;
-                if f.invalid {
-                    stats.invalid_transitions += 1;
-                } else if f.truncated && !f.terminated {
-                    self.scratch.rows.push(e);
-                }
-            }
-            if !self.scratch.rows.is_empty() {
-                let k = self.scratch.rows.len();
-                let mut ts = Vec::with_capacity(self.policy.critic_inputs().len());
-                for &g in self.policy.critic_inputs() {
-                    let d = dims[g];
-                    let name = &self.policy.inputs()[g].0;
-                    let src = out
-                        .final_obs
-                        .group(name)
-                        .ok_or_else(|| missing_final(name))?;
-                    if src.len() != e_n * d {
-                        return Err(missing_final(name));
-                    }
-                    let buf = &mut self.scratch.critic_rows[g];
-                    for (r, &e) in self.scratch.rows.iter().enumerate() {
-                        self.normalizer.normalize(
-                            g,
-                            &src[e * d..(e + 1) * d],
-                            &mut buf[r * d..(r + 1) * d],
-                        );
-                    }
-                    ts.push(Tensor::from_slice(&buf[..k * d], (k, d), &dev)?);
-                }
-                let v = self.policy.critic().forward(&ts)?;
-                copy_to_slice(&v, &mut self.scratch.values[..k])?;
-                for (r, &e) in self.scratch.rows.iter().enumerate() {
-                    self.storage.bootstrap_values[sslot.start + e] = self.scratch.values[r];
-                }
-            }
-            for ep in out.episodes {
-                stats.episodes_finished += 1;
-                if self.episode_returns.len() == EPISODE_WINDOW {
-                    self.episode_returns.pop_front();
-                    self.episode_lengths.pop_front();
-                }
-                self.episode_returns.push_back(ep.return_);
-                self.episode_lengths.push_back(ep.length as f64);
-            }
-            let obs = out.obs;
-            let cur = self.current.as_mut().expect("observations present");
-            for (g, (name, d)) in self.policy.inputs().iter().enumerate() {
-                let src = obs
-                    .group(name)
-                    .ok_or_else(|| Error::Env(format!("step returned no `{name}` observations")))?;
-                if src.len() != e_n * d {
-                    return Err(Error::Env(format!(
-                        "`{name}` observations have {} values, expected {}",
-                        src.len(),
-                        e_n * d
-                    )));
-                }
-                cur[g].copy_from_slice(src);
-            }
+            self.process_env_step(t, out, &mut stats)?;
             self.storage.advance();
         }
+        self.compute_returns()?;
+        self.total_env_steps += (self.cfg.num_steps_per_env * self.spec.num_envs) as u64;
+        stats.seconds = t0.elapsed().as_secs_f64();
+        self.pending = Some(stats.clone());
+        Ok(stats)
+    }
 
-        // V of the observations after the last step (normalised with the current statistics,
-        // which the next rollout's first step will update with these same observations).
+    /// Step `t`'s half before the env: normalises the current observations into the storage
+    /// (updating the normaliser first), runs actor and critic, and samples the actions.
+    fn act(&mut self, t: usize) -> Result<()> {
+        let e_n = self.spec.num_envs;
+        let a_n = self.spec.action_dim;
+        let cur = self.current.as_ref().expect("observations present");
+        let mut inputs = Vec::with_capacity(cur.len());
+        for (g, (_, d)) in self.policy.inputs().iter().enumerate() {
+            self.normalizer.update(g, &cur[g]);
+            if let Some(m) = self.ppo.mirror() {
+                self.normalizer.symmetrize(g, &m.inputs[g]);
+            }
+            let slot = self.storage.slot(t, *d);
+            self.normalizer
+                .normalize(g, &cur[g], &mut self.storage.obs[g][slot.clone()]);
+            inputs.push(Tensor::from_slice(
+                &self.storage.obs[g][slot],
+                (e_n, *d),
+                &Device::Cpu,
+            )?);
+        }
+        let mean = self.policy.action_mean(&inputs)?;
+        let values = self.policy.value(&inputs)?;
+        let (aslot, sslot) = (self.storage.slot(t, a_n), self.storage.slot(t, 1));
+        copy_to_slice(&mean, &mut self.storage.action_mean[aslot.clone()])?;
+        copy_to_slice(&values, &mut self.storage.values[sslot.clone()])?;
+        let s = &mut self.storage;
+        sample_gaussian(
+            &s.action_mean[aslot.clone()],
+            &s.log_std,
+            &mut self.sample_rng,
+            &mut s.actions[aslot],
+            &mut s.log_probs[sslot],
+        );
+        Ok(())
+    }
+
+    /// Step `t`'s half after the env: flags and rewards into the storage, the value of the
+    /// final state of every env that timed out (its bootstrap), finished episodes into the
+    /// running means, and the next observations.
+    fn process_env_step(
+        &mut self,
+        t: usize,
+        out: StepOut<'_>,
+        stats: &mut CollectStats,
+    ) -> Result<()> {
+        let e_n = self.spec.num_envs;
+        if out.rewards.len() != e_n
+            || out.terminated.len() != e_n
+            || out.truncated.len() != e_n
+            || out.invalid.len() != e_n
+        {
+            return Err(Error::Env(format!(
+                "step returned buffers of the wrong length for {e_n} envs"
+            )));
+        }
+        let sslot = self.storage.slot(t, 1);
+        self.scratch.rows.clear();
+        for e in 0..e_n {
+            let i = sslot.start + e;
+            let f = StepFlags {
+                terminated: out.terminated[e],
+                truncated: out.truncated[e],
+                invalid: out.invalid[e],
+            };
+            self.storage.flags[i] = f;
+            self.storage.rewards[i] = out.rewards[e] * self.cfg.reward_scale;
+            if f.invalid {
+                stats.invalid_transitions += 1;
+            } else if f.truncated && !f.terminated {
+                self.scratch.rows.push(e);
+            }
+        }
+        if !self.scratch.rows.is_empty() {
+            let k = self.scratch.rows.len();
+            let mut ts = Vec::with_capacity(self.policy.critic_inputs().len());
+            for &g in self.policy.critic_inputs() {
+                let (name, d) = &self.policy.inputs()[g];
+                let src = read_group(
+                    out.final_obs,
+                    name,
+                    e_n,
+                    *d,
+                    "a truncated env's `final_obs`",
+                )?;
+                let buf = &mut self.scratch.critic_rows[g];
+                for (r, &e) in self.scratch.rows.iter().enumerate() {
+                    self.normalizer.normalize(
+                        g,
+                        &src[e * d..(e + 1) * d],
+                        &mut buf[r * d..(r + 1) * d],
+                    );
+                }
+                ts.push(Tensor::from_slice(&buf[..k * d], (k, *d), &Device::Cpu)?);
+            }
+            let v = self.policy.critic().forward(&ts)?;
+            copy_to_slice(&v, &mut self.scratch.values[..k])?;
+            for (r, &e) in self.scratch.rows.iter().enumerate() {
+                self.storage.bootstrap_values[sslot.start + e] = self.scratch.values[r];
+            }
+        }
+        for ep in out.episodes {
+            stats.episodes_finished += 1;
+            if self.episode_returns.len() == EPISODE_WINDOW {
+                self.episode_returns.pop_front();
+                self.episode_lengths.pop_front();
+            }
+            self.episode_returns.push_back(ep.return_);
+            self.episode_lengths.push_back(ep.length as f64);
+        }
+        let cur = self.current.as_mut().expect("observations present");
+        for (g, (name, d)) in self.policy.inputs().iter().enumerate() {
+            cur[g].copy_from_slice(read_group(
+                out.obs,
+                name,
+                e_n,
+                *d,
+                "the step's observations",
+            )?);
+        }
+        Ok(())
+    }
+
+    /// The value of the observations after the last step and the rollout's GAE returns (the
+    /// observations are normalised with the current statistics, which the next rollout's first
+    /// step will update with these same observations).
+    fn compute_returns(&mut self) -> Result<()> {
+        let e_n = self.spec.num_envs;
         let cur = self.current.as_ref().expect("observations present");
         let mut ts = Vec::with_capacity(self.policy.critic_inputs().len());
         for &g in self.policy.critic_inputs() {
-            let d = dims[g];
+            let d = self.policy.inputs()[g].1;
             let buf = &mut self.scratch.critic_rows[g];
             self.normalizer.normalize(g, &cur[g], &mut buf[..e_n * d]);
-            ts.push(Tensor::from_slice(&buf[..e_n * d], (e_n, d), &dev)?);
+            ts.push(Tensor::from_slice(&buf[..e_n * d], (e_n, d), &Device::Cpu)?);
         }
         let v = self.policy.critic().forward(&ts)?;
         copy_to_slice(&v, &mut self.scratch.last_values)?;
         let (gamma, lambda) = (self.cfg.ppo.gamma, self.cfg.ppo.lambda);
         self.storage
             .compute_returns(&self.scratch.last_values, gamma, lambda);
-        self.total_env_steps += (self.cfg.num_steps_per_env * e_n) as u64;
-        stats.seconds = t0.elapsed().as_secs_f64();
-        self.pending = Some(stats.clone());
-        Ok(stats)
+        Ok(())
     }
 
     /// Updates the networks from the collected rollout; call after [`collect`](Self::collect).
@@ -473,21 +503,54 @@ impl OnPolicyRunner {
         })
     }
 
-    /// `iterations` rounds of collect + update; `on_iteration` sees each iteration's stats.
-    pub fn learn(
+    /// The training loop: until `until` iterations are done (or a hook stops it),
+    /// `hooks.before` → [`collect`](Self::collect) → [`update`](Self::update) → `hooks.after`.
+    /// What a training program does around the iterations (restarts, logs, evaluation,
+    /// checkpoints) lives in its hooks; the loop is this one.
+    pub fn train<E: VecEnv, H: IterationHooks<E>>(
         &mut self,
-        env: &mut dyn VecEnv,
-        iterations: usize,
-        mut on_iteration: impl FnMut(&IterationStats),
-    ) -> Result<Vec<IterationStats>> {
-        let mut all = Vec::with_capacity(iterations);
-        for _ in 0..iterations {
+        env: &mut E,
+        until: u64,
+        hooks: &mut H,
+    ) -> std::result::Result<(), H::Error> {
+        while self.iteration < until {
+            hooks.before(self, env)?;
             self.collect(env)?;
-            let s = self.update()?;
-            on_iteration(&s);
-            all.push(s);
+            let stats = self.update()?;
+            if !hooks.after(self, env, &stats)? {
+                break;
+            }
         }
-        Ok(all)
+        Ok(())
+    }
+
+    /// `iterations` more iterations with no hooks but `on_iteration`, which sees each
+    /// iteration's stats; returns them all.
+    pub fn learn<E: VecEnv>(
+        &mut self,
+        env: &mut E,
+        iterations: usize,
+        on_iteration: impl FnMut(&IterationStats),
+    ) -> Result<Vec<IterationStats>> {
+        struct Collect<F> {
+            on_iteration: F,
+            all: Vec<IterationStats>,
+        }
+        impl<E: VecEnv, F: FnMut(&IterationStats)> IterationHooks<E> for Collect<F> {
+            type Error = Error;
+            fn after(&mut self, _: &OnPolicyRunner, _: &mut E, s: &IterationStats) -> Result<bool> {
+                (self.on_iteration)(s);
+                self.all.push(s.clone());
+                Ok(true)
+            }
+        }
+        let mut hooks = Collect {
+            on_iteration,
+            all: Vec::with_capacity(iterations),
+        };
+        let until = self.iteration + iterations as u64;
+        self.train(env, until, &mut hooks)?;
+        Ok(hooks.all)
     }
 
     /// Mean actions (no sampling) for `obs`, normalised with the frozen statistics; `actions`
@@ -497,16 +560,7 @@ impl OnPolicyRunner {
         let n = actions.len() / a_n.max(1);
         let mut inputs = Vec::with_capacity(self.policy.inputs().len());
         for (g, (name, d)) in self.policy.inputs().iter().enumerate() {
-            let src = obs
-                .group(name)
-                .ok_or_else(|| Error::Env(format!("observations have no `{name}` group")))?;
-            if src.len() != n * d {
-                return Err(Error::Env(format!(
-                    "`{name}` has {} values, expected {}",
-                    src.len(),
-                    n * d
-                )));
-            }
+            let src = read_group(obs, name, n, *d, "the observations")?;
             let mut buf = vec![0.0; n * d];
             self.normalizer.normalize(g, src, &mut buf);
             inputs.push(Tensor::from_vec(buf, (n, *d), &Device::Cpu)?);
@@ -554,10 +608,24 @@ impl OnPolicyRunner {
     }
 }
 
-fn missing_final(name: &str) -> Error {
-    Error::Env(format!(
-        "a truncated env's `final_obs` lacks the `{name}` rows needed to bootstrap its value"
-    ))
+/// The `[n × d]` rows of group `name` in `obs` (`what` names the observations in errors).
+fn read_group<'a>(
+    obs: &'a Observations,
+    name: &str,
+    n: usize,
+    d: usize,
+    what: &str,
+) -> Result<&'a [f32]> {
+    let src = obs
+        .group(name)
+        .ok_or_else(|| Error::Env(format!("{what} have no `{name}` group")))?;
+    if src.len() != n * d {
+        return Err(Error::Env(format!(
+            "{what}: `{name}` has {} values, expected {n} × {d}",
+            src.len()
+        )));
+    }
+    Ok(src)
 }
 
 /// A `ChaCha8Rng` on stream `stream` of `seed`.
@@ -575,17 +643,7 @@ fn copy_groups(
 ) -> Result<()> {
     out.clear();
     for (name, d) in policy.inputs() {
-        let src = obs
-            .group(name)
-            .ok_or_else(|| Error::Env(format!("env observations have no `{name}` group")))?;
-        if src.len() != n * d {
-            return Err(Error::Env(format!(
-                "`{name}` observations have {} values, expected {}",
-                src.len(),
-                n * d
-            )));
-        }
-        out.push(src.to_vec());
+        out.push(read_group(obs, name, n, *d, "the env's observations")?.to_vec());
     }
     Ok(())
 }

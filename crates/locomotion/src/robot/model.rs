@@ -150,7 +150,7 @@ pub fn build_model(
 const MAX_CONTACTS_PER_PAIR: usize = 50;
 
 /// An arena that holds the model's worst case: every geom that collides with the terrain in
-/// contact at [`MAX_CONTACTS_PER_PAIR`] points. A contact of dimension 3 takes about 1.5 kB of
+/// contact at MuJoCo's limit of 50 points per geom pair. A contact of dimension 3 takes about 1.5 kB of
 /// arena (the contact and its four pyramid rows) and, during the solve, about 2.2 kB of stack
 /// for the default robot (nv = 24; measured with `maxuse_arena` / `maxuse_stack`); the rows'
 /// Jacobians grow with `nv`, so the estimate is `600 + 4 · (400 + 32 · nv)` bytes per contact

@@ -420,6 +420,36 @@ pub fn gaussian_log_prob(actions: &Tensor, mean: &Tensor, log_std: &Tensor) -> R
     Ok(quad.broadcast_sub(&norm)?)
 }
 
+/// Samples the diagonal Gaussian policy for a batch: `actions = mean + σ ⊙ z` with `z` drawn
+/// from `rng` row by row, value by value, and each row's log-density `log_probs` (the value
+/// [`gaussian_log_prob`] gives, computed from `z` directly). `mean` and `actions` are
+/// `[n × A]`, `log_std` is `[A]`, `log_probs` is `[n]`.
+pub fn sample_gaussian(
+    mean: &[f32],
+    log_std: &[f32],
+    rng: &mut impl rand::Rng,
+    actions: &mut [f32],
+    log_probs: &mut [f32],
+) {
+    use rand_distr::{Distribution, StandardNormal};
+    let a = log_std.len();
+    let std: Vec<f32> = log_std.iter().map(|l| l.exp()).collect();
+    let norm = log_std.iter().map(|&l| l as f64).sum::<f64>() + a as f64 * HALF_LN_2PI;
+    for ((mu, act), lp) in mean
+        .chunks_exact(a)
+        .zip(actions.chunks_exact_mut(a))
+        .zip(log_probs.iter_mut())
+    {
+        let mut quad = 0.0f64;
+        for j in 0..a {
+            let z: f32 = StandardNormal.sample(rng);
+            act[j] = mu[j] + std[j] * z;
+            quad += (z as f64) * (z as f64);
+        }
+        *lp = (-0.5 * quad - norm) as f32;
+    }
+}
+
 /// Entropy of the diagonal Gaussian with `log_std` (state-independent): a scalar,
 /// `Σ log σ + A · (½ + ½ ln 2π)`.
 pub fn gaussian_entropy(log_std: &Tensor) -> Result<Tensor> {
@@ -432,6 +462,29 @@ mod tests {
     use super::*;
     use crate::modules::testing::{assert_grads_match_fd, random_tensor};
     use rand::SeedableRng;
+
+    #[test]
+    fn sampled_log_probs_match_the_density() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(4);
+        let mean = [0.1f32, -0.3, 0.5, 0.0, 0.2, -0.1];
+        let log_std = [-0.5f32, 0.2, 0.0];
+        let (mut act, mut lp) = ([0.0f32; 6], [0.0f32; 2]);
+        sample_gaussian(&mean, &log_std, &mut rng, &mut act, &mut lp);
+        let dev = candle_core::Device::Cpu;
+        let t = |v: &[f32], s: (usize, usize)| Tensor::from_slice(v, s, &dev).unwrap();
+        let want = gaussian_log_prob(
+            &t(&act, (2, 3)),
+            &t(&mean, (2, 3)),
+            &Tensor::new(&log_std, &dev).unwrap(),
+        )
+        .unwrap()
+        .to_vec1::<f32>()
+        .unwrap();
+        for (a, b) in lp.iter().zip(&want) {
+            assert!((a - b).abs() < 1e-5, "{a} vs {b}");
+        }
+        assert_ne!(act[..3], mean[..3], "noise was added");
+    }
 
     fn locomotion_spec() -> EnvSpec {
         let layout = dppo_vecenv::layout::ObsLayout::DEFAULT_ROBOT;
