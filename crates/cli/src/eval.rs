@@ -27,6 +27,10 @@ pub struct EvalArgs {
     /// Episodes per row.
     #[arg(long, default_value_t = 20)]
     pub episodes: usize,
+    /// A command `VX,VY,YAW` (m/s, m/s, rad/s); repeatable: a row's episodes take them in turn.
+    /// Default: 0.4, 0.7 and 1.0 m/s straight ahead.
+    #[arg(long = "command", value_name = "VX,VY,YAW")]
+    pub commands: Vec<String>,
     /// Multiplies the observation and scan noise of the run's config (0: clean).
     #[arg(long, default_value_t = 1.0)]
     pub noise_scale: f64,
@@ -56,7 +60,14 @@ pub fn run(args: &EvalArgs) -> Result<()> {
     let suite = SuiteConfig {
         cases,
         episodes: args.episodes,
-        commands: eval::DEFAULT_COMMANDS.to_vec(),
+        commands: if args.commands.is_empty() {
+            eval::DEFAULT_COMMANDS.to_vec()
+        } else {
+            args.commands
+                .iter()
+                .map(|c| crate::play::parse_command(c))
+                .collect::<Result<Vec<_>>>()?
+        },
         noise_scale: args.noise_scale,
         seed: cfg.seed,
     };

@@ -224,7 +224,8 @@ fn parse_tile(s: &str) -> Result<(dppo_terrain::TerrainType, usize)> {
     Ok((t, level))
 }
 
-fn parse_command(s: &str) -> Result<[f64; 3]> {
+/// A command `VX,VY,YAW` from its text; anything else is an error naming the text.
+pub fn parse_command(s: &str) -> Result<[f64; 3]> {
     let v: Vec<f64> = s
         .split(',')
         .map(|x| x.trim().parse::<f64>())
