@@ -76,11 +76,18 @@ fn eval_reports_every_row_as_json_and_repeats_for_the_same_seed() {
         "0.1,0,0",
         "--json",
     ]);
-    assert!(slow.status.success(), "{}", String::from_utf8_lossy(&slow.stderr));
+    assert!(
+        slow.status.success(),
+        "{}",
+        String::from_utf8_lossy(&slow.stderr)
+    );
     let v: serde_json::Value = serde_json::from_slice(&slow.stdout).unwrap();
     let err = v["rows"][0]["tracking_error"]["vx"].as_f64().unwrap();
     let default_err = rows[0]["tracking_error"]["vx"].as_f64().unwrap();
-    assert!(err < default_err, "0.1 m/s: {err}, default commands: {default_err}");
+    assert!(
+        err < default_err,
+        "0.1 m/s: {err}, default commands: {default_err}"
+    );
 
     // The Markdown table names every row.
     let md = eval(&args[..args.len() - 1]);

@@ -8,8 +8,11 @@
 //! Each env, and each env's curriculum draws, has its own random stream, so results do not
 //! depend on the thread count.
 
+mod drives;
+mod episode_tally;
 mod sensing;
 mod state;
+mod velocity_window;
 mod world;
 
 use dppo_perception::ScanGrid;
@@ -324,8 +327,7 @@ impl VecEnv for LocomotionEnv {
                 self.episodes.push(info);
             }
             if !f.invalid {
-                self.curriculum
-                    .update(i, env.distance_walked, env.commanded_distance);
+                self.curriculum.update(i, env.walked(), env.commanded());
             }
         }
         // Phase 3: reset finished envs (their tiles were just updated by the curriculum).

@@ -10,16 +10,18 @@ use mujoco_rs::prelude::*;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
+use super::drives::Drives;
+use super::episode_tally::EpisodeTally;
 use super::sensing::{self, BaseState, ContactSummary, Data};
+use super::velocity_window::VelocityWindow;
 use super::world::World;
 use crate::commands::{self, uniform};
 use crate::domain_rand::{self, EpisodeDraw};
 use crate::gait::{GaitClock, GaitParams};
 use crate::math::{wrap_angle, yaw_quat};
 use crate::observations::{self, ObsLayout, PrivilegedInputs, ProprioInputs};
-use crate::rewards::{self, NUM_TERMS, RewardState, TERM_NAMES};
+use crate::rewards::{self, RewardState};
 use crate::robot::config::FOOT_CLEARANCE;
-use crate::robot::{Drive, JointIndex};
 
 /// The observation rows of one env, borrowed from the batch buffers.
 pub struct Rows<'a> {
@@ -107,14 +109,8 @@ pub struct EnvState {
     /// Curriculum tile `(level, column)` of this episode.
     pub tile: (usize, usize),
     spawn: [f64; 2],
-    step: usize,
-    /// Steps after which this episode times out: the env's episode length, or less for an
-    /// episode shortened by [`EnvState::shorten_episode`].
-    time_limit: usize,
-    ret: f64,
-    term_sums: [f64; NUM_TERMS],
-    /// Σ over the episode's steps of `|command − velocity|` for vx, vy, ωz.
-    tracking_error_sums: [f64; 3],
+    /// The episode's running sums (shortened by [`EnvState::shorten_episode`]).
+    tally: EpisodeTally,
     command: [f64; 3],
     /// A command that replaces every draw (evaluation, play).
     pinned_command: Option<[f64; 3]>,
@@ -122,21 +118,16 @@ pub struct EnvState {
     pinned_heading: Option<f64>,
     steps_to_resample: usize,
     gait: GaitClock,
-    action: Vec<f64>,
-    last_action: Vec<f64>,
-    target: Vec<f64>,
-    prev_target: Vec<f64>,
-    applied: Vec<f64>,
+    /// Actions, PD targets and commanded torques.
+    drives: Drives,
     q: Vec<f64>,
     qd: Vec<f64>,
     last_qd: Vec<f64>,
     dq: Vec<f64>,
     tau: Vec<f64>,
     qd_noisy: Vec<f64>,
-    vel_ring: Vec<[f64; 3]>,
-    ring_len: usize,
-    ring_pos: usize,
-    ring_sum: [f64; 3],
+    /// Base velocity over the last gait cycle.
+    velocity_window: VelocityWindow,
     last_push: [f64; 2],
     since_push: f64,
     scan_noise: ScanNoise,
@@ -148,18 +139,10 @@ pub struct EnvState {
     foot_force_bw: Vec<f64>,
     contacts: ContactSummary,
     warnings: [i32; mjtWarning::mjNWARNING as usize],
-    /// Why the episode failed, on its last step.
-    fall: Option<FallCause>,
-    /// The base came within [`World::out_of_bounds`]'s margin of the terrain's edge.
-    out_of_bounds: bool,
     /// The episode that ended on the last step, if any.
     pub finished: Option<EpisodeInfo>,
     /// What the last step produced.
     pub flags: StepFlags,
-    /// Planar distance from the spawn point (for the curriculum).
-    pub distance_walked: f64,
-    /// Distance the commands asked for over the episode (for the curriculum).
-    pub commanded_distance: f64,
     /// Index of this env in the batch.
     pub env_id: usize,
 }
@@ -185,11 +168,7 @@ impl EnvState {
             },
             tile: (0, 0),
             spawn: [0.0; 2],
-            step: 0,
-            time_limit: world.max_steps,
-            ret: 0.0,
-            term_sums: [0.0; NUM_TERMS],
-            tracking_error_sums: [0.0; 3],
+            tally: EpisodeTally::new(world.max_steps),
             command: [0.0; 3],
             pinned_command: None,
             pinned_heading: None,
@@ -198,21 +177,14 @@ impl EnvState {
                 cycle_time: 1.0,
                 swing_ratio: 0.4,
             }),
-            action: vec![0.0; nj],
-            last_action: vec![0.0; nj],
-            target: world.q_default.clone(),
-            prev_target: world.q_default.clone(),
-            applied: vec![0.0; nj],
+            drives: Drives::new(&world.q_default),
             q: vec![0.0; nj],
             qd: vec![0.0; nj],
             last_qd: vec![0.0; nj],
             dq: vec![0.0; nj],
             tau: vec![0.0; nj],
             qd_noisy: vec![0.0; nj],
-            vel_ring: vec![[0.0; 3]; world.max_cycle_steps],
-            ring_len: 1,
-            ring_pos: 0,
-            ring_sum: [0.0; 3],
+            velocity_window: VelocityWindow::new(world.max_cycle_steps),
             last_push: [0.0; 2],
             since_push: 1e3,
             scan_noise: ScanNoise::default(),
@@ -227,12 +199,8 @@ impl EnvState {
                 ..Default::default()
             },
             warnings: [0; mjtWarning::mjNWARNING as usize],
-            fall: None,
-            out_of_bounds: false,
             finished: None,
             flags: StepFlags::default(),
-            distance_walked: 0.0,
-            commanded_distance: 0.0,
             env_id,
         }
     }
@@ -303,14 +271,14 @@ impl EnvState {
             foot_force: self.foot_force_bw.clone(),
             expected_stance,
             phase: self.gait.phase,
-            distance: self.distance_walked,
+            distance: self.tally.distance_walked,
             q: world
                 .index
                 .joints
                 .iter()
                 .map(|j| self.data.qpos()[j.qpos])
                 .collect(),
-            target: self.target.clone(),
+            target: self.drives.target.clone(),
         }
     }
 
@@ -366,9 +334,16 @@ impl EnvState {
         if world.base_init_height.is_none() {
             self.place_feet_above_ground(world);
         }
-        self.target.copy_from_slice(&world.q_default);
-        self.prev_target.copy_from_slice(&world.q_default);
-        self.apply_drives(world, 0);
+        self.drives.reset(&world.q_default);
+        // Controls that hold the default pose, for `forward` and the first sub-step; the first
+        // observation still reads no commanded torque.
+        self.drives.apply(
+            &mut self.data,
+            &world.index,
+            0 < self.draw.latency_steps,
+            &self.draw.motor_strength,
+        );
+        self.drives.applied.iter_mut().for_each(|a| *a = 0.0);
         self.data.forward();
         self.warnings = warning_counts(&self.data);
 
@@ -378,40 +353,36 @@ impl EnvState {
             swing_ratio: uniform(&mut self.rng, g.swing_ratio),
         });
         self.gait.phase = self.rng.random::<f64>();
-        self.ring_len = ((self.gait.params.cycle_time / world.dt).round() as usize)
-            .clamp(1, self.vel_ring.len());
-        self.vel_ring.iter_mut().for_each(|v| *v = [0.0; 3]);
-        self.ring_pos = 0;
-        self.ring_sum = [0.0; 3];
+        self.velocity_window
+            .reset((self.gait.params.cycle_time / world.dt).round() as usize);
 
         let drawn = commands::sample(&cfg.commands, &mut self.rng);
         self.command = self.pinned_command.unwrap_or(drawn);
         self.steps_to_resample = resample_steps(world);
-        self.action.iter_mut().for_each(|a| *a = 0.0);
-        self.last_action.iter_mut().for_each(|a| *a = 0.0);
         self.last_qd.iter_mut().for_each(|a| *a = 0.0);
-        self.applied.iter_mut().for_each(|a| *a = 0.0);
         self.last_push = [0.0; 2];
         self.since_push = 1e3;
         self.scan_noise.reset(&cfg.scan_noise, &mut self.rng);
-        self.step = 0;
-        self.time_limit = world.max_steps;
-        self.ret = 0.0;
-        self.term_sums = [0.0; NUM_TERMS];
-        self.tracking_error_sums = [0.0; 3];
-        self.fall = None;
-        self.out_of_bounds = false;
-        self.distance_walked = 0.0;
-        self.commanded_distance = 0.0;
+        self.tally = EpisodeTally::new(world.max_steps);
 
         let base = self.sense(world);
         self.write_observations(world, &base, rows, true);
     }
 
+    /// Planar distance walked from the spawn point this episode (for the curriculum).
+    pub fn walked(&self) -> f64 {
+        self.tally.distance_walked
+    }
+
+    /// Distance the commands asked for this episode (for the curriculum).
+    pub fn commanded(&self) -> f64 {
+        self.tally.commanded_distance
+    }
+
     /// Lets the current episode time out after a uniformly drawn `1..=max_steps` steps instead of
     /// `max_steps` (drawn from the env's own generator).
     pub fn shorten_episode(&mut self, max_steps: usize) {
-        self.time_limit = self.rng.random_range(1..=max_steps.max(1));
+        self.tally.time_limit = self.rng.random_range(1..=max_steps.max(1));
     }
 
     /// Shifts the base vertically so that the lowest foot point of the pose in `qpos` is
@@ -438,18 +409,20 @@ impl EnvState {
     /// Applies `action` (one row, policy order) for one env step.
     pub fn step(&mut self, world: &World, action: &[f32], rows: Rows<'_>) -> StepFlags {
         let cfg = &world.cfg;
-        let clip = cfg.action_clip;
-        std::mem::swap(&mut self.last_action, &mut self.action);
-        std::mem::swap(&mut self.prev_target, &mut self.target);
-        debug_assert_eq!(action.len(), self.action.len());
-        for (i, (&raw, a)) in action.iter().zip(self.action.iter_mut()).enumerate() {
-            let clipped = (raw as f64).clamp(-clip, clip);
-            *a = if clipped.is_finite() { clipped } else { 0.0 };
-            self.target[i] = world.q_default[i] + world.action_scale * *a;
-        }
+        self.drives.set_action(
+            action,
+            cfg.action_clip,
+            &world.q_default,
+            world.action_scale,
+        );
         self.maybe_push(world);
         for sub in 0..cfg.decimation {
-            self.apply_drives(world, sub);
+            self.drives.apply(
+                &mut self.data,
+                &world.index,
+                sub < self.draw.latency_steps,
+                &self.draw.motor_strength,
+            );
             self.data.step();
         }
         if self.unstable() {
@@ -467,11 +440,12 @@ impl EnvState {
             *bw = f / world.body_weight;
         }
         self.gait.advance(world.dt);
-        self.step += 1;
+        self.tally.step += 1;
         self.since_push += world.dt;
-        self.push_velocity(base.yaw_frame_vel);
-        self.commanded_distance += self.command[0].hypot(self.command[1]) * world.dt;
-        self.distance_walked = (base.pos[0] - self.spawn[0]).hypot(base.pos[1] - self.spawn[1]);
+        self.velocity_window.push(base.yaw_frame_vel);
+        self.tally.commanded_distance += self.command[0].hypot(self.command[1]) * world.dt;
+        self.tally.distance_walked =
+            (base.pos[0] - self.spawn[0]).hypot(base.pos[1] - self.spawn[1]);
 
         let ground = world.terrain.field().height_at(base.pos[0], base.pos[1]);
         let base_height = base.pos[2] - ground;
@@ -490,8 +464,8 @@ impl EnvState {
                 roll_pitch: [base.rpy[0], base.rpy[1]],
                 torso_yaw,
                 base_height,
-                action: &self.action,
-                last_action: &self.last_action,
+                action: &self.drives.action,
+                last_action: &self.drives.last_action,
                 q: &self.q,
                 qd: &self.qd,
                 last_qd: &self.last_qd,
@@ -509,7 +483,7 @@ impl EnvState {
             },
         );
         let t = &cfg.termination;
-        self.fall = if let Some(body) = self.contacts.terminating {
+        self.tally.fall = if let Some(body) = self.contacts.terminating {
             Some(FallCause::Contact(body))
         } else if base.rpy[0].abs() > t.max_tilt || base.rpy[1].abs() > t.max_tilt {
             Some(FallCause::Tilt)
@@ -518,20 +492,17 @@ impl EnvState {
         } else {
             None
         };
-        let terminated = self.fall.is_some();
-        self.out_of_bounds = world.out_of_bounds(base.pos);
-        let truncated = !terminated && (self.step >= self.time_limit || self.out_of_bounds);
+        let t = &mut self.tally;
+        let terminated = t.fall.is_some();
+        t.out_of_bounds = world.out_of_bounds(base.pos);
+        let truncated = !terminated && (t.step >= t.time_limit || t.out_of_bounds);
         let mut reward = terms.total(&cfg.rewards, world.dt);
         if terminated {
             reward += cfg.rewards.termination;
         }
-        self.ret += reward;
-        for (s, v) in self.term_sums.iter_mut().zip(&terms.values) {
-            *s += v * world.dt;
-        }
-        for (i, e) in self.tracking_error_sums.iter_mut().enumerate() {
-            *e += (self.command[i] - base.yaw_frame_vel[i]).abs();
-        }
+        let errors: [f64; 3] =
+            std::array::from_fn(|i| (self.command[i] - base.yaw_frame_vel[i]).abs());
+        self.tally.add(reward, &terms.values, world.dt, errors);
 
         self.steps_to_resample -= 1;
         if self.steps_to_resample == 0 {
@@ -563,7 +534,7 @@ impl EnvState {
         sensing::joint_state(
             &self.data,
             idx,
-            &self.applied,
+            &self.drives.applied,
             &mut self.q,
             &mut self.qd,
             &mut self.tau,
@@ -576,24 +547,6 @@ impl EnvState {
             &mut self.contacts,
         );
         sensing::base_state(&self.data, idx)
-    }
-
-    /// PD control of every driven joint for physics sub-step `sub` (latency: the first
-    /// `latency_steps` sub-steps still track the previous target).
-    fn apply_drives(&mut self, world: &World, sub: usize) {
-        let idx = &world.index;
-        let delayed = sub < self.draw.latency_steps;
-        for (i, j) in idx.joints.iter().enumerate() {
-            let target = if delayed {
-                self.prev_target[i]
-            } else {
-                self.target[i]
-            };
-            self.applied[i] = drive(&mut self.data, j, target, self.draw.motor_strength[i]);
-        }
-        for j in &idx.held {
-            drive(&mut self.data, j, j.default, 1.0);
-        }
     }
 
     fn maybe_push(&mut self, world: &World) {
@@ -615,15 +568,6 @@ impl EnvState {
         self.draw.steps_to_push = domain_rand::push_interval(dr, world.dt, &mut self.rng);
     }
 
-    fn push_velocity(&mut self, v: [f64; 3]) {
-        let old = self.vel_ring[self.ring_pos];
-        for k in 0..3 {
-            self.ring_sum[k] += v[k] - old[k];
-        }
-        self.vel_ring[self.ring_pos] = v;
-        self.ring_pos = (self.ring_pos + 1) % self.ring_len;
-    }
-
     fn unstable(&mut self) -> bool {
         let now = warning_counts(&self.data);
         let warned = now != self.warnings;
@@ -632,48 +576,8 @@ impl EnvState {
         warned || bad(self.data.qpos()) || bad(self.data.qvel())
     }
 
-    /// Per-term sums are reported per second of episode, as legged_gym logs them.
     fn episode_info(&self, world: &World, end: EpisodeEnd) -> EpisodeInfo {
-        let secs = (self.step as f64 * world.dt).max(world.dt);
-        let mut extras: Vec<(String, f64)> = TERM_NAMES
-            .iter()
-            .zip(&self.term_sums)
-            .map(|(n, s)| (format!("rew_{n}"), s / secs))
-            .collect();
-        extras.push(("terrain_level".into(), self.tile.0 as f64));
-        extras.push(("distance_m".into(), self.distance_walked));
-        extras.push((
-            "out_of_bounds".into(),
-            f64::from(u8::from(self.out_of_bounds)),
-        ));
-        // 0/1 per episode, so their means over episodes are the shares of each cause.
-        for (name, cause) in [
-            ("fall_tilt", Some(FallCause::Tilt)),
-            ("fall_height", Some(FallCause::Height)),
-            ("fall_contact", None),
-        ] {
-            let hit = match (self.fall, cause) {
-                (Some(FallCause::Contact(_)), None) => true,
-                (Some(f), Some(c)) => f == c,
-                _ => false,
-            };
-            extras.push((name.into(), f64::from(u8::from(hit))));
-        }
-        if let Some(FallCause::Contact(body)) = self.fall {
-            let name = world.body_name(body);
-            extras.push((format!("fall_contact/{name}"), 1.0));
-        }
-        let steps = self.step.max(1) as f64;
-        for (name, sum) in TRACKING_ERROR_NAMES.iter().zip(self.tracking_error_sums) {
-            extras.push((name.to_string(), sum / steps));
-        }
-        EpisodeInfo {
-            env: self.env_id,
-            return_: self.ret,
-            length: self.step,
-            end,
-            extras,
-        }
+        self.tally.info(world, self.env_id, self.tile.0, end)
     }
 
     fn write_observations(&mut self, world: &World, base: &BaseState, rows: Rows<'_>, reset: bool) {
@@ -692,12 +596,7 @@ impl EnvState {
             self.qd_noisy[i] =
                 self.qd[i] + n * cfg.noise_dof_vel * uniform(&mut self.rng, [-1.0, 1.0]);
         }
-        let inv = 1.0 / self.ring_len as f64;
-        let avg = [
-            self.ring_sum[0] * inv,
-            self.ring_sum[1] * inv,
-            self.ring_sum[2] * inv,
-        ];
+        let avg = self.velocity_window.mean();
         observations::write_proprio(
             cfg,
             &ProprioInputs {
@@ -706,7 +605,7 @@ impl EnvState {
                 command: self.command,
                 dq: &self.dq,
                 qd: &self.qd_noisy,
-                action: &self.action,
+                action: &self.drives.action,
                 avg_vel: avg,
                 phase: self.gait.phase,
                 swing_ratio: self.gait.params.swing_ratio,
@@ -771,29 +670,6 @@ pub fn row_dims(layout: &ObsLayout) -> [usize; 5] {
 
 /// Sets the actuator input for joint `j` to track `target`; returns the torque written by the env
 /// (0 for position actuators, whose torque MuJoCo computes).
-fn drive(data: &mut MjData<Arc<MjModel>>, j: &JointIndex, target: f64, strength: f64) -> f64 {
-    let q = data.qpos()[j.qpos];
-    match j.drive {
-        Drive::Position { actuator } => {
-            // MuJoCo's position actuator applies kp·(ctrl − q) − kd·q̇; scaling the error by the
-            // motor strength scales the P term as a weaker motor would.
-            data.ctrl_mut()[actuator] = q + strength * (target - q);
-            0.0
-        }
-        // The damping half of PD is MuJoCo joint damping (see `robot::model`), integrated implicitly.
-        Drive::Motor { actuator, gear } => {
-            let tau = (strength * j.kp * (target - q)).clamp(-j.torque_limit, j.torque_limit);
-            data.ctrl_mut()[actuator] = tau / gear;
-            tau
-        }
-        Drive::Applied => {
-            let tau = (strength * j.kp * (target - q)).clamp(-j.torque_limit, j.torque_limit);
-            data.qfrc_applied_mut()[j.dof] = tau;
-            tau
-        }
-    }
-}
-
 fn warning_counts(data: &Data) -> [i32; mjtWarning::mjNWARNING as usize] {
     data.ffi().warning.each_ref().map(|w| w.number)
 }

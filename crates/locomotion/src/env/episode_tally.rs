@@ -1,0 +1,105 @@
+//! What one episode has added up so far, and the [`EpisodeInfo`] it is reported as.
+
+use dppo_vecenv::{EpisodeEnd, EpisodeInfo};
+
+use super::state::{FallCause, TRACKING_ERROR_NAMES};
+use super::world::World;
+use crate::rewards::{NUM_TERMS, TERM_NAMES};
+
+/// Running sums of an episode: steps, return, reward terms, tracking errors, distances and how
+/// it ended.
+#[derive(Clone, Debug)]
+pub struct EpisodeTally {
+    /// Steps taken.
+    pub step: usize,
+    /// Steps after which the episode times out: the env's episode length, or less for a
+    /// shortened first episode.
+    pub time_limit: usize,
+    /// Undiscounted return.
+    pub ret: f64,
+    /// Σ over steps of each reward term × dt.
+    pub term_sums: [f64; NUM_TERMS],
+    /// Σ over steps of `|command − velocity|` for vx, vy, ωz.
+    pub tracking_error_sums: [f64; 3],
+    /// Why the episode failed, on its last step.
+    pub fall: Option<FallCause>,
+    /// The base came within [`World::out_of_bounds`]'s margin of the terrain's edge.
+    pub out_of_bounds: bool,
+    /// Planar distance from the spawn point (for the curriculum).
+    pub distance_walked: f64,
+    /// Distance the commands asked for (for the curriculum).
+    pub commanded_distance: f64,
+}
+
+impl EpisodeTally {
+    /// A fresh episode of at most `time_limit` steps.
+    pub fn new(time_limit: usize) -> Self {
+        Self {
+            step: 0,
+            time_limit,
+            ret: 0.0,
+            term_sums: [0.0; NUM_TERMS],
+            tracking_error_sums: [0.0; 3],
+            fall: None,
+            out_of_bounds: false,
+            distance_walked: 0.0,
+            commanded_distance: 0.0,
+        }
+    }
+
+    /// Adds one step's reward, weighted reward terms and absolute tracking errors.
+    pub fn add(&mut self, reward: f64, terms: &[f64; NUM_TERMS], dt: f64, errors: [f64; 3]) {
+        self.ret += reward;
+        for (s, v) in self.term_sums.iter_mut().zip(terms) {
+            *s += v * dt;
+        }
+        for (s, e) in self.tracking_error_sums.iter_mut().zip(errors) {
+            *s += e;
+        }
+    }
+
+    /// The report of the episode (env `env`, on curriculum level `level`) that ended as `end`.
+    /// Per-term sums are reported per second of episode, as legged_gym logs them.
+    pub fn info(&self, world: &World, env: usize, level: usize, end: EpisodeEnd) -> EpisodeInfo {
+        let secs = (self.step as f64 * world.dt).max(world.dt);
+        let mut extras: Vec<(String, f64)> = TERM_NAMES
+            .iter()
+            .zip(&self.term_sums)
+            .map(|(n, s)| (format!("rew_{n}"), s / secs))
+            .collect();
+        extras.push(("terrain_level".into(), level as f64));
+        extras.push(("distance_m".into(), self.distance_walked));
+        extras.push((
+            "out_of_bounds".into(),
+            f64::from(u8::from(self.out_of_bounds)),
+        ));
+        // 0/1 per episode, so their means over episodes are the shares of each cause.
+        for (name, cause) in [
+            ("fall_tilt", Some(FallCause::Tilt)),
+            ("fall_height", Some(FallCause::Height)),
+            ("fall_contact", None),
+        ] {
+            let hit = match (self.fall, cause) {
+                (Some(FallCause::Contact(_)), None) => true,
+                (Some(f), Some(c)) => f == c,
+                _ => false,
+            };
+            extras.push((name.into(), f64::from(u8::from(hit))));
+        }
+        if let Some(FallCause::Contact(body)) = self.fall {
+            let name = world.body_name(body);
+            extras.push((format!("fall_contact/{name}"), 1.0));
+        }
+        let steps = self.step.max(1) as f64;
+        for (name, sum) in TRACKING_ERROR_NAMES.iter().zip(self.tracking_error_sums) {
+            extras.push((name.to_string(), sum / steps));
+        }
+        EpisodeInfo {
+            env,
+            return_: self.ret,
+            length: self.step,
+            end,
+            extras,
+        }
+    }
+}
