@@ -246,21 +246,68 @@ pub struct PerceptionBenchArgs {
     json: bool,
 }
 
-/// Elevation-map fusion rate on the calling thread (`map_points_per_s`; target ≥ 5 million).
+/// Elevation-map fusion rate on the calling thread (`map_points_per_s`; target ≥ 5 million)
+/// and the time of one depth frame of the default camera on the default robot standing on the
+/// default terrain (`depth_frame_ms`, median over `--rounds`, self-occlusion filter on).
 pub fn perception(args: &PerceptionBenchArgs) -> Result<()> {
     if args.points == 0 || args.rounds == 0 {
         anyhow::bail!("--points and --rounds must be ≥ 1");
     }
+    runtime::check_mujoco()?;
     let r = dppo_perception::bench::map_benchmark(args.points, args.rounds, 0);
+    let mut cfg = crate::config::Config::default();
+    cfg.env.num_envs = 1;
+    let robot = dppo_locomotion::RobotDescription::default_humanoid();
+    let mut env = runtime::env(&cfg, &robot)?;
+    env.reset();
+    let index = env.world().index.clone();
+    let model = env.envs()[0].data().model().clone();
+    let mut cam = dppo_locomotion::depth::DepthCamera::new(
+        dppo_perception::DepthCameraConfig::default(),
+        &model,
+        &index,
+        0,
+    )
+    .map_err(anyhow::Error::msg)?;
+    let field = env.world().terrain.field().clone();
+    let data = env.envs_mut()[0].data_mut();
+    let mut times = Vec::with_capacity(args.rounds);
+    let mut points = 0;
+    for round in 0..=args.rounds {
+        let t0 = Instant::now();
+        let frame = cam.capture(data, &field, true);
+        if round > 0 {
+            times.push(t0.elapsed().as_secs_f64() * 1e3);
+        }
+        points = frame.points.len();
+    }
+    times.sort_by(f64::total_cmp);
+    let depth_frame_ms = times[times.len() / 2];
+    let c = cam.config();
     if args.json {
-        println!("{}", serde_json::to_string(&r)?);
+        println!(
+            "{}",
+            json!({
+                "map_points_per_s": r.map_points_per_s,
+                "map_points_per_round": r.points_per_round,
+                "map_cells_per_side": r.cells_per_side,
+                "depth_frame_ms": depth_frame_ms,
+                "depth_pixels": c.width * c.height,
+                "depth_points_kept": points,
+                "rounds": args.rounds,
+            })
+        );
     } else {
         println!(
-            "perception: elevation map fuses {:.2} M points/s on one core ({} points × {} frames, {}² cells)",
+            "perception: elevation map fuses {:.2} M points/s on one core ({} points × {} frames, {}² cells); one {}×{} depth frame takes {:.3} ms ({} points kept)",
             r.map_points_per_s / 1e6,
             r.points_per_round,
             r.rounds,
-            r.cells_per_side
+            r.cells_per_side,
+            c.width,
+            c.height,
+            depth_frame_ms,
+            points
         );
     }
     Ok(())

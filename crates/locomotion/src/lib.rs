@@ -11,6 +11,7 @@ pub mod robot;
 pub use error::{Error, Result};
 pub mod commands;
 pub mod config;
+pub mod depth;
 pub mod domain_rand;
 pub mod env;
 pub mod eval;

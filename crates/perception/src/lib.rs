@@ -6,10 +6,12 @@
 #![warn(missing_docs)]
 
 pub mod bench;
+pub mod depth_camera;
 pub mod elevation_map;
 pub mod scan_grid;
 pub mod scan_noise;
 
+pub use depth_camera::{DepthCameraConfig, Pinhole};
 pub use elevation_map::{ElevationMap, ElevationMapConfig};
 pub use scan_grid::{ScanGrid, ScanGridConfig};
 pub use scan_noise::{ScanNoise, ScanNoiseConfig};

@@ -1,0 +1,99 @@
+//! The depth camera in the MuJoCo scene: with a leg lifted into view, the self-occlusion filter
+//! removes every point on the robot and keeps every terrain pixel outside the links' boxes, and
+//! the elevation map built from the frame holds the ground only.
+
+mod common;
+
+use dppo_locomotion::depth::DepthCamera;
+use dppo_perception::{DepthCameraConfig, ElevationMap, ElevationMapConfig};
+use dppo_vecenv::VecEnv;
+
+#[test]
+fn the_filter_drops_the_legs_and_keeps_the_ground() {
+    let mut env = common::env(common::quiet_config(1), &common::flat_terrain(), 2);
+    env.reset();
+    let index = env.world().index.clone();
+    let cfg = DepthCameraConfig {
+        alpha_d: 0.0,
+        dropout: 0.0,
+        ..Default::default()
+    };
+    let model = env.envs()[0].data().model().clone();
+    let mut cam = DepthCamera::new(cfg, &model, &index, 0).unwrap();
+    // Left leg swung forward and folded, as in a high step: thigh and shank in front of the
+    // torso, in the camera's view.
+    let data = env.envs_mut()[0].data_mut();
+    for (name, q) in [("hip_pitch_l_joint", -1.3), ("knee_pitch_l_joint", 1.0)] {
+        let j = index
+            .joints
+            .iter()
+            .find(|j| {
+                model.id_to_name(mujoco_rs::prelude::MjtObjBase::mjOBJ_JOINT, j.id) == Some(name)
+            })
+            .unwrap();
+        data.qpos_mut()[j.qpos] = q;
+    }
+    data.forward();
+    let field = env.world().terrain.field().clone();
+    let ground = field.height_at(0.0, 0.0);
+    let data = env.envs_mut()[0].data_mut();
+
+    let raw = cam.capture(data, &field, false);
+    let on_robot = raw.from_robot.iter().filter(|&&r| r).count();
+    assert!(on_robot > 20, "the leg is in view ({on_robot} pixels)");
+    let filtered = cam.capture(data, &field, true);
+    assert!(
+        filtered.from_robot.iter().all(|&r| !r),
+        "no robot point survives the filter"
+    );
+    assert!(filtered.occluded > 0);
+    // Every terrain pixel outside the boxes is kept, and only those.
+    let mask = cam.occlusion_mask().to_vec();
+    let want: Vec<usize> = raw
+        .pixels
+        .iter()
+        .zip(&raw.from_robot)
+        .filter(|&(&p, &r)| !r && !mask[p])
+        .map(|(&p, _)| p)
+        .collect();
+    assert_eq!(filtered.pixels, want);
+    assert!(
+        filtered.points.len() > raw.points.len() / 3,
+        "{} of {} pixels kept",
+        filtered.points.len(),
+        raw.points.len()
+    );
+
+    // The map from the filtered frame is the flat ground; from the raw one it holds the leg.
+    let base = data.qpos();
+    let mut map = ElevationMap::new(ElevationMapConfig::default(), base[0], base[1]).unwrap();
+    let mut var = Vec::new();
+    let s = filtered.sensor.map(|v| v as f32);
+    map.integrate_from_sensor(&filtered.points, s, 1e-4, &mut var);
+    let heights: Vec<f32> = filtered
+        .points
+        .iter()
+        .map(|p| map.height_at(p[0] as f64, p[1] as f64))
+        .collect();
+    let nan = heights.iter().filter(|h| h.is_nan()).count();
+    let worst = heights
+        .iter()
+        .filter(|h| !h.is_nan())
+        .map(|&h| (h as f64 - ground).abs())
+        .fold(0.0, f64::max);
+    assert!(
+        worst < 0.01,
+        "only ground in the map: off by {worst} (ground {ground}), {nan} NaN"
+    );
+    let mut raw_map = ElevationMap::new(ElevationMapConfig::default(), base[0], base[1]).unwrap();
+    raw_map.integrate_from_sensor(&raw.points, s, 1e-4, &mut var);
+    let top = raw
+        .points
+        .iter()
+        .map(|p| raw_map.height_at(p[0] as f64, p[1] as f64))
+        .fold(f32::NEG_INFINITY, f32::max);
+    assert!(
+        top as f64 > ground + 0.1,
+        "unfiltered, the leg is in the map ({top})"
+    );
+}
