@@ -136,7 +136,10 @@ pub struct EnvState {
     frame: Vec<f32>,
     foot_speed: Vec<f64>,
     foot_yaw: Vec<f64>,
+    /// Contact force per foot in body weights (from the last `sense`).
     foot_force_bw: Vec<f64>,
+    /// Base height above the terrain under it (from the last `sense`).
+    base_height: f64,
     contacts: ContactSummary,
     warnings: [i32; mjtWarning::mjNWARNING as usize],
     /// The episode that ended on the last step, if any.
@@ -194,6 +197,7 @@ impl EnvState {
             foot_speed: vec![0.0; nf],
             foot_yaw: vec![0.0; nf],
             foot_force_bw: vec![0.0; nf],
+            base_height: 0.0,
             contacts: ContactSummary {
                 foot_force: vec![0.0; nf],
                 ..Default::default()
@@ -436,9 +440,6 @@ impl EnvState {
         let idx = &world.index;
         let base = self.sense(world);
         sensing::feet(&self.data, idx, &mut self.foot_speed, &mut self.foot_yaw);
-        for (bw, f) in self.foot_force_bw.iter_mut().zip(&self.contacts.foot_force) {
-            *bw = f / world.body_weight;
-        }
         self.gait.advance(world.dt);
         self.tally.step += 1;
         self.since_push += world.dt;
@@ -447,8 +448,7 @@ impl EnvState {
         self.tally.distance_walked =
             (base.pos[0] - self.spawn[0]).hypot(base.pos[1] - self.spawn[1]);
 
-        let ground = world.terrain.field().height_at(base.pos[0], base.pos[1]);
-        let base_height = base.pos[2] - ground;
+        let base_height = self.base_height;
         let torso_yaw = match idx.torso_yaw {
             Some(j) => self.q[j],
             None => wrap_angle(base.rpy[2] - mean_angle(&self.foot_yaw)),
@@ -528,7 +528,8 @@ impl EnvState {
         }
     }
 
-    /// Reads the base, the joints and the contacts from the current MuJoCo state.
+    /// Reads the base, the joints, the contacts, the feet's forces and the base's height above
+    /// the terrain from the current MuJoCo state, once per step.
     fn sense(&mut self, world: &World) -> BaseState {
         let idx = &world.index;
         sensing::joint_state(
@@ -546,7 +547,12 @@ impl EnvState {
             world.cfg.termination.contact_force,
             &mut self.contacts,
         );
-        sensing::base_state(&self.data, idx)
+        let base = sensing::base_state(&self.data, idx);
+        for (bw, f) in self.foot_force_bw.iter_mut().zip(&self.contacts.foot_force) {
+            *bw = f / world.body_weight;
+        }
+        self.base_height = base.pos[2] - world.terrain.field().height_at(base.pos[0], base.pos[1]);
+        base
     }
 
     fn maybe_push(&mut self, world: &World) {
@@ -636,10 +642,6 @@ impl EnvState {
         );
 
         let variant = &world.variants[self.draw.variant];
-        for (bw, f) in self.foot_force_bw.iter_mut().zip(&self.contacts.foot_force) {
-            *bw = f / world.body_weight;
-        }
-        let ground = world.terrain.field().height_at(base.pos[0], base.pos[1]);
         observations::write_privileged(
             cfg,
             &PrivilegedInputs {
@@ -650,7 +652,7 @@ impl EnvState {
                 foot_force: &self.foot_force_bw,
                 push: self.last_push,
                 since_push: self.since_push,
-                base_height: base.pos[2] - ground,
+                base_height: self.base_height,
             },
             rows.privileged,
         );
