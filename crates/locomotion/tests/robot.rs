@@ -104,3 +104,59 @@ fn stands_ten_seconds_at_the_default_pose() {
         assert!(qpos[2] > 0.8, "base height {}", qpos[2]);
     }
 }
+
+/// Mean per-second reward terms and return of episodes that end within `seconds`, with actions
+/// from `act` (commands all zero).
+fn standing_episodes(seconds: f64, mut act: impl FnMut(usize) -> f32) -> (Vec<(String, f64)>, f64) {
+    let mut cfg = common::quiet_config(8);
+    cfg.episode_length_s = seconds;
+    cfg.commands.standing_fraction = 1.0;
+    cfg.termination.max_tilt = 10.0;
+    let mut env = common::env(cfg, &common::flat_terrain(), 4);
+    env.reset();
+    let steps = (seconds / env.spec().step_dt) as usize + 1;
+    let (mut sums, mut ret, mut n) = (Vec::<(String, f64)>::new(), 0.0, 0);
+    for _ in 0..steps {
+        let a: Vec<f32> = (0..8 * 18).map(&mut act).collect();
+        let out = env.step(&a);
+        for ep in out.episodes {
+            n += 1;
+            ret += ep.return_;
+            for (k, v) in &ep.extras {
+                match sums.iter_mut().find(|(m, _)| m == k) {
+                    Some((_, s)) => *s += v,
+                    None => sums.push((k.clone(), *v)),
+                }
+            }
+        }
+    }
+    assert!(n > 0);
+    (
+        sums.into_iter().map(|(k, s)| (k, s / n as f64)).collect(),
+        ret / n as f64,
+    )
+}
+
+#[test]
+fn standing_still_is_what_the_rewards_ask_for_at_a_zero_command() {
+    let (terms, standing) = standing_episodes(3.0, |_| 0.0);
+    let term = |k: &str| terms.iter().find(|(n, _)| n == k).unwrap().1;
+    // Every tracking term near its maximum (weights 1, 0.5, 0.5 per second): the base only
+    // sways as the robot settles from its reset 1.5 cm above the ground (vx ≈ 0.03 m/s).
+    for (k, w) in [
+        ("rew_tracking_x", 1.0),
+        ("rew_tracking_y", 0.5),
+        ("rew_tracking_yaw", 0.5),
+    ] {
+        assert!(term(k) > 0.85 * w, "{k}: {} of {w}", term(k));
+    }
+    // Moving about (open-loop noise on the joints) earns less.
+    let mut lcg = 7u64;
+    let (_, noisy) = standing_episodes(3.0, |_| {
+        lcg = lcg
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        ((lcg >> 40) as f32 / (1u64 << 24) as f32 - 0.5) * 1.0
+    });
+    assert!(standing > noisy, "standing {standing} vs moving {noisy}");
+}
