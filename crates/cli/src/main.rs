@@ -6,6 +6,7 @@ mod config;
 mod demo;
 mod episode_log;
 mod eval;
+mod export;
 mod play;
 mod plot;
 mod policy;
@@ -45,6 +46,9 @@ enum Command {
     /// Run one episode of a checkpoint's policy and write its trajectory (CSV), plots of velocity
     /// and foot contacts (PNG) and a video (GIF).
     Play(play::PlayArgs),
+    /// Write a checkpoint's actor as ONNX (normaliser, encoders, MLP; named inputs) with golden
+    /// test vectors beside it.
+    Export(export::ExportArgs),
     /// Draw a run's learning curves (return, episode length, terrain level, evaluation success,
     /// tracking error, action σ) as PNGs from its progress.csv.
     Plot(plot::PlotArgs),
@@ -145,6 +149,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Train(args) => train::run(&args),
         Command::Eval(args) => eval::run(&args),
         Command::Play(args) => play::run(&args),
+        Command::Export(args) => export::run(&args),
         Command::Plot(args) => plot::run(&args),
         Command::Demo(args) => demo::run(&args.common, args.envs, args.seconds, args.action_noise),
         Command::Bench {

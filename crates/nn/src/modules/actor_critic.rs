@@ -240,6 +240,27 @@ impl Network {
         self.mlp.out_dim()
     }
 
+    /// How many of [`groups`](Self::groups) (the first ones) enter the MLP as they are; the
+    /// scan group, then the history group, follow when the network encodes them.
+    pub fn num_raw_groups(&self) -> usize {
+        self.num_raw
+    }
+
+    /// The scan encoder, if the network reads a scan group.
+    pub fn scan_encoder(&self) -> Option<&ScanEncoder> {
+        self.scan.as_ref()
+    }
+
+    /// The history encoder, if the network reads a history group.
+    pub fn history_encoder(&self) -> Option<&HistoryEncoder> {
+        self.history.as_ref()
+    }
+
+    /// The MLP over the raw groups and the latents, concatenated in that order.
+    pub fn mlp(&self) -> &Mlp {
+        &self.mlp
+    }
+
     /// Multiply-accumulates of the forward pass per sample (encoders and MLP; the element-wise
     /// work is not counted).
     pub fn macs(&self) -> usize {

@@ -188,6 +188,21 @@ impl ScanEncoder {
         self.out.out_dim()
     }
 
+    /// The convolutions (each followed by the activation), input first.
+    pub fn conv_layers(&self) -> &[Conv1d] {
+        &self.conv.layers
+    }
+
+    /// The final linear map to the latent (followed by the activation).
+    pub fn out_layer(&self) -> &Linear {
+        &self.out
+    }
+
+    /// The activation after every layer.
+    pub fn activation(&self) -> Activation {
+        self.activation
+    }
+
     /// Multiply-accumulates of the forward pass per sample.
     pub fn macs(&self) -> usize {
         self.conv.macs() + self.out.macs()
@@ -264,6 +279,31 @@ impl HistoryEncoder {
     /// Latent width.
     pub fn latent_dim(&self) -> usize {
         self.out.out_dim()
+    }
+
+    /// The convolutions (each followed by the activation), input first.
+    pub fn conv_layers(&self) -> &[Conv1d] {
+        &self.conv.layers
+    }
+
+    /// The final linear map to the latent (followed by the activation).
+    pub fn out_layer(&self) -> &Linear {
+        &self.out
+    }
+
+    /// The activation after every layer.
+    pub fn activation(&self) -> Activation {
+        self.activation
+    }
+
+    /// The shared per-frame embedding (followed by the activation).
+    pub fn embed_layer(&self) -> &Linear {
+        &self.embed
+    }
+
+    /// Frames in the history.
+    pub fn frames(&self) -> usize {
+        self.frames
     }
 
     /// Width of one frame.

@@ -120,6 +120,16 @@ impl Mlp {
         self.layers.last().map_or(0, Linear::out_dim)
     }
 
+    /// The layers, input first (the activation follows every one but the last).
+    pub fn layers(&self) -> &[Linear] {
+        &self.layers
+    }
+
+    /// The activation between layers.
+    pub fn activation(&self) -> Activation {
+        self.activation
+    }
+
     /// Multiply-accumulates of the forward pass per input row.
     pub fn macs(&self) -> usize {
         self.layers.iter().map(Linear::macs).sum()
