@@ -24,7 +24,10 @@ fn export_writes_the_model_and_golden_vectors() {
     let o = export();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let bytes = std::fs::read(&onnx).unwrap();
-    assert!(bytes.len() > 100_000, "the paper's actor holds ~250k weights");
+    assert!(
+        bytes.len() > 100_000,
+        "the paper's actor holds ~250k weights"
+    );
     let v: serde_json::Value =
         serde_json::from_slice(&std::fs::read(dir.path().join("out/actor.vectors.json")).unwrap())
             .unwrap();
@@ -38,7 +41,11 @@ fn export_writes_the_model_and_golden_vectors() {
     }
     let again = export();
     assert!(again.status.success());
-    assert_eq!(std::fs::read(&onnx).unwrap(), bytes, "same checkpoint, same file");
+    assert_eq!(
+        std::fs::read(&onnx).unwrap(),
+        bytes,
+        "same checkpoint, same file"
+    );
 
     let o = dppo()
         .args(["export", "--checkpoint"])
