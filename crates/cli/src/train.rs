@@ -611,9 +611,13 @@ fn comparable(cfg: &crate::config::Config) -> String {
 
 /// The first line in which two training configs differ, as "`old` became `new`".
 fn first_change(old: &TrainConfig, new: &TrainConfig) -> Option<String> {
-    let (a, b) = (toml::to_string(old).ok()?, toml::to_string(new).ok()?);
-    a.lines()
-        .zip(b.lines())
+    first_line_change(&toml::to_string(old).ok()?, &toml::to_string(new).ok()?)
+}
+
+/// The first line in which two texts differ, as "`old` became `new`".
+fn first_line_change(old: &str, new: &str) -> Option<String> {
+    old.lines()
+        .zip(new.lines())
         .find(|(x, y)| x != y)
         .map(|(x, y)| format!("`{x}` became `{y}`"))
 }
@@ -629,11 +633,7 @@ fn check_same_run(out: &Path, cfg: &crate::config::Config) -> Result<()> {
     };
     let now = comparable(cfg);
     if saved != now {
-        let diff = saved
-            .lines()
-            .zip(now.lines())
-            .find(|(a, b)| a != b)
-            .map(|(a, b)| format!("`{a}` became `{b}`"));
+        let diff = first_line_change(&saved, &now);
         bail!(
             "--resume with a different config than the run in {} ({}); resume with the same options",
             out.display(),

@@ -149,6 +149,25 @@ impl Builder {
         ))
     }
 
+    /// An encoder's tail from `x` `[batch, c, len]`: each convolution and the activation,
+    /// flattened channels first, then the linear map to the latent and the activation.
+    fn conv_to_latent(
+        &mut self,
+        x: &str,
+        convs: &[Conv1d],
+        out: &Linear,
+        act: Activation,
+    ) -> Result<String> {
+        let mut h = x.to_string();
+        for c in convs {
+            let y = self.conv(&h, c)?;
+            h = self.activation(&y, act);
+        }
+        let flat = self.node("Flatten", &[&h], vec![attr_int("axis", 1)]);
+        let y = self.linear(&flat, out)?;
+        Ok(self.activation(&y, act))
+    }
+
     fn reshape(&mut self, x: &str, shape: &[i64]) -> String {
         let s = self.constant_i64("shape", shape);
         self.node("Reshape", &[x, &s], vec![])
@@ -271,14 +290,8 @@ fn network(g: &mut Builder, net: &Network, inputs: &[String]) -> Result<String> 
     let mut k = raw;
     if let Some(e) = net.scan_encoder() {
         let dots = net.groups()[k].1 as i64;
-        let mut h = g.reshape(&inputs[k], &[-1, 1, dots]);
-        for c in e.conv_layers() {
-            let y = g.conv(&h, c)?;
-            h = g.activation(&y, e.activation());
-        }
-        let flat = g.node("Flatten", &[&h], vec![attr_int("axis", 1)]);
-        let y = g.linear(&flat, e.out_layer())?;
-        parts.push(g.activation(&y, e.activation()));
+        let x = g.reshape(&inputs[k], &[-1, 1, dots]);
+        parts.push(g.conv_to_latent(&x, e.conv_layers(), e.out_layer(), e.activation())?);
         k += 1;
     }
     if let Some(e) = net.history_encoder() {
@@ -296,14 +309,8 @@ fn network(g: &mut Builder, net: &Network, inputs: &[String]) -> Result<String> 
         let y = g.node("Add", &[&y, &b], vec![]);
         let y = g.activation(&y, e.activation());
         // Channels first for Conv: [batch, embed, frames].
-        let mut h = g.node("Transpose", &[&y], vec![attr_ints("perm", &[0, 2, 1])]);
-        for c in e.conv_layers() {
-            let y = g.conv(&h, c)?;
-            h = g.activation(&y, e.activation());
-        }
-        let flat = g.node("Flatten", &[&h], vec![attr_int("axis", 1)]);
-        let y = g.linear(&flat, e.out_layer())?;
-        parts.push(g.activation(&y, e.activation()));
+        let x = g.node("Transpose", &[&y], vec![attr_ints("perm", &[0, 2, 1])]);
+        parts.push(g.conv_to_latent(&x, e.conv_layers(), e.out_layer(), e.activation())?);
     }
     let refs: Vec<&str> = parts.iter().map(String::as_str).collect();
     let mut h = if refs.len() == 1 {

@@ -123,22 +123,7 @@ pub fn gather_rows_into<'a>(
     rows: &[u32],
     width: usize,
 ) -> Result<&'a Tensor> {
-    let shape = (rows.len(), width);
-    if slot.as_ref().is_none_or(|t| t.dims() != [shape.0, shape.1]) {
-        *slot = Some(Tensor::zeros(
-            shape,
-            candle_core::DType::F32,
-            &candle_core::Device::Cpu,
-        )?);
-    }
-    let t = slot.as_ref().expect("allocated above");
-    t.inplace_op1(&GatherRows {
-        src,
-        rows,
-        width,
-        mirror: None,
-    })?;
-    Ok(t)
+    gather(slot, src, rows, width, None)
 }
 
 /// As [`gather_rows_into`], followed by the same rows mapped by `mirror`: a tensor
@@ -150,8 +135,17 @@ pub fn gather_rows_mirrored_into<'a>(
     rows: &[u32],
     mirror: &SignedPermutation,
 ) -> Result<&'a Tensor> {
-    let width = mirror.len();
-    let shape = (2 * rows.len(), width);
+    gather(slot, src, rows, mirror.len(), Some(mirror))
+}
+
+fn gather<'a>(
+    slot: &'a mut Option<Tensor>,
+    src: &[f32],
+    rows: &[u32],
+    width: usize,
+    mirror: Option<&SignedPermutation>,
+) -> Result<&'a Tensor> {
+    let shape = ((1 + mirror.is_some() as usize) * rows.len(), width);
     if slot.as_ref().is_none_or(|t| t.dims() != [shape.0, shape.1]) {
         *slot = Some(Tensor::zeros(
             shape,
@@ -164,7 +158,7 @@ pub fn gather_rows_mirrored_into<'a>(
         src,
         rows,
         width,
-        mirror: Some(mirror),
+        mirror,
     })?;
     Ok(t)
 }

@@ -120,12 +120,20 @@ impl RunningMeanStd {
     /// normalised row equals the normalised mirrored row.
     pub fn symmetrize(&mut self, m: &SignedPermutation, eps: f32) {
         debug_assert_eq!(m.len(), self.dim());
-        let (mean, var) = (self.mean.clone(), self.var.clone());
+        // Each value and its partner (`src[src[i]] = i`, same sign) are updated together from
+        // their old statistics, in place: this runs every step on the 3,500-wide history.
         for i in 0..self.dim() {
-            let mirrored = m.sign[i] as f64 * mean[m.src[i]];
-            let half_gap = 0.5 * (mean[i] - mirrored);
-            self.mean[i] = 0.5 * (mean[i] + mirrored);
-            self.var[i] = 0.5 * (var[i] + var[m.src[i]]) + half_gap * half_gap;
+            let j = m.src[i];
+            if j < i {
+                continue;
+            }
+            let s = m.sign[i] as f64;
+            let (mi, mj, vi, vj) = (self.mean[i], self.mean[j], self.var[i], self.var[j]);
+            let (gap_i, gap_j) = (0.5 * (mi - s * mj), 0.5 * (mj - s * mi));
+            self.mean[i] = 0.5 * (mi + s * mj);
+            self.mean[j] = 0.5 * (mj + s * mi);
+            self.var[i] = 0.5 * (vi + vj) + gap_i * gap_i;
+            self.var[j] = 0.5 * (vj + vi) + gap_j * gap_j;
         }
         self.refresh(eps);
     }
