@@ -8,7 +8,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::algorithms::PpoConfig;
+use crate::algorithms::{PpoConfig, StudentConfig};
 use crate::{Error, Result};
 use dppo_nn::modules::{ActorCriticConfig, NormalizerConfig};
 
@@ -28,6 +28,9 @@ pub struct TrainConfig {
     pub ppo: PpoConfig,
     /// Observation normalisation.
     pub normalizer: NormalizerConfig,
+    /// Stage 2 (a student): the method, its teacher and the loss weights; absent for a teacher.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub student: Option<StudentConfig>,
 }
 
 impl Default for TrainConfig {
@@ -39,6 +42,7 @@ impl Default for TrainConfig {
             policy: ActorCriticConfig::default(),
             ppo: PpoConfig::default(),
             normalizer: NormalizerConfig::default(),
+            student: None,
         }
     }
 }
@@ -63,6 +67,9 @@ impl TrainConfig {
         }
         if !self.reward_scale.is_finite() {
             return Err(Error::Config("reward_scale must be finite".into()));
+        }
+        if let Some(s) = &self.student {
+            s.validate()?;
         }
         self.ppo.validate()
     }

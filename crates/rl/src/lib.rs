@@ -22,13 +22,16 @@
 pub mod algorithms;
 pub mod bench;
 pub mod checkpoint;
+pub mod comparison;
 pub mod config;
 pub mod error;
 pub mod runner;
 pub mod storage;
 pub mod tasks;
+pub mod teacher;
 
-pub use algorithms::{Ppo, PpoConfig, UpdateStats};
+pub use algorithms::{Ppo, PpoConfig, StudentConfig, StudentMethod, UpdateStats};
 pub use config::TrainConfig;
 pub use error::{Error, Result};
 pub use runner::{EvalStats, IterationHooks, IterationStats, OnPolicyRunner};
+pub use teacher::Teacher;

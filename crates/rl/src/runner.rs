@@ -8,6 +8,11 @@
 //! with a program's [`IterationHooks`] around each iteration (`dppo train`'s restart, log,
 //! evaluate and save), and [`OnPolicyRunner::learn`] runs it with no hooks.
 //!
+//! A **student** (stage 2, `cfg.student`) is trained by the same loop: with a [`Teacher`]
+//! attached ([`OnPolicyRunner::set_teacher`]) every state the student acts on is also labelled
+//! with the teacher's action on its clean view, stored beside the rollout, and the update adds
+//! the distillation term with the method's weights.
+//!
 //! All randomness comes from the config's seed through `ChaCha8Rng` streams: stream 0
 //! initialises the weights, stream 1 samples actions, stream 2 shuffles minibatches. With the
 //! same seed, env and thread count two runs give bit-identical weights; the sampling and
@@ -21,7 +26,7 @@ use std::collections::VecDeque;
 use std::time::Instant;
 
 use candle_core::{DType, Device, Tensor};
-use dppo_vecenv::{EnvSpec, Observations, StepOut, VecEnv};
+use dppo_vecenv::{EnvSpec, EpisodeEnd, Observations, StepOut, VecEnv};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
@@ -29,6 +34,7 @@ use serde::{Deserialize, Serialize};
 use crate::algorithms::{PolicyMirror, Ppo, UpdateStats};
 use crate::config::TrainConfig;
 use crate::storage::{RolloutStorage, StepFlags};
+use crate::teacher::Teacher;
 use crate::{Error, Result};
 use dppo_nn::modules::actor_critic::sample_gaussian;
 use dppo_nn::modules::{ActorCritic, ObsNormalizer};
@@ -87,6 +93,16 @@ pub struct EvalStats {
     pub mean_length: f64,
     /// Their returns, by env.
     pub returns: Vec<f64>,
+    /// Whether each ended in failure (terminated), by env.
+    pub failed: Vec<bool>,
+}
+
+impl EvalStats {
+    /// Fraction of the episodes that did not fail.
+    pub fn success_rate(&self) -> f64 {
+        let n = self.failed.len().max(1) as f64;
+        self.failed.iter().filter(|f| !**f).count() as f64 / n
+    }
 }
 
 /// Scratch buffers reused every step.
@@ -142,6 +158,7 @@ pub struct OnPolicyRunner {
     current: Option<Vec<Vec<f32>>>,
     scratch: Scratch,
     pending: Option<CollectStats>,
+    teacher: Option<Teacher>,
 }
 
 impl OnPolicyRunner {
@@ -159,10 +176,18 @@ impl OnPolicyRunner {
         if cfg.ppo.mirror_augmentation {
             ppo.set_mirror(Some(policy_mirror(spec, &policy)?));
         }
+        let labelled = cfg
+            .student
+            .as_ref()
+            .is_some_and(|s| s.method.uses_teacher_labels());
+        if let Some(s) = &cfg.student {
+            ppo.set_loss_weights(s.loss_weights());
+        }
         let normalizer = ObsNormalizer::new(cfg.normalizer.clone(), policy.inputs());
         let dims: Vec<usize> = policy.inputs().iter().map(|g| g.1).collect();
         let storage =
-            RolloutStorage::new(cfg.num_steps_per_env, spec.num_envs, spec.action_dim, &dims);
+            RolloutStorage::new(cfg.num_steps_per_env, spec.num_envs, spec.action_dim, &dims)
+                .with_teacher_actions(labelled);
         let critic_set = policy.critic_inputs().to_vec();
         let scratch = Scratch {
             critic_rows: dims
@@ -196,7 +221,47 @@ impl OnPolicyRunner {
             current: None,
             scratch,
             pending: None,
+            teacher: None,
         })
+    }
+
+    /// Attaches the teacher that labels the states of a student whose method learns from it
+    /// (`cfg.student.method` `dppo` or `distill`); the labels are taken on the teacher's own
+    /// groups of the same env steps. Attach it again after loading a student's checkpoint.
+    pub fn set_teacher(&mut self, teacher: Teacher) -> Result<()> {
+        if self.storage.teacher_actions.is_empty() {
+            return Err(Error::Config(
+                "a teacher labels only a student whose method learns from it (student.method                  dppo or distill)"
+                    .into(),
+            ));
+        }
+        if teacher.policy().action_dim() != self.spec.action_dim {
+            return Err(Error::Config(format!(
+                "the teacher has {} actions, the student {}",
+                teacher.policy().action_dim(),
+                self.spec.action_dim
+            )));
+        }
+        self.teacher = Some(teacher);
+        // The teacher must see the states the next step acts on: restart the rollout there.
+        self.current = None;
+        Ok(())
+    }
+
+    /// The attached teacher.
+    pub fn teacher(&self) -> Option<&Teacher> {
+        self.teacher.as_ref()
+    }
+
+    /// Starts the networks and the observation statistics from `teacher`'s (the student has
+    /// the teacher's architecture; its groups take the statistics of the teacher's groups in
+    /// their place, e.g. `scan` those of `scan_clean`). The optimiser starts fresh.
+    pub fn start_from(&mut self, teacher: &Teacher) -> Result<()> {
+        let state = teacher.initialize(&self.policy, &self.normalizer.state())?;
+        self.normalizer
+            .set_state(state)
+            .map_err(|e| Error::Config(format!("the student's normaliser: {e}")))?;
+        Ok(())
     }
 
     /// The configuration.
@@ -245,6 +310,9 @@ impl OnPolicyRunner {
     pub fn set_observations(&mut self, obs: &Observations) -> Result<()> {
         let mut cur = Vec::new();
         copy_groups(&self.policy, obs, self.spec.num_envs, &mut cur)?;
+        if let Some(t) = &mut self.teacher {
+            t.observe(obs, self.spec.num_envs)?;
+        }
         self.current = Some(cur);
         Ok(())
     }
@@ -295,10 +363,18 @@ impl OnPolicyRunner {
     pub fn collect(&mut self, env: &mut dyn VecEnv) -> Result<CollectStats> {
         let t0 = Instant::now();
         self.check_env(env.spec())?;
+        if !self.storage.teacher_actions.is_empty() && self.teacher.is_none() {
+            return Err(Error::Config(
+                "this student learns from a teacher but none is attached (set_teacher)".into(),
+            ));
+        }
         if self.current.is_none() {
             let obs = env.reset();
             let mut cur = Vec::new();
             copy_groups(&self.policy, obs, self.spec.num_envs, &mut cur)?;
+            if let Some(t) = &mut self.teacher {
+                t.observe(obs, self.spec.num_envs)?;
+            }
             self.current = Some(cur);
         }
         let mut stats = CollectStats::default();
@@ -347,6 +423,9 @@ impl OnPolicyRunner {
         let (aslot, sslot) = (self.storage.slot(t, a_n), self.storage.slot(t, 1));
         copy_to_slice(&mean, &mut self.storage.action_mean[aslot.clone()])?;
         copy_to_slice(&values, &mut self.storage.values[sslot.clone()])?;
+        if let Some(teacher) = &mut self.teacher {
+            teacher.label(&mut self.storage.teacher_actions[aslot.clone()])?;
+        }
         let s = &mut self.storage;
         sample_gaussian(
             &s.action_mean[aslot.clone()],
@@ -430,6 +509,9 @@ impl OnPolicyRunner {
             }
             self.episode_returns.push_back(ep.return_);
             self.episode_lengths.push_back(ep.length as f64);
+        }
+        if let Some(t) = &mut self.teacher {
+            t.observe(out.obs, e_n)?;
         }
         let cur = self.current.as_mut().expect("observations present");
         for (g, (name, d)) in self.policy.inputs().iter().enumerate() {
@@ -574,7 +656,7 @@ impl OnPolicyRunner {
         let n = env.spec().num_envs;
         let a_n = env.spec().action_dim;
         let mut actions = vec![0.0; n * a_n];
-        let mut returns: Vec<Option<(f64, usize)>> = vec![None; n];
+        let mut returns: Vec<Option<(f64, usize, bool)>> = vec![None; n];
         let obs = env.reset().clone();
         self.act_deterministic(&obs, &mut actions)?;
         let mut obs = obs;
@@ -582,7 +664,8 @@ impl OnPolicyRunner {
             let out = env.step(&actions);
             for ep in out.episodes {
                 if ep.env < n && returns[ep.env].is_none() {
-                    returns[ep.env] = Some((ep.return_, ep.length));
+                    returns[ep.env] =
+                        Some((ep.return_, ep.length, ep.end == EpisodeEnd::Terminated));
                 }
             }
             for (dst, src) in obs.buffers.iter_mut().zip(&out.obs.buffers) {
@@ -593,7 +676,7 @@ impl OnPolicyRunner {
             }
             self.act_deterministic(&obs, &mut actions)?;
         }
-        let done: Vec<(f64, usize)> = returns.iter().flatten().copied().collect();
+        let done: Vec<(f64, usize, bool)> = returns.iter().flatten().copied().collect();
         if done.is_empty() {
             return Err(Error::Env(format!(
                 "no episode finished within {max_steps} steps"
@@ -604,6 +687,7 @@ impl OnPolicyRunner {
             mean_return: done.iter().map(|r| r.0).sum::<f64>() / k,
             mean_length: done.iter().map(|r| r.1 as f64).sum::<f64>() / k,
             returns: done.iter().map(|r| r.0).collect(),
+            failed: done.iter().map(|r| r.2).collect(),
         })
     }
 }

@@ -25,6 +25,10 @@
 //! measured on the originals only. Observations are stored normalised; the runner keeps the
 //! normaliser symmetric, so mirroring a normalised row is mirroring the raw one.
 //!
+//! For a student (stage 2) the loss is `α · L_distill + β · (the PPO loss above)` with the
+//! teacher's actions stored beside the rollout ([`Ppo::set_loss_weights`],
+//! [`distillation`](super::distillation)); a teacher learns with α = 0, β = 1.
+//!
 //! A minibatch whose loss or gradient is NaN / inf is skipped (no parameter changes), counted in
 //! [`UpdateStats::skipped_minibatches`], and reported once on stderr.
 
@@ -33,6 +37,7 @@ use rand::seq::SliceRandom;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
+use super::distillation::{LossWeights, distillation_loss};
 use crate::storage::RolloutStorage;
 use crate::{Error, Result};
 use dppo_nn::modules::actor_critic::{ActorCritic, gaussian_entropy, gaussian_log_prob};
@@ -176,6 +181,9 @@ pub struct UpdateStats {
     pub minibatches: usize,
     /// Transitions learned from (valid ones).
     pub transitions: usize,
+    /// The distillation term `‖π_teacher − π_student‖²` (0 without a teacher).
+    #[serde(default)]
+    pub distillation_loss: f64,
 }
 
 /// Clipped surrogate loss (to minimise): `mean(max(−A·r, −A·clip(r, 1−ε, 1+ε)))` with
@@ -271,6 +279,7 @@ struct Minibatch {
     returns: Vec<f32>,
     advantages: Vec<f32>,
     mean: Vec<f32>,
+    teacher_actions: Vec<f32>,
 }
 
 /// The PPO learner: optimiser, learning rate and update loop.
@@ -282,6 +291,7 @@ pub struct Ppo {
     indices: Vec<u32>,
     mb: Minibatch,
     mirror: Option<PolicyMirror>,
+    weights: LossWeights,
     warned_non_finite: bool,
 }
 
@@ -298,6 +308,7 @@ impl Ppo {
             indices: Vec::new(),
             mb: Minibatch::default(),
             mirror: None,
+            weights: LossWeights::PPO_ONLY,
             warned_non_finite: false,
         })
     }
@@ -317,6 +328,17 @@ impl Ppo {
     /// Sets the mirror maps that [`PpoConfig::mirror_augmentation`] learns with.
     pub fn set_mirror(&mut self, mirror: Option<PolicyMirror>) {
         self.mirror = mirror;
+    }
+
+    /// Sets α and β of `α · L_distill + β · L_PPO` (PPO alone by default). With α > 0 the
+    /// rollout storage must hold the teacher's actions.
+    pub fn set_loss_weights(&mut self, weights: LossWeights) {
+        self.weights = weights;
+    }
+
+    /// α and β.
+    pub fn loss_weights(&self) -> LossWeights {
+        self.weights
     }
 
     /// The current learning rate.
@@ -401,6 +423,7 @@ impl Ppo {
         stats.entropy /= k;
         stats.kl /= k;
         stats.grad_norm /= k;
+        stats.distillation_loss /= k;
         stats.learning_rate = self.learning_rate;
         Ok(stats)
     }
@@ -450,11 +473,25 @@ impl Ppo {
         rows(&mut m.old_values, &storage.values, 1, copies);
         rows(&mut m.returns, &storage.returns, 1, copies);
         rows(&mut m.advantages, &storage.advantages, 1, copies);
+        let distill = self.weights.distill > 0.0;
+        if distill {
+            if storage.teacher_actions.len() != storage.actions.len() {
+                return Err(Error::Config(
+                    "the loss has a distillation term but the rollout holds no teacher actions"
+                        .into(),
+                ));
+            }
+            rows(&mut m.teacher_actions, &storage.teacher_actions, a, 1);
+        }
         if let Some(mi) = mirror {
             let n = mb.len() * a;
-            m.actions.resize(2 * n, 0.0);
-            let (orig, mirrored) = m.actions.split_at_mut(n);
-            mi.actions.apply_rows(orig, mirrored);
+            for (on, buf) in [(true, &mut m.actions), (distill, &mut m.teacher_actions)] {
+                if on {
+                    buf.resize(2 * n, 0.0);
+                    let (orig, mirrored) = buf.split_at_mut(n);
+                    mi.actions.apply_rows(orig, mirrored);
+                }
+            }
         }
         Ok(inputs)
     }
@@ -508,8 +545,18 @@ impl Ppo {
             .then_some(self.cfg.clip_param);
         let vloss = value_loss(&values, &old_v, &ret, vclip)?;
         let entropy = gaussian_entropy(log_std)?;
-        let loss = ((&surrogate + (&vloss * self.cfg.value_loss_coef)?)?
+        let ppo_loss = ((&surrogate + (&vloss * self.cfg.value_loss_coef)?)?
             - (&entropy * self.cfg.entropy_coef)?)?;
+        let w = self.weights;
+        let (loss, distill) = if w.distill > 0.0 {
+            let teacher = Tensor::from_slice(&m.teacher_actions, (n, a), &dev)?;
+            let d = distillation_loss(&mean, &teacher)?;
+            (((&d * w.distill)? + (&ppo_loss * w.ppo)?)?, Some(d))
+        } else if w.ppo != 1.0 {
+            ((&ppo_loss * w.ppo)?, None)
+        } else {
+            (ppo_loss, None)
+        };
 
         let loss_v = loss.to_scalar::<f32>()?;
         let mut skip = !loss_v.is_finite();
@@ -546,6 +593,9 @@ impl Ppo {
         stats.entropy += entropy.to_scalar::<f32>()? as f64;
         stats.kl += kl;
         stats.grad_norm += norm;
+        if let Some(d) = distill {
+            stats.distillation_loss += d.to_scalar::<f32>()? as f64;
+        }
         Ok(())
     }
 }

@@ -59,6 +59,9 @@ pub struct RolloutStorage {
     pub returns: Vec<f32>,
     /// `log σ` of the behaviour policy (state-independent), `[action]`.
     pub log_std: Vec<f32>,
+    /// The teacher's actions on the same states, `[step × env × action]`, for a student whose
+    /// loss has a distillation term; empty otherwise (see [`with_teacher_actions`](Self::with_teacher_actions)).
+    pub teacher_actions: Vec<f32>,
 }
 
 impl RolloutStorage {
@@ -82,7 +85,15 @@ impl RolloutStorage {
             advantages: vec![0.0; n],
             returns: vec![0.0; n],
             log_std: vec![0.0; action_dim],
+            teacher_actions: Vec::new(),
         }
+    }
+
+    /// Adds (or drops) the buffer of teacher actions.
+    pub fn with_teacher_actions(mut self, on: bool) -> Self {
+        let n = if on { self.len() * self.action_dim } else { 0 };
+        self.teacher_actions = vec![0.0; n];
+        self
     }
 
     /// Steps per env in a full rollout.

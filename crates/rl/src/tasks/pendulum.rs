@@ -216,6 +216,7 @@ pub fn ppo_config(seed: u64) -> TrainConfig {
             ..PpoConfig::default()
         },
         normalizer: NormalizerConfig::default(),
+        student: None,
     }
 }
 

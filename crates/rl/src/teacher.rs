@@ -1,0 +1,162 @@
+//! The frozen teacher of stage 2: a trained policy that labels the states a student visits with
+//! its deterministic action on the clean view of each state, and whose weights and observation
+//! statistics a student starts from.
+//!
+//! The teacher reads its own observation groups (e.g. `scan_clean`) from the same env step the
+//! student reads its groups (e.g. `scan`) from, so both see one state, each through its own
+//! sensors. Its normaliser is frozen at the statistics it was trained with.
+
+use std::path::Path;
+
+use candle_core::{DType, Device, Tensor};
+use dppo_vecenv::{EnvSpec, Observations};
+
+use crate::checkpoint;
+use crate::{Error, Result};
+use dppo_nn::modules::{ActorCritic, NormalizerState, ObsNormalizer};
+use dppo_nn::util::copy_to_slice;
+
+/// A frozen policy and its observation statistics.
+#[derive(Debug)]
+pub struct Teacher {
+    policy: ActorCritic,
+    normalizer: ObsNormalizer,
+    /// Raw rows of each actor group (actor order) for the states to label, `[n × dim]`.
+    rows: Vec<Vec<f32>>,
+    /// Their normalised copies.
+    normalized: Vec<Vec<f32>>,
+}
+
+impl Teacher {
+    /// The policy of the checkpoint `stem`, built for envs laid out as `spec`.
+    pub fn from_checkpoint(stem: impl AsRef<Path>, spec: &EnvSpec) -> Result<Self> {
+        let runner = checkpoint::load(stem, spec)?;
+        Ok(Self::new(runner.policy, runner.normalizer))
+    }
+
+    /// A frozen copy of `policy` (its weights are copied, so training `policy` further does
+    /// not change the teacher) with `normalizer`'s statistics.
+    pub fn from_policy(
+        policy: &ActorCritic,
+        normalizer: &ObsNormalizer,
+        spec: &EnvSpec,
+    ) -> Result<Self> {
+        let copy = ActorCritic::new(
+            policy.config(),
+            spec,
+            DType::F32,
+            &mut crate::runner::seeded(0, 0),
+        )?;
+        copy.params().copy_from(policy.params())?;
+        Ok(Self::new(copy, normalizer.clone()))
+    }
+
+    fn new(policy: ActorCritic, normalizer: ObsNormalizer) -> Self {
+        let n = policy.actor_inputs().len();
+        Self {
+            policy,
+            normalizer,
+            rows: vec![Vec::new(); n],
+            normalized: vec![Vec::new(); n],
+        }
+    }
+
+    /// The teacher's networks.
+    pub fn policy(&self) -> &ActorCritic {
+        &self.policy
+    }
+
+    /// Its observation statistics.
+    pub fn normalizer(&self) -> &ObsNormalizer {
+        &self.normalizer
+    }
+
+    /// The groups the teacher's actor reads (name, width), in its order.
+    pub fn groups(&self) -> Vec<(String, usize)> {
+        self.policy.actor().groups().to_vec()
+    }
+
+    /// Reads the teacher's groups of `n` envs from `obs`: the states [`label`](Self::label)
+    /// labels next.
+    pub fn observe(&mut self, obs: &Observations, n: usize) -> Result<()> {
+        for (k, &g) in self.policy.actor_inputs().iter().enumerate() {
+            let (name, d) = &self.policy.inputs()[g];
+            let src = obs.group(name).ok_or_else(|| {
+                Error::Env(format!(
+                    "the teacher reads the group `{name}`, which the env does not give"
+                ))
+            })?;
+            if src.len() != n * d {
+                return Err(Error::Env(format!(
+                    "the teacher's group `{name}` has {} values, expected {n} × {d}",
+                    src.len()
+                )));
+            }
+            self.rows[k].clear();
+            self.rows[k].extend_from_slice(src);
+        }
+        Ok(())
+    }
+
+    /// The teacher's mean actions `[n × action_dim]` on the states last
+    /// [`observe`](Self::observe)d, into `out`.
+    pub fn label(&mut self, out: &mut [f32]) -> Result<()> {
+        let mut inputs = Vec::with_capacity(self.rows.len());
+        for (k, &g) in self.policy.actor_inputs().iter().enumerate() {
+            let d = self.policy.inputs()[g].1;
+            let n = self.rows[k].len() / d.max(1);
+            self.normalized[k].resize(n * d, 0.0);
+            self.normalizer
+                .normalize(g, &self.rows[k], &mut self.normalized[k]);
+            inputs.push(Tensor::from_slice(
+                &self.normalized[k],
+                (n, d),
+                &Device::Cpu,
+            )?);
+        }
+        let mean = self.policy.actor().forward(&inputs)?;
+        Ok(copy_to_slice(&mean, out)?)
+    }
+
+    /// Copies the teacher's weights into `student` (same architecture; the student's actor
+    /// may read other groups, e.g. `scan` for `scan_clean`) and returns the normaliser state
+    /// that gives each student group the statistics of the teacher group in its place.
+    pub fn initialize(
+        &self,
+        student: &ActorCritic,
+        current: &NormalizerState,
+    ) -> Result<NormalizerState> {
+        student.params().copy_from(self.policy.params()).map_err(|e| {
+            Error::Config(format!(
+                "the student cannot start from the teacher: {e} (the two must have the same networks)"
+            ))
+        })?;
+        // Student group ↔ teacher group, paired by position in each network's inputs.
+        let mut pairs: Vec<(String, String)> = Vec::new();
+        for (s, t) in [
+            (student.actor().groups(), self.policy.actor().groups()),
+            (student.critic().groups(), self.policy.critic().groups()),
+        ] {
+            for ((sn, sd), (tn, td)) in s.iter().zip(t) {
+                if sd != td {
+                    return Err(Error::Config(format!(
+                        "the student's group `{sn}` has width {sd}, the teacher's `{tn}` in its \
+                         place {td}"
+                    )));
+                }
+                if !pairs.iter().any(|p| p.0 == *sn) {
+                    pairs.push((sn.clone(), tn.clone()));
+                }
+            }
+        }
+        let teacher = self.normalizer.state();
+        let mut state = current.clone();
+        for (name, stats) in &mut state.groups {
+            let from = pairs.iter().find(|p| p.0 == *name).map(|p| &p.1);
+            if let Some(t) = from.and_then(|f| teacher.groups.iter().find(|g| g.0 == *f)) {
+                *stats = t.1.clone();
+            }
+        }
+        Ok(state)
+    }
+}

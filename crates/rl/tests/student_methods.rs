@@ -1,0 +1,133 @@
+//! Stage 2 end to end on the built-in perceptive task ([`PitJumper`]): a teacher learns from
+//! the clean scan, then the four student methods learn from the noisy one at one budget, and
+//! the measured comparison must show the paper's ordering at nominal noise: D-PPO above
+//! distillation alone (which copies a teacher whose late, low jumps a noisy view cannot copy
+//! safely) and above RL from scratch (which has not learned to jump reliably in the budget).
+//!
+//! Measured with the example `pit_students` on seeds 1–3 (teacher 100 iterations, students
+//! 50): success at nominal noise dppo 0.93 / 0.86 / 0.90, distill 0.27 / 0.74 / 0.68, rl
+//! 0.75 / 0.59 / 0.55, rl-init 0.93 / 0.89 / 0.95. The margins asserted below are smaller than
+//! the smallest of those gaps (0.12).
+
+use std::sync::Once;
+
+use dppo_rl::algorithms::{StudentConfig, StudentMethod};
+use dppo_rl::comparison::{Comparison, NOISE_SCALES, RunResult};
+use dppo_rl::tasks::pit_jumper::{self, PitJumper};
+use dppo_rl::{OnPolicyRunner, Teacher};
+use dppo_vecenv::VecEnv;
+
+const TEACHER_ITERATIONS: usize = 100;
+const STUDENT_ITERATIONS: usize = 50;
+const EVAL_EVERY: u64 = 5;
+const SEED: u64 = 1;
+
+fn init() {
+    static ONCE: Once = Once::new();
+    ONCE.call_once(|| {
+        // SAFETY: called before any thread of this test binary touches candle or the
+        // environment variables candle reads.
+        unsafe {
+            std::env::set_var("CANDLE_NUM_THREADS", "1");
+            std::env::set_var("RAYON_NUM_THREADS", "1");
+        }
+        dppo_nn::memory::keep_freed_memory();
+    });
+}
+
+/// `(success rate, mean return)` of the deterministic policy over 500 episodes.
+fn evaluate(r: &OnPolicyRunner, scale: f64, seed: u64) -> (f64, f64) {
+    let s = r
+        .evaluate(&mut PitJumper::new(500, seed, scale), 1_000)
+        .unwrap();
+    (s.success_rate(), s.mean_return)
+}
+
+fn train_student(method: StudentMethod, teacher: &OnPolicyRunner) -> RunResult {
+    let mut env = PitJumper::new(pit_jumper::NUM_ENVS, SEED + 100, 1.0);
+    let cfg = pit_jumper::student_config(
+        SEED,
+        StudentConfig {
+            method,
+            ..Default::default()
+        },
+    );
+    let mut student = OnPolicyRunner::new(env.spec(), cfg).unwrap();
+    let t = Teacher::from_policy(teacher.policy(), teacher.normalizer(), env.spec()).unwrap();
+    if method.starts_from_teacher() {
+        student.start_from(&t).unwrap();
+    }
+    if method.uses_teacher_labels() {
+        student.set_teacher(t).unwrap();
+    } else {
+        assert!(
+            student.set_teacher(t).is_err(),
+            "{} takes no labels",
+            method.name()
+        );
+    }
+    let mut curve = vec![(0, evaluate(&student, 1.0, 7).1)];
+    for it in 1..=STUDENT_ITERATIONS as u64 {
+        student.collect(&mut env).unwrap();
+        let s = student.update().unwrap();
+        assert_eq!(s.update.skipped_minibatches, 0);
+        assert_eq!(
+            s.update.distillation_loss > 0.0,
+            method.uses_teacher_labels(),
+            "{}",
+            method.name()
+        );
+        if it % EVAL_EVERY == 0 {
+            curve.push((s.total_env_steps, evaluate(&student, 1.0, 7).1));
+        }
+    }
+    let steps = student.total_env_steps();
+    RunResult {
+        method,
+        seed: SEED,
+        budget_env_steps: (STUDENT_ITERATIONS * pit_jumper::NUM_ENVS * 32) as u64,
+        env_steps: steps,
+        curve,
+        robustness: NOISE_SCALES
+            .iter()
+            .map(|&k| {
+                let (s, r) = evaluate(&student, k, 99);
+                (k, s, r)
+            })
+            .collect(),
+        tracking_error: None,
+    }
+}
+
+#[test]
+fn dppo_beats_distillation_and_rl_from_scratch_under_noise() {
+    init();
+    let mut env = PitJumper::new(pit_jumper::NUM_ENVS, SEED, 1.0);
+    let mut teacher = OnPolicyRunner::new(env.spec(), pit_jumper::teacher_config(SEED)).unwrap();
+    teacher.learn(&mut env, TEACHER_ITERATIONS, |_| {}).unwrap();
+    let (teacher_success, teacher_return) = evaluate(&teacher, 1.0, 99);
+    assert!(teacher_success >= 0.95, "teacher success {teacher_success}");
+
+    let runs: Vec<(String, RunResult)> = StudentMethod::ALL
+        .iter()
+        .map(|&m| (m.name().to_string(), train_student(m, &teacher)))
+        .collect();
+    let table = Comparison::new(&runs, teacher_return).unwrap();
+    eprintln!("{}", table.to_markdown());
+    let success = |m| table.row(m).unwrap().success.mean;
+    let (dppo, distill, rl) = (
+        success(StudentMethod::Dppo),
+        success(StudentMethod::Distill),
+        success(StudentMethod::Rl),
+    );
+    assert!(dppo >= 0.8, "D-PPO success at nominal noise {dppo}");
+    assert!(
+        dppo >= distill + 0.1,
+        "D-PPO {dppo} vs distillation {distill}"
+    );
+    assert!(dppo >= rl + 0.1, "D-PPO {dppo} vs RL from scratch {rl}");
+    let auc = |m| table.row(m).unwrap().robustness_auc.mean;
+    assert!(auc(StudentMethod::Dppo) > auc(StudentMethod::Distill));
+    // Starting from the teacher, D-PPO is trained from its first evaluation.
+    assert_eq!(table.row(StudentMethod::Dppo).unwrap().reached, 1);
+}
