@@ -11,6 +11,7 @@ mod play;
 mod plot;
 mod policy;
 mod runtime;
+mod student;
 mod train;
 
 use std::path::PathBuf;

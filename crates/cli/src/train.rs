@@ -26,6 +26,8 @@ use crate::{CommonArgs, runtime};
 pub enum Stage {
     /// Stage 1: PPO with clean, privileged terrain heights.
     Teacher,
+    /// Stage 2: a student on noisy perception, from a teacher (`--method`, `--teacher`).
+    Student,
 }
 
 /// Options of `dppo train`.
@@ -51,6 +53,13 @@ pub struct TrainArgs {
     /// Resume when `--out` holds a checkpoint, start a new run otherwise.
     #[arg(long)]
     pub resume_or_start: bool,
+    /// Stage-2 method (with `--stage student`).
+    #[arg(long, value_enum, default_value = "dppo")]
+    pub method: crate::student::MethodArg,
+    /// The teacher's checkpoint (`model_N`, any of its files, or its run folder) a student
+    /// learns from (with `--stage student`).
+    #[arg(long, value_name = "CHECKPOINT")]
+    pub teacher: Option<PathBuf>,
     /// Start the new run from this checkpoint's networks, normaliser, optimiser and counters
     /// (`model_N`, any of its files, or a run folder for its newest), trained with this run's
     /// config: the next stage of a staged recipe.
@@ -69,7 +78,26 @@ pub fn run(args: &TrainArgs) -> Result<()> {
     std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
     let has_run = !checkpoints(out)?.is_empty();
     let resume = args.resume || (args.resume_or_start && has_run);
-    let cfg = run_config(args, resume)?;
+    let mut cfg = run_config(args, resume)?;
+    match (args.stage, resume) {
+        (Stage::Student, false) => {
+            if args.init_from.is_some() {
+                bail!("--init-from: a student starts from its --teacher");
+            }
+            crate::student::configure(&mut cfg, args.method.into(), args.teacher.as_deref())?
+        }
+        (Stage::Student, true) if cfg.train.student.is_none() => {
+            bail!(
+                "--stage student --resume: {} holds a teacher's run",
+                out.display()
+            )
+        }
+        (Stage::Teacher, true) if cfg.train.student.is_some() => bail!(
+            "--resume: {} holds a student's run: pass --stage student",
+            out.display()
+        ),
+        _ => {}
+    }
     let robot = runtime::robot(&args.common)?;
 
     let mut env = runtime::env(&cfg, &robot)?;
@@ -108,12 +136,17 @@ pub fn run(args: &TrainArgs) -> Result<()> {
             None => OnPolicyRunner::new(&spec, cfg.train.clone())?,
         },
     };
+    crate::student::attach_teacher(&mut runner, &spec, !resume)?;
     write_atomic(&out.join(CONFIG_FILE), cfg.to_toml().as_bytes())?;
 
     let total = cfg.runner.iterations;
     let start = runner.iteration();
     println!(
-        "train --stage teacher: {} envs × {} steps, {} threads, iterations {start}→{total}, out {}",
+        "train --stage {}: {} envs × {} steps, {} threads, iterations {start}→{total}, out {}",
+        match &cfg.train.student {
+            Some(s) => format!("student, {}", crate::student::describe(s)),
+            None => "teacher".into(),
+        },
         spec.num_envs,
         cfg.train.num_steps_per_env,
         threads,
@@ -390,7 +423,7 @@ fn evaluate(
 }
 
 /// The learner's columns of `progress.csv`.
-const COLUMNS: [&str; 16] = [
+const COLUMNS: [&str; 17] = [
     "iteration",
     "Train/total_env_steps",
     "Train/mean_reward",
@@ -402,6 +435,7 @@ const COLUMNS: [&str; 16] = [
     "Loss/surrogate",
     "Loss/entropy",
     "Loss/kl",
+    "Loss/distillation",
     "Loss/learning_rate",
     "Policy/mean_noise_std",
     "Perf/total_fps",
@@ -423,6 +457,7 @@ fn scalars(s: &IterationStats, level: f64, episodes: &[(String, f64)]) -> Vec<(S
         ("Loss/surrogate", u.surrogate_loss),
         ("Loss/entropy", u.entropy),
         ("Loss/kl", u.kl),
+        ("Loss/distillation", u.distillation_loss),
         ("Loss/learning_rate", u.learning_rate),
         ("Policy/mean_noise_std", s.action_std),
         ("Perf/total_fps", s.steps_per_s),
@@ -447,7 +482,7 @@ fn line(s: &IterationStats, total: u64, level: f64, unstable: u64) -> String {
         }
     };
     format!(
-        "it {:>5}/{total} | collect {:5.1}s learn {:5.1}s | {:6.0} steps/s | return {} len {} | level {:4.2} | value {:.4} surr {:+.4} ent {:6.2} | kl {:.4} lr {:.1e} | std {:.3}{}{}",
+        "it {:>5}/{total} | collect {:5.1}s learn {:5.1}s | {:6.0} steps/s | return {} len {} | level {:4.2} | value {:.4} surr {:+.4} ent {:6.2}{} | kl {:.4} lr {:.1e} | std {:.3}{}{}",
         s.iteration,
         s.collect_s,
         s.learn_s,
@@ -458,6 +493,11 @@ fn line(s: &IterationStats, total: u64, level: f64, unstable: u64) -> String {
         u.value_loss,
         u.surrogate_loss,
         u.entropy,
+        if u.distillation_loss > 0.0 {
+            format!(" distill {:.4}", u.distillation_loss)
+        } else {
+            String::new()
+        },
         u.kl,
         u.learning_rate,
         s.action_std,

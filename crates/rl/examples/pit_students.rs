@@ -45,7 +45,7 @@ fn main() {
             },
         );
         let mut student = OnPolicyRunner::new(env.spec(), cfg).unwrap();
-        let t = Teacher::from_policy(teacher.policy(), teacher.normalizer(), env.spec()).unwrap();
+        let t = Teacher::from_runner(&teacher, env.spec()).unwrap();
         if method.starts_from_teacher() {
             student.start_from(&t).unwrap();
         }

@@ -45,7 +45,11 @@ impl RunResult {
     /// the run (`None`: it ends below). A run that reaches the target and falls back has not
     /// been trained to it.
     pub fn steps_to_reach(&self, target: f64) -> Option<u64> {
-        let below = self.curve.iter().rposition(|(_, r)| !(*r >= target));
+        // NaN counts as below.
+        let below = self
+            .curve
+            .iter()
+            .rposition(|(_, r)| r.partial_cmp(&target).is_none_or(|o| o.is_lt()));
         match below {
             None => self.curve.first().map(|c| c.0),
             Some(k) => self.curve.get(k + 1).map(|c| c.0),

@@ -255,13 +255,14 @@ impl OnPolicyRunner {
 
     /// Starts the networks and the observation statistics from `teacher`'s (the student has
     /// the teacher's architecture; its groups take the statistics of the teacher's groups in
-    /// their place, e.g. `scan` those of `scan_clean`). The optimiser starts fresh.
+    /// their place, e.g. `scan` those of `scan_clean`); the optimiser continues the teacher's
+    /// (Adam's moments and the learning rate, see [`Teacher`]).
     pub fn start_from(&mut self, teacher: &Teacher) -> Result<()> {
         let state = teacher.initialize(&self.policy, &self.normalizer.state())?;
         self.normalizer
             .set_state(state)
             .map_err(|e| Error::Config(format!("the student's normaliser: {e}")))?;
-        Ok(())
+        teacher.continue_optimizer(&mut self.ppo)
     }
 
     /// The configuration.

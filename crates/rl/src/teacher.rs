@@ -5,6 +5,12 @@
 //! The teacher reads its own observation groups (e.g. `scan_clean`) from the same env step the
 //! student reads its groups (e.g. `scan`) from, so both see one state, each through its own
 //! sensors. Its normaliser is frozen at the statistics it was trained with.
+//!
+//! A student that starts from the teacher also continues its optimiser: Adam's moments and the
+//! adaptive learning rate the teacher ended with. With fresh moments, Adam's first step moves
+//! every weight by the full learning rate (`m̂/√v̂ = ±1`), which on a trained network is a jump:
+//! measured on the humanoid, a student from the paper-rewards teacher saw a KL of 22.8 in its
+//! first update and its learning rate fell to the floor (1e-5).
 
 use std::path::Path;
 
@@ -12,6 +18,7 @@ use candle_core::{DType, Device, Tensor};
 use dppo_vecenv::{EnvSpec, Observations};
 
 use crate::checkpoint;
+use crate::runner::OnPolicyRunner;
 use crate::{Error, Result};
 use dppo_nn::modules::{ActorCritic, NormalizerState, ObsNormalizer};
 use dppo_nn::util::copy_to_slice;
@@ -25,22 +32,43 @@ pub struct Teacher {
     rows: Vec<Vec<f32>>,
     /// Their normalised copies.
     normalized: Vec<Vec<f32>>,
+    /// The optimiser state the teacher ended with.
+    optimizer: OptimizerState,
+}
+
+/// Adam's moments and step counts and PPO's learning rate, in parameter order.
+#[derive(Clone, Debug, Default)]
+struct OptimizerState {
+    first: Vec<Vec<f32>>,
+    second: Vec<Vec<f32>>,
+    steps: Vec<u64>,
+    learning_rate: f64,
+}
+
+impl OptimizerState {
+    fn of(runner: &OnPolicyRunner) -> Self {
+        let adam = runner.ppo().optimizer();
+        Self {
+            first: adam.first_moments().to_vec(),
+            second: adam.second_moments().to_vec(),
+            steps: adam.steps().to_vec(),
+            learning_rate: runner.ppo().learning_rate(),
+        }
+    }
 }
 
 impl Teacher {
     /// The policy of the checkpoint `stem`, built for envs laid out as `spec`.
     pub fn from_checkpoint(stem: impl AsRef<Path>, spec: &EnvSpec) -> Result<Self> {
         let runner = checkpoint::load(stem, spec)?;
-        Ok(Self::new(runner.policy, runner.normalizer))
+        let optimizer = OptimizerState::of(&runner);
+        Ok(Self::new(runner.policy, runner.normalizer, optimizer))
     }
 
-    /// A frozen copy of `policy` (its weights are copied, so training `policy` further does
-    /// not change the teacher) with `normalizer`'s statistics.
-    pub fn from_policy(
-        policy: &ActorCritic,
-        normalizer: &ObsNormalizer,
-        spec: &EnvSpec,
-    ) -> Result<Self> {
+    /// A frozen copy of `runner`'s policy, statistics and optimiser state (copied, so training
+    /// `runner` further does not change the teacher).
+    pub fn from_runner(runner: &OnPolicyRunner, spec: &EnvSpec) -> Result<Self> {
+        let policy = runner.policy();
         let copy = ActorCritic::new(
             policy.config(),
             spec,
@@ -48,17 +76,36 @@ impl Teacher {
             &mut crate::runner::seeded(0, 0),
         )?;
         copy.params().copy_from(policy.params())?;
-        Ok(Self::new(copy, normalizer.clone()))
+        Ok(Self::new(
+            copy,
+            runner.normalizer().clone(),
+            OptimizerState::of(runner),
+        ))
     }
 
-    fn new(policy: ActorCritic, normalizer: ObsNormalizer) -> Self {
+    fn new(policy: ActorCritic, normalizer: ObsNormalizer, optimizer: OptimizerState) -> Self {
         let n = policy.actor_inputs().len();
         Self {
             policy,
             normalizer,
             rows: vec![Vec::new(); n],
             normalized: vec![Vec::new(); n],
+            optimizer,
         }
+    }
+
+    /// The learning rate the teacher ended with (a student that starts from it starts there).
+    pub fn learning_rate(&self) -> f64 {
+        self.optimizer.learning_rate
+    }
+
+    /// Starts `ppo`'s optimiser where the teacher's ended (same parameters, same order).
+    pub(crate) fn continue_optimizer(&self, ppo: &mut crate::Ppo) -> Result<()> {
+        let o = &self.optimizer;
+        ppo.optimizer_mut()
+            .set_state(o.first.clone(), o.second.clone(), o.steps.clone())?;
+        ppo.set_learning_rate(o.learning_rate);
+        Ok(())
     }
 
     /// The teacher's networks.

@@ -5,9 +5,9 @@
 //! safely) and above RL from scratch (which has not learned to jump reliably in the budget).
 //!
 //! Measured with the example `pit_students` on seeds 1–3 (teacher 100 iterations, students
-//! 50): success at nominal noise dppo 0.93 / 0.86 / 0.90, distill 0.27 / 0.74 / 0.68, rl
-//! 0.75 / 0.59 / 0.55, rl-init 0.93 / 0.89 / 0.95. The margins asserted below are smaller than
-//! the smallest of those gaps (0.12).
+//! 50): success at nominal noise dppo 0.94 / 0.87 / 0.91, distill 0.17 / 0.76 / 0.64, rl
+//! 0.75 / 0.59 / 0.55, rl-init 0.93 / 0.88 / 0.92. The margins asserted below are smaller than
+//! the smallest of those gaps (0.11).
 
 use std::sync::Once;
 
@@ -53,7 +53,7 @@ fn train_student(method: StudentMethod, teacher: &OnPolicyRunner) -> RunResult {
         },
     );
     let mut student = OnPolicyRunner::new(env.spec(), cfg).unwrap();
-    let t = Teacher::from_policy(teacher.policy(), teacher.normalizer(), env.spec()).unwrap();
+    let t = Teacher::from_runner(teacher, env.spec()).unwrap();
     if method.starts_from_teacher() {
         student.start_from(&t).unwrap();
     }

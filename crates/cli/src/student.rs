@@ -1,0 +1,116 @@
+//! `dppo train --stage student`: the D-PPO student and its baselines on the humanoid.
+//!
+//! The student has the teacher's networks (read from the teacher checkpoint's sidecar) with the
+//! actor's scan group switched from `scan_clean` to the noisy `scan`; the critic keeps its
+//! privileged view. The method, the teacher's checkpoint and α, β go into the run's
+//! `config.toml` (`[train.student]`), so `--resume` reattaches the same teacher.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result, bail};
+use clap::ValueEnum;
+use dppo_rl::algorithms::{StudentConfig, StudentMethod};
+use dppo_rl::{OnPolicyRunner, Teacher, checkpoint};
+use dppo_vecenv::EnvSpec;
+
+/// `--method` of `dppo train --stage student`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum MethodArg {
+    /// Distillation-PPO: α·‖π_teacher − π_student‖² + β·L_PPO, from the teacher's weights.
+    Dppo,
+    /// Distillation only (DAgger), from the teacher's weights.
+    Distill,
+    /// PPO alone from a fresh initialisation.
+    Rl,
+    /// PPO alone from the teacher's weights.
+    RlInit,
+}
+
+impl From<MethodArg> for StudentMethod {
+    fn from(m: MethodArg) -> Self {
+        match m {
+            MethodArg::Dppo => StudentMethod::Dppo,
+            MethodArg::Distill => StudentMethod::Distill,
+            MethodArg::Rl => StudentMethod::Rl,
+            MethodArg::RlInit => StudentMethod::RlInit,
+        }
+    }
+}
+
+/// The scan group the teacher reads and the one its student reads in its place.
+const CLEAN_SCAN: &str = "scan_clean";
+const NOISY_SCAN: &str = "scan";
+
+/// Makes `cfg` a student's: the teacher's networks with the noisy scan, and `[train.student]`
+/// naming the method and the teacher (α and β kept from the config when it sets them).
+pub fn configure(
+    cfg: &mut crate::config::Config,
+    method: StudentMethod,
+    teacher: Option<&Path>,
+) -> Result<()> {
+    let stem = match teacher {
+        Some(p) => crate::policy::resolve_checkpoint(p)
+            .with_context(|| format!("--teacher {}", p.display()))?,
+        None => bail!(
+            "--stage student needs --teacher CHECKPOINT (a teacher's model_N or its run folder)"
+        ),
+    };
+    let stem = std::path::absolute(&stem).unwrap_or(stem);
+    let saved =
+        checkpoint::saved_config(&stem).with_context(|| format!("--teacher {}", stem.display()))?;
+    if saved.student.is_some() {
+        bail!(
+            "--teacher {}: that checkpoint is a student's, not a teacher's",
+            stem.display()
+        );
+    }
+    let mut policy = saved.policy;
+    if policy.actor.scan_group != CLEAN_SCAN {
+        bail!(
+            "--teacher {}: its actor reads the scan group `{}`, expected `{CLEAN_SCAN}`",
+            stem.display(),
+            policy.actor.scan_group
+        );
+    }
+    policy.actor.scan_group = NOISY_SCAN.into();
+    cfg.train.policy = policy;
+    let mut student = cfg.train.student.clone().unwrap_or_default();
+    student.method = method;
+    student.teacher = stem.to_string_lossy().into_owned();
+    student.validate()?;
+    cfg.train.student = Some(student);
+    Ok(())
+}
+
+/// Attaches the teacher a student's config names: its weights and statistics to start from
+/// (a fresh run of a method that starts from it) and its labels (methods that learn from it).
+pub fn attach_teacher(runner: &mut OnPolicyRunner, spec: &EnvSpec, fresh: bool) -> Result<()> {
+    let Some(s) = runner.config().student.clone() else {
+        return Ok(());
+    };
+    let stem = PathBuf::from(&s.teacher);
+    let teacher = Teacher::from_checkpoint(&stem, spec)
+        .with_context(|| format!("the student's teacher {}", stem.display()))?;
+    if fresh && s.method.starts_from_teacher() {
+        runner.start_from(&teacher)?;
+    }
+    if s.method.uses_teacher_labels() {
+        runner.set_teacher(teacher)?;
+    }
+    Ok(())
+}
+
+/// The config section a student's run keeps, for messages.
+pub fn describe(s: &StudentConfig) -> String {
+    match s.method {
+        StudentMethod::Dppo => format!(
+            "{} (α {} · distillation + β {} · PPO) from teacher {}",
+            s.method.name(),
+            s.distill_weight,
+            s.ppo_weight,
+            s.teacher
+        ),
+        StudentMethod::Rl => format!("{} (PPO from scratch, no teacher)", s.method.name()),
+        m => format!("{} from teacher {}", m.name(), s.teacher),
+    }
+}
