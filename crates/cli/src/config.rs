@@ -13,10 +13,35 @@ use dppo_terrain::{CurriculumConfig, TerrainConfig};
 use serde::{Deserialize, Serialize};
 use toml::{Table, Value};
 
+/// What a run trains on.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum Task {
+    /// The MuJoCo humanoid on the terrain curriculum (every section of the config).
+    #[default]
+    Humanoid,
+    /// The built-in perceptive toy task (`dppo_rl::tasks::pit_jumper`): a point mass that jumps
+    /// the pits of a noisy height scan; seconds per run. It reads `seed`, `env.num_envs`,
+    /// `env.scan_noise.scale` (the student's noise), `train` and `runner`.
+    PitJumper,
+}
+
+impl Task {
+    /// The name in configs and on the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            Task::Humanoid => "humanoid",
+            Task::PitJumper => "pit-jumper",
+        }
+    }
+}
+
 /// Everything a run is made of.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct Config {
+    /// What the run trains on; its defaults are the task's.
+    pub task: Task,
     /// Seed of every random stream of the run.
     pub seed: u64,
     /// The locomotion env.
@@ -64,20 +89,55 @@ impl Default for RunnerConfig {
 }
 
 impl Config {
-    /// Defaults, overlaid with `file` (if any) and then with each `key=value` of `sets`.
+    /// The built-in defaults of `task`.
+    pub fn defaults(task: Task) -> Self {
+        match task {
+            Task::Humanoid => Config::default(),
+            Task::PitJumper => {
+                let mut c = Config {
+                    task,
+                    train: dppo_rl::tasks::pit_jumper::teacher_config(1),
+                    runner: RunnerConfig {
+                        iterations: 100,
+                        save_interval: 10,
+                        eval_interval: 5,
+                        eval_episodes: 200,
+                        ..RunnerConfig::default()
+                    },
+                    ..Config::default()
+                };
+                c.env.num_envs = dppo_rl::tasks::pit_jumper::NUM_ENVS;
+                c
+            }
+        }
+    }
+
+    /// The defaults of the task the overrides name (`task = …`, the humanoid if none),
+    /// overlaid with `file` (if any) and then with each `key=value` of `sets`.
     pub fn load(file: Option<&Path>, sets: &[String]) -> Result<Self> {
-        let mut tree = Value::try_from(Config::default()).context("serialising the defaults")?;
+        let mut over = Value::Table(Table::new());
         if let Some(path) = file {
             let text = std::fs::read_to_string(path)
                 .with_context(|| format!("cannot read config {}", path.display()))?;
             let table: Table = text.parse().map_err(|e: toml::de::Error| {
                 anyhow::anyhow!("{}: {}", path.display(), one_line(&e.to_string()))
             })?;
-            merge(&mut tree, Value::Table(table));
+            merge(&mut over, Value::Table(table));
         }
         for set in sets {
-            apply_set(&mut tree, set)?;
+            apply_set(&mut over, set)?;
         }
+        let task = match over.get("task") {
+            None => Task::Humanoid,
+            Some(v) => v.clone().try_into().map_err(|_| {
+                anyhow::anyhow!(
+                    "invalid config: `task` must be \"humanoid\" or \"pit-jumper\", got {v}"
+                )
+            })?,
+        };
+        let mut tree =
+            Value::try_from(Config::defaults(task)).context("serialising the defaults")?;
+        merge(&mut tree, over);
         if let Some(key) = first_non_finite(&tree, "") {
             bail!("invalid config: `{key}` is not a finite number (NaN and inf are refused)");
         }

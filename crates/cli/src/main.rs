@@ -2,11 +2,13 @@
 //! libraries together and maps errors to exit codes; it holds no algorithm.
 
 mod bench;
+mod compare;
 mod config;
 mod demo;
 mod episode_log;
 mod eval;
 mod export;
+mod pit_jumper;
 mod play;
 mod plot;
 mod policy;
@@ -39,7 +41,7 @@ enum Command {
         #[command(subcommand)]
         action: ConfigAction,
     },
-    /// Train a policy (PPO teacher; logs, checkpoints, exact resume).
+    /// Train a policy (the PPO teacher or a stage-2 student; logs, checkpoints, exact resume).
     Train(train::TrainArgs),
     /// Evaluate a checkpoint's deterministic policy on the terrain suite (success, falls,
     /// distance, tracking error per terrain type and level).
@@ -53,6 +55,9 @@ enum Command {
     /// Draw a run's learning curves (return, episode length, terrain level, evaluation success,
     /// tracking error, action σ) as PNGs from its progress.csv.
     Plot(plot::PlotArgs),
+    /// The paper's comparison table from finished student runs: training difficulty, success
+    /// and tracking at nominal noise, success against noise (Markdown, JSON, PNG plots).
+    Compare(compare::CompareArgs),
     /// Run the teacher env for a while with a standing policy (optionally with open-loop action
     /// noise) and report what happens.
     Demo(DemoArgs),
@@ -152,6 +157,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Play(args) => play::run(&args),
         Command::Export(args) => export::run(&args),
         Command::Plot(args) => plot::run(&args),
+        Command::Compare(args) => compare::run(&args),
         Command::Demo(args) => demo::run(&args.common, args.envs, args.seconds, args.action_noise),
         Command::Bench {
             what: BenchWhat::Env(args),

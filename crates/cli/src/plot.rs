@@ -109,7 +109,7 @@ pub fn run(args: &PlotArgs) -> Result<()> {
 
 /// Rows keyed by iteration, merged over `progress.csv`, `progress.1.csv`, … in that order (a
 /// later file's row for an iteration replaces an earlier one's).
-fn read_progress(run: &Path) -> Result<BTreeMap<u64, BTreeMap<String, f64>>> {
+pub(crate) fn read_progress(run: &Path) -> Result<BTreeMap<u64, BTreeMap<String, f64>>> {
     let mut files = vec![run.join("progress.csv")];
     files.extend(
         (1..)

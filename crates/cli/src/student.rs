@@ -1,8 +1,7 @@
 //! `dppo train --stage student`: the D-PPO student and its baselines on the humanoid.
 //!
 //! The student has the teacher's networks (read from the teacher checkpoint's sidecar) with the
-//! actor's scan group switched from `scan_clean` to the noisy `scan`; the critic keeps its
-//! privileged view. The method, the teacher's checkpoint and α, β go into the run's
+//! actor's `scan_clean` switched to the noisy `scan`; the critic keeps its privileged view. The method, the teacher's checkpoint and α, β go into the run's
 //! `config.toml` (`[train.student]`), so `--resume` reattaches the same teacher.
 
 use std::path::{Path, PathBuf};
@@ -65,14 +64,21 @@ pub fn configure(
         );
     }
     let mut policy = saved.policy;
-    if policy.actor.scan_group != CLEAN_SCAN {
+    let actor = &mut policy.actor;
+    let slots = std::iter::once(&mut actor.scan_group).chain(actor.groups.iter_mut());
+    let mut switched = 0;
+    for g in slots.filter(|g| *g == CLEAN_SCAN) {
+        *g = NOISY_SCAN.into();
+        switched += 1;
+    }
+    if switched == 0 {
         bail!(
-            "--teacher {}: its actor reads the scan group `{}`, expected `{CLEAN_SCAN}`",
+            "--teacher {}: its actor does not read `{CLEAN_SCAN}` (it reads {}), so there is no \
+             clean view for the student to replace",
             stem.display(),
-            policy.actor.scan_group
+            policy.actor.all_groups().join(", ")
         );
     }
-    policy.actor.scan_group = NOISY_SCAN.into();
     cfg.train.policy = policy;
     let mut student = cfg.train.student.clone().unwrap_or_default();
     student.method = method;

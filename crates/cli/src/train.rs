@@ -38,6 +38,10 @@ pub struct TrainArgs {
     /// Training stage.
     #[arg(long, value_enum, default_value = "teacher")]
     pub stage: Stage,
+    /// What to train on (sets the config's `task`, whose defaults then apply; a resumed run
+    /// keeps its own).
+    #[arg(long, value_enum)]
+    pub task: Option<crate::config::Task>,
     /// Number of envs (overrides `env.num_envs`).
     #[arg(long)]
     pub envs: Option<usize>,
@@ -71,7 +75,6 @@ pub struct TrainArgs {
 pub const CONFIG_FILE: &str = "config.toml";
 
 pub fn run(args: &TrainArgs) -> Result<()> {
-    runtime::check_mujoco()?;
     dppo_nn::memory::keep_freed_memory();
     let threads = runtime::init_threads(args.common.threads)?;
     let out = &args.out;
@@ -98,6 +101,10 @@ pub fn run(args: &TrainArgs) -> Result<()> {
         ),
         _ => {}
     }
+    if cfg.task == crate::config::Task::PitJumper {
+        return crate::pit_jumper::train(args, &cfg, resume, has_run, threads);
+    }
+    runtime::check_mujoco()?;
     let robot = runtime::robot(&args.common)?;
 
     let mut env = runtime::env(&cfg, &robot)?;
@@ -111,7 +118,7 @@ pub fn run(args: &TrainArgs) -> Result<()> {
     let mut runner = match (has_run, resume) {
         (true, true) => {
             check_same_run(out, &cfg)?;
-            let (runner, curriculum) = load_newest_intact(out, &spec, &cfg.train)?;
+            let (runner, curriculum) = load_newest_intact(out, &spec, &cfg.train, read_curriculum)?;
             env.set_curriculum(curriculum)?;
             runner
         }
@@ -265,7 +272,7 @@ impl IterationHooks<EpisodeLog<'_, LocomotionEnv>> for TrainHooks<'_> {
         let mut row = scalars(stats, level, &episodes);
         let every = cfg.runner.eval_interval;
         if every > 0 && stats.iteration.is_multiple_of(every) {
-            let report = evaluate(cfg, self.robot, runner)?;
+            let report = evaluate(cfg, self.robot, runner, 1.0)?;
             self.print(format!(
                 "eval at iteration {}: success {:.2}, falls {:.2}, distance {:.2} m, vx error {:.3} m/s ({} episodes, {:.1} s)",
                 stats.iteration,
@@ -331,22 +338,24 @@ fn columns() -> Vec<String> {
 }
 
 /// The evaluation's means over its rows.
-const EVAL_COLUMNS: [&str; 5] = [
+const EVAL_COLUMNS: [&str; 6] = [
     "Eval/success_rate",
     "Eval/fall_rate",
     "Eval/distance_m",
     "Eval/tracking_error_vx",
     "Eval/episodes",
+    "Eval/mean_return",
 ];
 
 /// What a training-time evaluation logs.
-struct EvalReport {
+pub(crate) struct EvalReport {
     rows: Vec<dppo_locomotion::eval::EvalRow>,
-    success_rate: f64,
+    pub success_rate: f64,
     fall_rate: f64,
     distance_m: f64,
-    tracking_error_vx: f64,
+    pub tracking_error_vx: f64,
     episodes: usize,
+    pub mean_return: f64,
     seconds: f64,
 }
 
@@ -360,6 +369,7 @@ impl EvalReport {
                 self.distance_m,
                 self.tracking_error_vx,
                 self.episodes as f64,
+                self.mean_return,
             ])
             .map(|(k, x)| (k.to_string(), x))
             .collect();
@@ -374,12 +384,14 @@ impl EvalReport {
 }
 
 /// The suite of `dppo eval`, small: every terrain type at level 0 and at two thirds of the
-/// way up, `runner.eval_episodes` episodes each, on the learner's deterministic policy. It
-/// builds its own env and draws nothing from the run's random streams, so resuming stays exact.
-fn evaluate(
+/// way up, `runner.eval_episodes` episodes each, on the learner's deterministic policy, with
+/// `noise_scale` × the config's observation and scan noise. It builds its own env and draws
+/// nothing from the run's random streams, so resuming stays exact.
+pub(crate) fn evaluate(
     cfg: &crate::config::Config,
     robot: &dppo_locomotion::RobotDescription,
     runner: &OnPolicyRunner,
+    noise_scale: f64,
 ) -> Result<EvalReport> {
     use dppo_locomotion::eval::{self, EvalCase, SuiteConfig};
     let t0 = Instant::now();
@@ -400,7 +412,7 @@ fn evaluate(
         cases,
         episodes: cfg.runner.eval_episodes.max(1),
         commands: eval::DEFAULT_COMMANDS.to_vec(),
-        noise_scale: 1.0,
+        noise_scale,
         seed: cfg.seed,
     };
     let rows = eval::evaluate(&cfg.env, &cfg.terrain, robot, &suite, |obs, actions| {
@@ -417,13 +429,14 @@ fn evaluate(
         distance_m: mean(&|r| r.mean_distance_m),
         tracking_error_vx: mean(&|r| r.tracking_error.vx),
         episodes: rows.iter().map(|r| r.episodes).sum(),
+        mean_return: mean(&|r| r.mean_return),
         seconds: t0.elapsed().as_secs_f64(),
         rows,
     })
 }
 
 /// The learner's columns of `progress.csv`.
-const COLUMNS: [&str; 17] = [
+pub(crate) const COLUMNS: [&str; 17] = [
     "iteration",
     "Train/total_env_steps",
     "Train/mean_reward",
@@ -443,7 +456,11 @@ const COLUMNS: [&str; 17] = [
     "Perf/learning_time",
 ];
 
-fn scalars(s: &IterationStats, level: f64, episodes: &[(String, f64)]) -> Vec<(String, f64)> {
+pub(crate) fn scalars(
+    s: &IterationStats,
+    level: f64,
+    episodes: &[(String, f64)],
+) -> Vec<(String, f64)> {
     let u = &s.update;
     let mut v: Vec<(String, f64)> = [
         ("iteration", s.iteration as f64),
@@ -518,7 +535,7 @@ fn line(s: &IterationStats, total: u64, level: f64, unstable: u64) -> String {
 }
 
 /// Seed of the env restart at iteration `it` of a run seeded `seed`.
-fn boundary_seed(seed: u64, it: u64) -> u64 {
+pub(crate) fn boundary_seed(seed: u64, it: u64) -> u64 {
     seed ^ it.wrapping_add(1).wrapping_mul(0x9E37_79B9_7F4A_7C15)
 }
 
@@ -574,11 +591,12 @@ pub fn newest_checkpoint(dir: &Path) -> Result<Option<(u64, PathBuf)>> {
 
 /// The learner and curriculum of the newest checkpoint in `dir` that loads whole; each newer one
 /// that does not (a truncated or corrupt file) is named on stderr with the reason, and skipped.
-fn load_newest_intact(
+pub(crate) fn load_newest_intact<T>(
     dir: &Path,
     spec: &EnvSpec,
     train: &TrainConfig,
-) -> Result<(OnPolicyRunner, Curriculum)> {
+    extra: impl Fn(&Path) -> Result<T>,
+) -> Result<(OnPolicyRunner, T)> {
     let mut skipped = Vec::new();
     for (_, stem) in checkpoints(dir)? {
         if let Ok(saved) = checkpoint::saved_config(&stem)
@@ -592,7 +610,7 @@ fn load_newest_intact(
         }
         let loaded = checkpoint::load_with_config(&stem, spec, Some(train.clone()))
             .map_err(anyhow::Error::from)
-            .and_then(|runner| Ok((runner, read_curriculum(&stem)?)));
+            .and_then(|runner| Ok((runner, extra(&stem)?)));
         match loaded {
             Ok(found) => {
                 if !skipped.is_empty() {
@@ -621,11 +639,14 @@ fn load_newest_intact(
 /// The config of this invocation. A resumed run starts from its folder's saved `config.toml`
 /// (unless `--config` names a file), so resuming needs no options; the command's own options
 /// apply on top, and [`check_same_run`] refuses any that change the run.
-fn run_config(args: &TrainArgs, resume: bool) -> Result<crate::config::Config> {
+pub(crate) fn run_config(args: &TrainArgs, resume: bool) -> Result<crate::config::Config> {
     let mut common = args.common.clone();
     let saved = args.out.join(CONFIG_FILE);
     if resume && common.config.is_none() && saved.is_file() {
         common.config = Some(saved);
+    }
+    if let Some(task) = args.task {
+        common.sets.insert(0, format!("task=\"{}\"", task.name()));
     }
     let mut cfg = common.config()?;
     if let Some(n) = args.envs {
@@ -662,7 +683,7 @@ fn first_line_change(old: &str, new: &str) -> Option<String> {
         .map(|(x, y)| format!("`{x}` became `{y}`"))
 }
 
-fn check_same_run(out: &Path, cfg: &crate::config::Config) -> Result<()> {
+pub(crate) fn check_same_run(out: &Path, cfg: &crate::config::Config) -> Result<()> {
     let p = out.join(CONFIG_FILE);
     let Ok(saved) = std::fs::read_to_string(&p) else {
         return Ok(());
@@ -684,7 +705,7 @@ fn check_same_run(out: &Path, cfg: &crate::config::Config) -> Result<()> {
 }
 
 /// A resumed run repeats the iterations after its checkpoint: drop their old CSV rows first.
-fn drop_rows_after(csv: &Path, iteration: u64) -> Result<()> {
+pub(crate) fn drop_rows_after(csv: &Path, iteration: u64) -> Result<()> {
     let Ok(text) = std::fs::read_to_string(csv) else {
         return Ok(());
     };
@@ -707,7 +728,7 @@ fn drop_rows_after(csv: &Path, iteration: u64) -> Result<()> {
 }
 
 /// Writes `bytes` to a temporary file beside `path`, syncs it and renames it over `path`.
-fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
+pub(crate) fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     use std::io::Write;
     let tmp = path.with_extension("tmp");
     let mut f =

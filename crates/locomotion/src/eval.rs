@@ -101,6 +101,8 @@ pub struct EvalRow {
     pub mean_distance_m: f64,
     /// Mean episode duration (s).
     pub mean_episode_s: f64,
+    /// Mean undiscounted return of the episodes.
+    pub mean_return: f64,
     /// Mean absolute tracking errors.
     pub tracking_error: TrackingError,
 }
@@ -294,6 +296,7 @@ fn summarise(
         unstable: eps.iter().filter(|e| e.end == EpisodeEnd::Unstable).count(),
         mean_distance_m: mean(&|e| extra(e, "distance_m")),
         mean_episode_s: mean(&|e| e.length as f64 * step_dt),
+        mean_return: mean(&|e| e.return_),
         tracking_error: TrackingError { vx, vy, yaw },
     }
 }

@@ -1,0 +1,269 @@
+//! `dppo compare RUN_DIR…`: the paper's comparison table measured from finished student runs.
+//!
+//! For every run folder: its method and seed (`[train.student]`), its budget (`runner.iterations`
+//! × envs × steps per env) and how much of it ran (the newest checkpoint), its learning curve
+//! (`Eval/mean_return` against `Train/total_env_steps` in `progress.csv`), and its final policy
+//! evaluated at 0, 0.5, 1, 2 and 3 × the nominal noise (cached in the run's `robustness.json`,
+//! keyed by checkpoint and episodes). The teacher all runs name is evaluated once at nominal
+//! noise for the reference return. Out come `comparison.md` (the table), `comparison.json`,
+//! `learning_curves.png` and `noise_robustness.png`.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result, bail};
+use clap::Args;
+use dppo_metrics::plot::{Series, line_chart};
+use dppo_rl::comparison::{Comparison, NOISE_SCALES, REACH_FRACTION, RunResult};
+use dppo_rl::{OnPolicyRunner, checkpoint};
+use serde::{Deserialize, Serialize};
+
+use crate::config::{Config, Task};
+use crate::train::{self, CONFIG_FILE};
+
+/// Options of `dppo compare`.
+#[derive(Args)]
+pub struct CompareArgs {
+    /// Finished student runs (`dppo train --stage student` folders), any methods and seeds.
+    #[arg(required = true)]
+    pub runs: Vec<PathBuf>,
+    /// Folder for the table and plots.
+    #[arg(long, default_value = "runs/comparison")]
+    pub out: PathBuf,
+    /// Worker threads (default: RAYON_NUM_THREADS, else all cores).
+    #[arg(long)]
+    pub threads: Option<usize>,
+}
+
+/// What `robustness.json` caches.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+struct Cached {
+    checkpoint: String,
+    episodes: usize,
+    /// `(noise scale, success, mean return, tracking error vx)`.
+    rows: Vec<(f64, f64, f64, f64)>,
+}
+
+const CACHE_FILE: &str = "robustness.json";
+
+pub fn run(args: &CompareArgs) -> Result<()> {
+    dppo_nn::memory::keep_freed_memory();
+    crate::runtime::init_threads(args.threads)?;
+    let mut runs = Vec::new();
+    let mut teacher: Option<(PathBuf, Config)> = None;
+    for dir in &args.runs {
+        let cfg = read_config(dir)?;
+        let student = cfg.train.student.clone().with_context(|| {
+            format!(
+                "{}: a teacher's run; compare takes student runs",
+                dir.display()
+            )
+        })?;
+        let t = PathBuf::from(&student.teacher);
+        match &teacher {
+            None => teacher = Some((t, cfg.clone())),
+            Some((first, _)) if *first != t => bail!(
+                "{} learned from teacher {}, the runs before it from {}: compare runs of one teacher",
+                dir.display(),
+                t.display(),
+                first.display()
+            ),
+            Some(_) => {}
+        }
+        let Some((_, stem)) = train::newest_checkpoint(dir)? else {
+            bail!("{}: no checkpoint (model_N.json)", dir.display());
+        };
+        let meta = checkpoint::read_meta(&stem)?;
+        let budget =
+            cfg.runner.iterations * (cfg.env.num_envs * cfg.train.num_steps_per_env) as u64;
+        let rows = robustness(dir, &cfg, &stem)?;
+        runs.push((
+            dir.display().to_string(),
+            RunResult {
+                method: student.method,
+                seed: cfg.seed,
+                budget_env_steps: budget,
+                env_steps: meta.total_env_steps,
+                curve: curve(dir)?,
+                robustness: rows.iter().map(|r| (r.0, r.1, r.2)).collect(),
+                tracking_error: (cfg.task == Task::Humanoid)
+                    .then(|| rows.iter().find(|r| r.0 == 1.0).map(|r| r.3))
+                    .flatten(),
+            },
+        ));
+        eprintln!(
+            "{}: {} seed {}, success at nominal noise {:.2}",
+            dir.display(),
+            student.method.name(),
+            cfg.seed,
+            rows.iter().find(|r| r.0 == 1.0).map_or(f64::NAN, |r| r.1)
+        );
+    }
+    let (teacher_stem, cfg) = teacher.expect("at least one run");
+    let teacher_runner = load(&cfg, &teacher_stem)?;
+    let teacher_return = evaluate(&cfg, &teacher_runner, 1.0)?.1;
+    let table = Comparison::new(&runs, teacher_return)?;
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("cannot create {}", args.out.display()))?;
+    let md = format!(
+        "# Comparison of the stage-2 methods\n\nTeacher {}; runs: {}.\n\n{}",
+        teacher_stem.display(),
+        runs.iter()
+            .map(|r| r.0.as_str())
+            .collect::<Vec<_>>()
+            .join(", "),
+        table.to_markdown()
+    );
+    train::write_atomic(&args.out.join("comparison.md"), md.as_bytes())?;
+    train::write_atomic(
+        &args.out.join("comparison.json"),
+        &serde_json::to_vec_pretty(&table)?,
+    )?;
+    plots(&args.out, &runs, &table)?;
+    print!("{md}");
+    println!("written to {}", args.out.display());
+    Ok(())
+}
+
+fn read_config(dir: &Path) -> Result<Config> {
+    let p = dir.join(CONFIG_FILE);
+    let text = std::fs::read_to_string(&p)
+        .with_context(|| format!("{}: not a run folder (no {CONFIG_FILE})", dir.display()))?;
+    Config::from_toml_str(&text).with_context(|| format!("{}", p.display()))
+}
+
+/// `(env steps, evaluation return)` of the run's training-time evaluations.
+fn curve(dir: &Path) -> Result<Vec<(u64, f64)>> {
+    let table = crate::plot::read_progress(dir)?;
+    Ok(table
+        .values()
+        .filter_map(|row| {
+            let steps = *row.get("Train/total_env_steps")?;
+            let ret = *row.get("Eval/mean_return")?;
+            (steps.is_finite() && ret.is_finite()).then_some((steps as u64, ret))
+        })
+        .collect())
+}
+
+/// The checkpoint's learner for the env of `cfg`.
+fn load(cfg: &Config, stem: &Path) -> Result<OnPolicyRunner> {
+    match cfg.task {
+        Task::PitJumper => {
+            use dppo_vecenv::VecEnv;
+            let spec = dppo_rl::tasks::PitJumper::new(1, 0, 1.0).spec().clone();
+            checkpoint::load(stem, &spec).with_context(|| format!("cannot load {}", stem.display()))
+        }
+        Task::Humanoid => {
+            crate::runtime::check_mujoco()?;
+            let robot = crate::runtime::robot(&crate::CommonArgs::default())?;
+            crate::policy::load_policy(cfg, &robot, stem)
+        }
+    }
+}
+
+/// `(success, mean return, tracking error vx)` of `runner` at `scale` × the run's nominal noise
+/// (the task's evaluation suite).
+fn evaluate(cfg: &Config, runner: &OnPolicyRunner, scale: f64) -> Result<(f64, f64, f64)> {
+    match cfg.task {
+        Task::PitJumper => {
+            let (s, r) = crate::pit_jumper::evaluate(
+                runner,
+                cfg.runner.eval_episodes,
+                scale * cfg.env.scan_noise.scale,
+            )?;
+            Ok((s, r, f64::NAN))
+        }
+        Task::Humanoid => {
+            let robot = crate::runtime::robot(&crate::CommonArgs::default())?;
+            let r = train::evaluate(cfg, &robot, runner, scale)?;
+            Ok((r.success_rate, r.mean_return, r.tracking_error_vx))
+        }
+    }
+}
+
+/// The final policy at every noise scale, from the run's cache when it holds this checkpoint.
+fn robustness(dir: &Path, cfg: &Config, stem: &Path) -> Result<Vec<(f64, f64, f64, f64)>> {
+    let name = stem
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    let cache = dir.join(CACHE_FILE);
+    if let Ok(bytes) = std::fs::read(&cache)
+        && let Ok(c) = serde_json::from_slice::<Cached>(&bytes)
+        && c.checkpoint == name
+        && c.episodes == cfg.runner.eval_episodes
+        && c.rows.iter().map(|r| r.0).eq(NOISE_SCALES)
+    {
+        return Ok(c.rows);
+    }
+    let runner = load(cfg, stem)?;
+    let rows = NOISE_SCALES
+        .iter()
+        .map(|&k| evaluate(cfg, &runner, k).map(|(s, r, t)| (k, s, r, t)))
+        .collect::<Result<Vec<_>>>()?;
+    let c = Cached {
+        checkpoint: name,
+        episodes: cfg.runner.eval_episodes,
+        rows: rows.clone(),
+    };
+    train::write_atomic(&cache, &serde_json::to_vec_pretty(&c)?)?;
+    Ok(rows)
+}
+
+fn plots(out: &Path, runs: &[(String, RunResult)], table: &Comparison) -> Result<()> {
+    let names: Vec<String> = runs
+        .iter()
+        .map(|(_, r)| format!("{} seed {}", r.method.name(), r.seed))
+        .collect();
+    let curves: Vec<Vec<(f64, f64)>> = runs
+        .iter()
+        .map(|(_, r)| r.curve.iter().map(|&(s, v)| (s as f64, v)).collect())
+        .collect();
+    let last = runs.iter().map(|r| r.1.budget_env_steps).max().unwrap_or(1) as f64;
+    let target = [
+        (0.0, REACH_FRACTION * table.teacher_return),
+        (last, REACH_FRACTION * table.teacher_return),
+    ];
+    let mut series: Vec<Series<'_>> = names
+        .iter()
+        .zip(&curves)
+        .map(|(n, c)| Series { name: n, points: c })
+        .collect();
+    series.push(Series {
+        name: "90 % of the teacher",
+        points: &target,
+    });
+    line_chart(
+        &out.join("learning_curves.png"),
+        "Evaluation return at nominal noise",
+        "env steps",
+        "mean return",
+        &series,
+    )?;
+    let by_method: Vec<(String, Vec<(f64, f64)>)> = table
+        .rows
+        .iter()
+        .map(|r| {
+            (
+                r.method.name().to_string(),
+                table
+                    .noise_scales
+                    .iter()
+                    .zip(&r.success_by_scale)
+                    .map(|(&k, s)| (k, s.mean))
+                    .collect(),
+            )
+        })
+        .collect();
+    let series: Vec<Series<'_>> = by_method
+        .iter()
+        .map(|(n, p)| Series { name: n, points: p })
+        .collect();
+    line_chart(
+        &out.join("noise_robustness.png"),
+        "Success against perception noise (mean over seeds)",
+        "noise scale (× nominal)",
+        "success rate",
+        &series,
+    )?;
+    Ok(())
+}

@@ -1,0 +1,183 @@
+//! `dppo train --task pit-jumper`: the teacher and student stages on the built-in perceptive
+//! toy task ([`PitJumper`]), with the run folder of a humanoid run (`config.toml`,
+//! `progress.csv` under the same column names, `model_N` checkpoints, exact resume), so that
+//! `dppo compare` and `dppo plot` read both. A run takes seconds.
+
+use std::path::Path;
+use std::time::Instant;
+
+use anyhow::{Result, bail};
+use dppo_metrics::CsvWriter;
+use dppo_rl::tasks::pit_jumper::PitJumper;
+use dppo_rl::{IterationHooks, IterationStats, OnPolicyRunner, checkpoint};
+use dppo_vecenv::VecEnv;
+
+use crate::config::Config;
+use crate::train::{self, CONFIG_FILE, TrainArgs};
+
+/// Steps after which an evaluation gives up on unfinished episodes (episodes last 160).
+const EVAL_MAX_STEPS: usize = 1_000;
+/// Seed of the evaluation tracks (none of the training streams).
+pub const EVAL_SEED: u64 = 0x5EED_E7A1;
+
+/// `(success rate, mean return)` of the runner's deterministic policy over `episodes` tracks
+/// with `noise_scale` × the nominal scan noise.
+pub fn evaluate(runner: &OnPolicyRunner, episodes: usize, noise_scale: f64) -> Result<(f64, f64)> {
+    let mut env = PitJumper::new(episodes.max(1), EVAL_SEED, noise_scale);
+    let s = runner.evaluate(&mut env, EVAL_MAX_STEPS)?;
+    Ok((s.success_rate(), s.mean_return))
+}
+
+fn columns() -> Vec<String> {
+    let mut c: Vec<String> = train::COLUMNS.iter().map(|s| s.to_string()).collect();
+    c.extend(["Eval/success_rate", "Eval/mean_return"].map(String::from));
+    c
+}
+
+/// Trains (or resumes) the run `cfg` describes into `args.out`.
+pub fn train(
+    args: &TrainArgs,
+    cfg: &Config,
+    resume: bool,
+    has_run: bool,
+    threads: usize,
+) -> Result<()> {
+    let out = &args.out;
+    let scale = cfg.env.scan_noise.scale;
+    let n = cfg.env.num_envs;
+    let mut env = PitJumper::new(n, train::boundary_seed(cfg.seed, 0), scale);
+    let spec = env.spec().clone();
+    let mut runner = match (has_run, resume) {
+        (true, true) => {
+            train::check_same_run(out, cfg)?;
+            train::load_newest_intact(out, &spec, &cfg.train, |_| Ok(()))?.0
+        }
+        (false, true) => bail!("--resume: no checkpoint in {}", out.display()),
+        (true, false) => bail!(
+            "{} already holds a run: pass --resume to continue it, or choose another --out",
+            out.display()
+        ),
+        (false, false) => match &args.init_from {
+            Some(path) => {
+                let stem = crate::policy::resolve_checkpoint(path)?;
+                checkpoint::load_with_config(&stem, &spec, Some(cfg.train.clone()))?
+            }
+            None => OnPolicyRunner::new(&spec, cfg.train.clone())?,
+        },
+    };
+    crate::student::attach_teacher(&mut runner, &spec, !resume)?;
+    train::write_atomic(&out.join(CONFIG_FILE), cfg.to_toml().as_bytes())?;
+    let (start, total) = (runner.iteration(), cfg.runner.iterations);
+    println!(
+        "train --task pit-jumper --stage {}: {n} envs × {} steps, scan noise × {scale}, {threads} threads, iterations {start}→{total}, out {}",
+        match &cfg.train.student {
+            Some(s) => format!("student, {}", crate::student::describe(s)),
+            None => "teacher".into(),
+        },
+        cfg.train.num_steps_per_env,
+        out.display()
+    );
+    let csv_path = out.join("progress.csv");
+    train::drop_rows_after(&csv_path, start)?;
+    let columns = columns();
+    let refs: Vec<&str> = columns.iter().map(String::as_str).collect();
+    let mut hooks = Hooks {
+        cfg,
+        out,
+        start,
+        total,
+        csv: CsvWriter::open(&csv_path, &refs)?,
+        columns,
+    };
+    let t0 = Instant::now();
+    runner.train(&mut env, total, &mut hooks)?;
+    println!(
+        "done: iterations {start}→{total} in {:.1} s; newest checkpoint in {}",
+        t0.elapsed().as_secs_f64(),
+        out.display()
+    );
+    Ok(())
+}
+
+struct Hooks<'a> {
+    cfg: &'a Config,
+    out: &'a Path,
+    start: u64,
+    total: u64,
+    csv: CsvWriter,
+    columns: Vec<String>,
+}
+
+impl IterationHooks<PitJumper> for Hooks<'_> {
+    type Error = anyhow::Error;
+
+    /// At every checkpoint boundary the tracks restart from a seed of the run seed and the
+    /// iteration, so a resumed run continues exactly as one that never stopped.
+    fn before(&mut self, runner: &mut OnPolicyRunner, env: &mut PitJumper) -> Result<()> {
+        let it = runner.iteration();
+        if it.is_multiple_of(self.cfg.runner.save_interval) || it == self.start {
+            let n = env.spec().num_envs;
+            *env = PitJumper::new(
+                n,
+                train::boundary_seed(self.cfg.seed, it),
+                env.noise_scale(),
+            );
+            runner.set_observations(env.reset())?;
+        }
+        Ok(())
+    }
+
+    fn after(
+        &mut self,
+        runner: &OnPolicyRunner,
+        env: &mut PitJumper,
+        stats: &IterationStats,
+    ) -> Result<bool> {
+        let mut row = train::scalars(stats, 0.0, &[]);
+        let every = self.cfg.runner.eval_interval;
+        let mut eval = String::new();
+        if every > 0 && stats.iteration.is_multiple_of(every) {
+            let (success, ret) =
+                evaluate(runner, self.cfg.runner.eval_episodes, env.noise_scale())?;
+            row.push(("Eval/success_rate".into(), success));
+            row.push(("Eval/mean_return".into(), ret));
+            eval = format!(" | eval success {success:.2} return {ret:.1}");
+        }
+        let values: Vec<f64> = self
+            .columns
+            .iter()
+            .map(|c| {
+                row.iter()
+                    .find(|(k, _)| k == c)
+                    .map_or(f64::NAN, |(_, v)| *v)
+            })
+            .collect();
+        self.csv.row(&values)?;
+        let u = &stats.update;
+        println!(
+            "it {:>4}/{} | {:6.0} steps/s | return {:7.2} len {:5.1} | kl {:.4} lr {:.1e}{} | std {:.3}{eval}",
+            stats.iteration,
+            self.total,
+            stats.steps_per_s,
+            stats.mean_return,
+            stats.mean_episode_length,
+            u.kl,
+            u.learning_rate,
+            if u.distillation_loss > 0.0 {
+                format!(" distill {:.4}", u.distillation_loss)
+            } else {
+                String::new()
+            },
+            stats.action_std,
+        );
+        if stats
+            .iteration
+            .is_multiple_of(self.cfg.runner.save_interval)
+            || stats.iteration == self.total
+        {
+            let stem = self.out.join(format!("model_{}", stats.iteration));
+            checkpoint::save(runner, &stem)?;
+        }
+        Ok(true)
+    }
+}

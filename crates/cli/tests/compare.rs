@@ -1,0 +1,137 @@
+//! Stage 2 end to end through the binary, on the built-in perceptive task: a teacher, the three
+//! students of the paper's table at one budget, `dppo compare` over their run folders (table,
+//! JSON, plots), an exact student resume, and the refusals of runs that cannot be compared.
+
+mod common;
+
+use std::path::Path;
+
+use common::dppo;
+
+fn train(out: &Path, args: &[&str]) {
+    let o = dppo()
+        .args(["train", "--task", "pit-jumper", "--threads", "1", "--out"])
+        .arg(out)
+        .args(args)
+        .output()
+        .unwrap();
+    assert!(
+        o.status.success(),
+        "{}\n{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    );
+}
+
+fn student(out: &Path, teacher: &Path, method: &str, iterations: &str) {
+    let t = teacher.to_str().unwrap();
+    train(
+        out,
+        &[
+            "--stage",
+            "student",
+            "--method",
+            method,
+            "--teacher",
+            t,
+            "--iterations",
+            iterations,
+        ],
+    );
+}
+
+fn compare(runs: &[&Path], out: &Path) -> std::process::Output {
+    dppo()
+        .args(["compare", "--threads", "1", "--out"])
+        .arg(out)
+        .args(runs)
+        .output()
+        .unwrap()
+}
+
+#[test]
+fn teacher_students_and_their_comparison() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let teacher = d.join("teacher");
+    train(&teacher, &[]);
+    let methods = ["dppo", "distill", "rl"];
+    for m in methods {
+        student(&d.join(m), &teacher, m, "50");
+    }
+    let text = std::fs::read_to_string(d.join("dppo/config.toml")).unwrap();
+    assert!(
+        text.contains("[train.student]") && text.contains("method = \"dppo\""),
+        "{text}"
+    );
+
+    let out = d.join("cmp");
+    let runs: Vec<_> = methods.iter().map(|m| d.join(m)).collect();
+    let refs: Vec<&Path> = runs.iter().map(|p| p.as_path()).collect();
+    let o = compare(&refs, &out);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let md = std::fs::read_to_string(out.join("comparison.md")).unwrap();
+    for m in methods {
+        assert!(md.contains(&format!("| {m} | 1 |")), "{md}");
+    }
+    for png in ["learning_curves.png", "noise_robustness.png"] {
+        assert!(
+            std::fs::metadata(out.join(png)).unwrap().len() > 10_000,
+            "{png}"
+        );
+    }
+    let table: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("comparison.json")).unwrap()).unwrap();
+    let success = |m: &str| {
+        table["rows"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|r| r["method"] == m)
+            .unwrap()["success"]["mean"]
+            .as_f64()
+            .unwrap()
+    };
+    // Measured with these seeds: dppo 0.82, distill 0.45, rl 0.50.
+    assert!(success("dppo") >= success("distill") + 0.1, "{md}");
+    assert!(success("dppo") >= success("rl") + 0.1, "{md}");
+    // The robustness evaluations are cached beside each run.
+    assert!(d.join("dppo/robustness.json").is_file());
+
+    // A student killed and resumed ends where one that ran straight through does.
+    let split = d.join("split");
+    student(&split, &teacher, "dppo", "20");
+    train(
+        &split,
+        &["--stage", "student", "--resume", "--iterations", "50"],
+    );
+    let a = std::fs::read(d.join("dppo/model_50.safetensors")).unwrap();
+    let b = std::fs::read(split.join("model_50.safetensors")).unwrap();
+    assert!(
+        a == b,
+        "a resumed student differs from one that ran straight through"
+    );
+
+    // Runs that cannot be compared are refused by name.
+    let short = d.join("short");
+    student(&short, &teacher, "rl", "10");
+    let o = compare(&[&runs[0], &short], &out);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !o.status.success() && err.contains("budget") && err.contains("short"),
+        "{err}"
+    );
+    let cfg = short.join("config.toml");
+    let text = std::fs::read_to_string(&cfg).unwrap();
+    std::fs::write(&cfg, text.replace("iterations = 10", "iterations = 50")).unwrap();
+    let o = compare(&[&runs[0], &short], &out);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && err.contains("incomplete"), "{err}");
+    let o = compare(&[&teacher], &out);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !o.status.success() && err.contains("teacher's run"),
+        "{err}"
+    );
+    assert_eq!(err.trim().lines().count(), 1, "{err}");
+}
