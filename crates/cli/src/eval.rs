@@ -34,9 +34,22 @@ pub struct EvalArgs {
     /// Multiplies the observation and scan noise of the run's config (0: clean).
     #[arg(long, default_value_t = 1.0)]
     pub noise_scale: f64,
+    /// Where the student's `scan` comes from: the noise model, or an elevation map fused from
+    /// each robot's simulated depth camera (as on the robot; ~1.6 ms per frame per env).
+    #[arg(long, value_enum)]
+    pub perception: Option<Perception>,
     /// Print one JSON object instead of a Markdown table.
     #[arg(long)]
     pub json: bool,
+}
+
+/// `--perception`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum Perception {
+    /// `scan_clean` through `env.scan_noise`.
+    NoiseModel,
+    /// A per-robot elevation map from its depth camera (`env.perception`).
+    ElevationMap,
 }
 
 #[derive(Serialize)]
@@ -44,8 +57,61 @@ struct Report<'a> {
     checkpoint: String,
     iteration: u64,
     noise_scale: f64,
+    perception: &'static str,
     seed: u64,
+    scan_error: ScanError,
     rows: &'a [EvalRow],
+}
+
+/// How the student's `scan` differed from `scan_clean` over every step of the evaluation
+/// (perceived minus true terrain height at the dots, m).
+#[derive(Clone, Copy, Debug, Default, Serialize)]
+pub struct ScanError {
+    /// Dots compared.
+    pub dots: u64,
+    /// Mean error.
+    pub mean_m: f64,
+    /// Root mean square error.
+    pub rms_m: f64,
+    /// Fraction of dots more than 5 cm off.
+    pub over_5cm: f64,
+    /// Fraction of dots more than 10 cm off.
+    pub over_10cm: f64,
+}
+
+#[derive(Default)]
+struct ErrorSums {
+    n: u64,
+    sum: f64,
+    sum2: f64,
+    over5: u64,
+    over10: u64,
+}
+
+impl ErrorSums {
+    /// Adds one step: readings are `(base z − h) · scale`, so `perceived − true` is
+    /// `(clean − seen) / scale`.
+    fn add(&mut self, clean: &[f32], seen: &[f32], scale: f64) {
+        for (c, s) in clean.iter().zip(seen) {
+            let e = (*c as f64 - *s as f64) / scale;
+            self.n += 1;
+            self.sum += e;
+            self.sum2 += e * e;
+            self.over5 += (e.abs() > 0.05) as u64;
+            self.over10 += (e.abs() > 0.10) as u64;
+        }
+    }
+
+    fn summary(&self) -> ScanError {
+        let n = self.n.max(1) as f64;
+        ScanError {
+            dots: self.n,
+            mean_m: self.sum / n,
+            rms_m: (self.sum2 / n).sqrt(),
+            over_5cm: self.over5 as f64 / n,
+            over_10cm: self.over10 as f64 / n,
+        }
+    }
 }
 
 pub fn run(args: &EvalArgs) -> Result<()> {
@@ -53,7 +119,16 @@ pub fn run(args: &EvalArgs) -> Result<()> {
     dppo_nn::memory::keep_freed_memory();
     runtime::init_threads(args.common.threads)?;
     let stem = resolve_checkpoint(&args.checkpoint)?;
-    let cfg = run_config(&args.common, &stem)?;
+    let mut cfg = run_config(&args.common, &stem)?;
+    match args.perception {
+        Some(Perception::ElevationMap) => {
+            cfg.env.perception.source = dppo_locomotion::config::ScanSource::ElevationMap
+        }
+        Some(Perception::NoiseModel) => {
+            cfg.env.perception.source = dppo_locomotion::config::ScanSource::NoiseModel
+        }
+        None => {}
+    }
     let robot = runtime::robot(&args.common)?;
     let cases = parse_cases(&args.terrains, &cfg)?;
     let runner = load_policy(&cfg, &robot, &stem)?;
@@ -71,7 +146,12 @@ pub fn run(args: &EvalArgs) -> Result<()> {
         noise_scale: args.noise_scale,
         seed: cfg.seed,
     };
+    let mut errors = ErrorSums::default();
+    let height_scale = cfg.env.observations.height_scale;
     let rows = eval::evaluate(&cfg.env, &cfg.terrain, &robot, &suite, |obs, actions| {
+        if let (Some(c), Some(s)) = (obs.group("scan_clean"), obs.group("scan")) {
+            errors.add(c, s, height_scale);
+        }
         runner
             .act_deterministic(obs, actions)
             .map_err(|e| e.to_string())
@@ -80,7 +160,12 @@ pub fn run(args: &EvalArgs) -> Result<()> {
         checkpoint: stem.display().to_string(),
         iteration: runner.iteration(),
         noise_scale: args.noise_scale,
+        perception: match cfg.env.perception.source {
+            dppo_locomotion::config::ScanSource::NoiseModel => "noise-model",
+            dppo_locomotion::config::ScanSource::ElevationMap => "elevation-map",
+        },
         seed: cfg.seed,
+        scan_error: errors.summary(),
         rows: &rows,
     };
     if args.json {
@@ -128,9 +213,21 @@ fn parse_cases(specs: &[String], cfg: &Config) -> Result<Vec<EvalCase>> {
 }
 
 fn markdown(r: &Report<'_>) -> String {
+    let e = &r.scan_error;
     let mut s = format!(
-        "checkpoint {} (iteration {}), noise scale {}, seed {}\n\n",
-        r.checkpoint, r.iteration, r.noise_scale, r.seed
+        "checkpoint {} (iteration {}), perception {}, noise scale {}, seed {}\n\n\
+         scan error (perceived − true height over {} dots): mean {:+.3} m, rms {:.3} m, \
+         {:.1} % over 5 cm, {:.1} % over 10 cm\n\n",
+        r.checkpoint,
+        r.iteration,
+        r.perception,
+        r.noise_scale,
+        r.seed,
+        e.dots,
+        e.mean_m,
+        e.rms_m,
+        100.0 * e.over_5cm,
+        100.0 * e.over_10cm
     );
     s.push_str("| terrain | level | parameter | episodes | success | 95 % CI | falls | distance (m) | err vx | err vy | err yaw |\n");
     s.push_str("| --- | ---: | ---: | ---: | ---: | --- | ---: | ---: | ---: | ---: | ---: |\n");

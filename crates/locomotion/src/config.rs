@@ -2,7 +2,7 @@
 //!
 //! All structs deny unknown keys, so a typo in a TOML file is an error that names the key.
 
-use dppo_perception::{ScanGridConfig, ScanNoiseConfig};
+use dppo_perception::{DepthCameraConfig, ElevationMapConfig, ScanGridConfig, ScanNoiseConfig};
 use serde::{Deserialize, Serialize};
 
 /// A closed interval `[lo, hi]` to draw from uniformly.
@@ -42,6 +42,34 @@ pub struct EnvConfig {
     pub scan: ScanGridConfig,
     /// How the student's `scan` differs from `scan_clean`.
     pub scan_noise: ScanNoiseConfig,
+    /// Where the student's `scan` comes from: the noise model, or an elevation map fused from
+    /// the simulated depth camera as on the robot.
+    pub perception: PerceptionConfig,
+}
+
+/// The source of the student's `scan` observation.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ScanSource {
+    /// `scan_clean` through the noise model of `env.scan_noise` (cheap: training).
+    #[default]
+    NoiseModel,
+    /// Sampled from a robot-centred elevation map that every env fuses from its own depth
+    /// camera (rays in the scene, range noise, dropout, self-occlusion removed by forward
+    /// kinematics): what the robot's perception stack gives. About 1.6 ms per frame per env.
+    ElevationMap,
+}
+
+/// The perception stack behind the student's `scan`.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PerceptionConfig {
+    /// Noise model or elevation map.
+    pub source: ScanSource,
+    /// The depth camera (with `source = "elevation-map"`).
+    pub camera: DepthCameraConfig,
+    /// The elevation map (with `source = "elevation-map"`).
+    pub map: ElevationMapConfig,
 }
 
 impl Default for EnvConfig {
@@ -61,6 +89,7 @@ impl Default for EnvConfig {
             observations: ObservationConfig::default(),
             scan: ScanGridConfig::default(),
             scan_noise: ScanNoiseConfig::default(),
+            perception: PerceptionConfig::default(),
         }
     }
 }
@@ -145,6 +174,11 @@ impl EnvConfig {
         }
         if self.scan.num_x == 0 || self.scan.num_y == 0 {
             return Err("env.scan.num_x and num_y must be ≥ 1".into());
+        }
+        if self.perception.source == ScanSource::ElevationMap {
+            let named = |e: String| format!("env.perception: {e}");
+            self.perception.camera.validate().map_err(named)?;
+            self.perception.map.validate().map_err(named)?;
         }
         Ok(())
     }

@@ -97,3 +97,52 @@ fn the_filter_drops_the_legs_and_keeps_the_ground() {
         "unfiltered, the leg is in the map ({top})"
     );
 }
+
+/// With `env.perception.source = "elevation-map"`, the student's `scan` is read from the map
+/// each robot fuses from its camera: after half a second standing on stairs, the dots the
+/// camera has seen (ahead of the robot) agree with `scan_clean` to a few centimetres.
+#[test]
+fn the_elevation_map_scan_matches_the_terrain_the_camera_has_seen() {
+    use dppo_locomotion::config::ScanSource;
+    let mut cfg = common::quiet_config(2);
+    cfg.perception.source = ScanSource::ElevationMap;
+    let terrain = dppo_terrain::TerrainConfig {
+        types: vec![dppo_terrain::TerrainType::StairsUp],
+        ..common::flat_terrain()
+    };
+    let mut env = common::env(cfg, &terrain, 5);
+    env.reset();
+    let actions = vec![0.0; 2 * env.spec().action_dim];
+    for _ in 0..25 {
+        let out = env.step(&actions);
+        assert!(!out.terminated.iter().any(|t| *t), "standing still");
+    }
+    let local = env.world().grid.local().to_vec();
+    let obs = env.observations().clone();
+    // The noise model is off (`quiet_config`): any difference from `scan_clean` is the map's.
+    let (mut seen, mut close, mut stepped, mut differ) = (0, 0, 0, 0);
+    for e in 0..2 {
+        let clean = obs.row("scan_clean", e).unwrap();
+        let scan = obs.row("scan", e).unwrap();
+        for ((p, c), s) in local.iter().zip(clean).zip(scan) {
+            differ += ((c - s).abs() > 1e-4) as usize;
+            if (0.4..=1.0).contains(&p[0]) && p[1].abs() <= 0.4 {
+                seen += 1;
+                close += ((c - s).abs() < 0.03) as usize;
+            }
+        }
+        let (lo, hi) = clean
+            .iter()
+            .fold((f32::MAX, f32::MIN), |(a, b), &v| (a.min(v), b.max(v)));
+        stepped += (hi - lo > 0.05) as usize;
+    }
+    assert!(stepped > 0, "the scan patch holds a step");
+    assert!(
+        differ > 100,
+        "the scan is the map's, not the clean heights ({differ} dots differ)"
+    );
+    assert!(
+        close as f64 >= 0.9 * seen as f64,
+        "{close} of {seen} dots ahead within 3 cm"
+    );
+}

@@ -10,6 +10,7 @@
 
 mod drives;
 mod episode_tally;
+mod map_scan;
 mod sensing;
 mod state;
 mod velocity_window;
@@ -139,6 +140,10 @@ impl LocomotionEnv {
             max_episode_steps: world.max_steps,
             mirror: mirror.as_ref().ok().cloned(),
         };
+        if world.cfg.perception.source == crate::config::ScanSource::ElevationMap {
+            map_scan::MapScan::new(&world, seed)
+                .map_err(|e| Error::Config(format!("env.perception: {e}")))?;
+        }
         let envs = (0..n).map(|i| EnvState::new(&world, i, seed)).collect();
         let obs = Observations::zeros(&spec);
         Ok(Self {

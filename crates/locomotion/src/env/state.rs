@@ -12,10 +12,12 @@ use rand_chacha::ChaCha8Rng;
 
 use super::drives::Drives;
 use super::episode_tally::EpisodeTally;
+use super::map_scan::MapScan;
 use super::sensing::{self, BaseState, ContactSummary, Data};
 use super::velocity_window::VelocityWindow;
 use super::world::World;
 use crate::commands::{self, uniform};
+use crate::config::ScanSource;
 use crate::domain_rand::{self, EpisodeDraw};
 use crate::gait::{GaitClock, GaitParams};
 use crate::math::{wrap_angle, yaw_quat};
@@ -131,6 +133,9 @@ pub struct EnvState {
     last_push: [f64; 2],
     since_push: f64,
     scan_noise: ScanNoise,
+    /// The camera and elevation map behind `scan` (with `env.perception.source =
+    /// "elevation-map"`).
+    map_scan: Option<MapScan>,
     scan_points: Vec<[f64; 2]>,
     scan_heights: Vec<f32>,
     frame: Vec<f32>,
@@ -191,6 +196,13 @@ impl EnvState {
             last_push: [0.0; 2],
             since_push: 1e3,
             scan_noise: ScanNoise::default(),
+            map_scan: (world.cfg.perception.source == ScanSource::ElevationMap).then(|| {
+                MapScan::new(
+                    world,
+                    seed ^ (env_id as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15),
+                )
+                .expect("LocomotionEnv::new checked the camera")
+            }),
             scan_points: vec![[0.0; 2]; layout.dots],
             scan_heights: vec![0.0; layout.dots],
             frame: vec![0.0; layout.proprio()],
@@ -367,6 +379,9 @@ impl EnvState {
         self.last_push = [0.0; 2];
         self.since_push = 1e3;
         self.scan_noise.reset(&cfg.scan_noise, &mut self.rng);
+        if let Some(m) = &mut self.map_scan {
+            m.reset(self.spawn[0], self.spawn[1]);
+        }
         self.tally = EpisodeTally::new(world.max_steps);
 
         let base = self.sense(world);
@@ -634,12 +649,26 @@ impl EnvState {
             .field()
             .heights_at(&self.scan_points, &mut self.scan_heights);
         observations::write_scan(cfg, base.pos[2], &self.scan_heights, rows.scan_clean);
-        self.scan_noise.apply(
-            &world.cfg.scan_noise,
-            rows.scan_clean,
-            rows.scan,
-            &mut self.rng,
-        );
+        match &mut self.map_scan {
+            Some(m) => {
+                m.update(
+                    &mut self.data,
+                    world.terrain.field(),
+                    [base.pos[0], base.pos[1]],
+                    world.dt,
+                );
+                // Unknown ground reads as the level of the feet.
+                let feet = (base.pos[2] - world.cfg.rewards.base_height_target) as f32;
+                m.sample(&self.scan_points, feet, &mut self.scan_heights);
+                observations::write_scan(cfg, base.pos[2], &self.scan_heights, rows.scan);
+            }
+            None => self.scan_noise.apply(
+                &world.cfg.scan_noise,
+                rows.scan_clean,
+                rows.scan,
+                &mut self.rng,
+            ),
+        }
 
         let variant = &world.variants[self.draw.variant];
         observations::write_privileged(
