@@ -88,7 +88,12 @@ impl Default for EnvConfig {
             domain_rand: DomainRandConfig::default(),
             observations: ObservationConfig::default(),
             scan: ScanGridConfig::default(),
-            scan_noise: ScanNoiseConfig::default(),
+            // A dropped dot reads as ground at the feet (the nominal base height), as the
+            // elevation map fills a cell it does not know.
+            scan_noise: ScanNoiseConfig {
+                dropout_value: RewardConfig::default().base_height_target,
+                ..ScanNoiseConfig::default()
+            },
             perception: PerceptionConfig::default(),
         }
     }

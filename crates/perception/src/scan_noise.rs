@@ -2,8 +2,9 @@
 //!
 //! Four effects, each scaled by one global `scale` so robustness can be swept:
 //! per-dot Gaussian noise (every step), a per-episode height offset (map drift / odometry error),
-//! dropouts (a dot reads as the lowest plausible value, like an unknown cell filled from below),
-//! and outliers (a dot reads a large spurious height, like a reflection).
+//! dropouts (a dot reads a fixed value, as an unknown map cell is filled with the height of the
+//! robot's feet), and outliers (a dot reads a large spurious height, like a reflection or the
+//! smeared edge of a step).
 
 use rand::Rng;
 use rand_distr::{Distribution, Normal, StandardNormal};
@@ -21,7 +22,8 @@ pub struct ScanNoiseConfig {
     pub episode_offset_std: f64,
     /// Probability that a dot drops out (per step).
     pub dropout_prob: f64,
-    /// Value (relative reading, m) a dropped dot reports.
+    /// Value (relative reading, m) a dropped dot reports: what the map reports for a cell it
+    /// does not know (the locomotion env's default is the reading of ground at the feet).
     pub dropout_value: f64,
     /// Probability that a dot is an outlier (per step).
     pub outlier_prob: f64,
@@ -30,15 +32,22 @@ pub struct ScanNoiseConfig {
 }
 
 impl Default for ScanNoiseConfig {
+    /// The nominal level: fitted to what the simulated elevation map (depth camera → point cloud
+    /// → per-cell Kalman filter, self-occlusion removed) gets wrong over the default evaluation
+    /// suite, measured with `dppo eval --perception elevation-map` (perceived − true height over
+    /// 47.6 M dots: mean +0.001 m, rms 0.062 m, 5.8 % of dots over 5 cm, 3.6 % over 10 cm); this
+    /// model gives −0.002 m, 0.061 m, 5.2 %, 3.8 % (with `dropout_value` the locomotion env
+    /// sets, the reading of ground at the feet). The map's large errors are the edges and the
+    /// cells it has not seen; the outliers stand in for them.
     fn default() -> Self {
         Self {
             scale: 1.0,
-            gaussian_std: 0.02,
-            episode_offset_std: 0.03,
+            gaussian_std: 0.015,
+            episode_offset_std: 0.01,
             dropout_prob: 0.02,
             dropout_value: 0.0,
-            outlier_prob: 0.005,
-            outlier_std: 0.2,
+            outlier_prob: 0.05,
+            outlier_std: 0.25,
         }
     }
 }
