@@ -13,7 +13,6 @@ mod episode_tally;
 mod map_scan;
 mod sensing;
 mod state;
-mod velocity_window;
 mod world;
 
 use dppo_perception::ScanGrid;

@@ -14,7 +14,6 @@ use super::drives::Drives;
 use super::episode_tally::EpisodeTally;
 use super::map_scan::MapScan;
 use super::sensing::{self, BaseState, ContactSummary, Data};
-use super::velocity_window::VelocityWindow;
 use super::world::World;
 use crate::commands::{self, uniform};
 use crate::config::ScanSource;
@@ -24,6 +23,7 @@ use crate::math::{wrap_angle, yaw_quat};
 use crate::observations::{self, ObsLayout, PrivilegedInputs, ProprioInputs};
 use crate::rewards::{self, RewardState};
 use crate::robot::config::FOOT_CLEARANCE;
+use dppo_obs::velocity_window::VelocityWindow;
 
 /// The observation rows of one env, borrowed from the batch buffers.
 pub struct Rows<'a> {
