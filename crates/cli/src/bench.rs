@@ -312,3 +312,111 @@ pub fn perception(args: &PerceptionBenchArgs) -> Result<()> {
     }
     Ok(())
 }
+
+/// Options of `dppo bench deploy`.
+#[derive(Args)]
+pub struct DeployBenchArgs {
+    /// A checkpoint to run (default: the paper's networks, freshly initialised).
+    #[arg(long)]
+    checkpoint: Option<std::path::PathBuf>,
+    /// Timed controller steps.
+    #[arg(long, default_value_t = 1000)]
+    steps: usize,
+    /// Print one JSON object.
+    #[arg(long)]
+    json: bool,
+}
+
+/// Latency of one step of `dppo-deploy`'s controller on the calling thread (one core): the
+/// observation writers, the map update with one depth frame (every step, the worst case; the
+/// default camera sends one every second step) and the actor's forward pass. The frame is the
+/// default camera's worth of points (64 × 48) on flat ground ahead of a robot standing at the
+/// default pose. `p50_ms`, `p99_ms` over `--steps` after 50 untimed steps (target p99 ≤ 2 ms).
+pub fn deploy(args: &DeployBenchArgs) -> Result<()> {
+    use rand::{Rng, SeedableRng};
+    if args.steps == 0 {
+        anyhow::bail!("--steps must be ≥ 1");
+    }
+    runtime::init_threads(Some(1))?;
+    dppo_nn::memory::keep_freed_memory();
+    let robot = dppo_locomotion::RobotDescription::default_humanoid();
+    let (cfg, runner, source) = match &args.checkpoint {
+        Some(p) => {
+            runtime::check_mujoco()?;
+            let stem = crate::policy::resolve_checkpoint(p)?;
+            let cfg = crate::policy::run_config(&crate::CommonArgs::default(), &stem)?;
+            let runner = crate::policy::load_policy(&cfg, &robot, &stem)?;
+            (cfg, runner, stem.display().to_string())
+        }
+        None => {
+            runtime::check_mujoco()?;
+            let cfg = crate::config::Config::default();
+            let mut one = cfg.clone();
+            one.env.num_envs = 1;
+            let spec = runtime::env(&one, &robot)?.spec().clone();
+            let runner = dppo_rl::OnPolicyRunner::new(&spec, cfg.train.clone())?;
+            (cfg, runner, "the paper's networks, untrained".to_string())
+        }
+    };
+    let stem = std::path::Path::new(&source);
+    let bundle = crate::deploy::bundle(&cfg, &robot, &runner, stem)?;
+    let d = bundle.deploy().clone();
+    let mut controller = dppo_deploy::Controller::new(bundle)?;
+    let n = d.q_default.len();
+    let qd = vec![0.0; n];
+    let cam = &cfg.env.perception.camera;
+    let points_per_frame = cam.width * cam.height;
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
+    let mut times = Vec::with_capacity(args.steps);
+    for step in 0..args.steps + 50 {
+        let x = 0.01 * step as f64;
+        let points: Vec<[f32; 3]> = (0..points_per_frame)
+            .map(|_| {
+                [
+                    (x + rng.random_range(0.2..2.0)) as f32,
+                    rng.random_range(-1.0..1.0),
+                    rng.random_range(-0.01..0.01),
+                ]
+            })
+            .collect();
+        let state = dppo_deploy::RobotState {
+            q: &d.q_default,
+            qd: &qd,
+            orientation: [1.0, 0.0, 0.0, 0.0],
+            ang_vel: [0.0; 3],
+            position: [x, 0.0, d.nominal_base_height],
+            lin_vel: [0.5, 0.0, 0.0],
+        };
+        let frame = dppo_deploy::DepthFrame {
+            points: &points,
+            sensor: [(x + 0.12) as f32, 0.0, (d.nominal_base_height + 0.5) as f32],
+        };
+        let t0 = Instant::now();
+        controller.step(&state, [0.5, 0.0, 0.0], Some(frame))?;
+        if step >= 50 {
+            times.push(t0.elapsed().as_secs_f64() * 1e3);
+        }
+    }
+    times.sort_by(f64::total_cmp);
+    let pct = |p: f64| times[((times.len() - 1) as f64 * p).round() as usize];
+    let (p50, p99) = (pct(0.5), pct(0.99));
+    if args.json {
+        println!(
+            "{}",
+            json!({
+                "p50_ms": p50,
+                "p99_ms": p99,
+                "max_ms": times[times.len() - 1],
+                "steps": args.steps,
+                "points_per_frame": points_per_frame,
+                "policy": source,
+            })
+        );
+    } else {
+        println!(
+            "deploy: one controller step (observations, map update with a {points_per_frame}-point frame, actor) takes p50 {p50:.3} ms, p99 {p99:.3} ms on one core ({} steps; {source})",
+            args.steps
+        );
+    }
+    Ok(())
+}

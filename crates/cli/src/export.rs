@@ -1,4 +1,5 @@
-//! `dppo export`: a checkpoint's actor as ONNX, with golden test vectors beside it.
+//! `dppo export`: a checkpoint's actor as ONNX, with golden test vectors beside it, and/or as a
+//! policy bundle for the robot-side controller (`dppo-deploy`).
 
 use std::path::PathBuf;
 
@@ -20,8 +21,12 @@ pub struct ExportArgs {
     #[arg(long)]
     pub checkpoint: PathBuf,
     /// The ONNX file to write; the golden vectors go beside it as `OUT.vectors.json`.
-    #[arg(long)]
-    pub onnx: PathBuf,
+    #[arg(long, required_unless_present = "deploy")]
+    pub onnx: Option<PathBuf>,
+    /// A folder to write the policy bundle of `dppo-deploy`'s controller into (`deploy.json`,
+    /// `policy.safetensors`).
+    #[arg(long, value_name = "DIR")]
+    pub deploy: Option<PathBuf>,
 }
 
 /// Input sets of the golden vectors: all zeros, and two seeded random draws.
@@ -33,14 +38,29 @@ pub fn run(args: &ExportArgs) -> Result<()> {
     let cfg = run_config(&args.common, &stem)?;
     let robot = runtime::robot(&args.common)?;
     let runner = load_policy(&cfg, &robot, &stem)?;
+    if let Some(dir) = &args.deploy {
+        let bundle = crate::deploy::bundle(&cfg, &robot, &runner, &stem)?;
+        bundle
+            .save(dir)
+            .with_context(|| format!("--deploy {}", dir.display()))?;
+        println!(
+            "wrote the policy bundle of {} (iteration {}) to {}",
+            stem.display(),
+            runner.iteration(),
+            dir.display()
+        );
+    }
+    let Some(onnx) = &args.onnx else {
+        return Ok(());
+    };
     let policy = runner.policy();
     let model = dppo_export::actor_model(policy, runner.normalizer())?;
     let bytes = dppo_export::encode(&model);
-    let vectors = args.onnx.with_extension("vectors.json");
-    if let Some(dir) = args.onnx.parent().filter(|d| !d.as_os_str().is_empty()) {
+    let vectors = onnx.with_extension("vectors.json");
+    if let Some(dir) = onnx.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
     }
-    dppo_nn::weights::write_atomic(&args.onnx, &bytes)?;
+    dppo_nn::weights::write_atomic(onnx, &bytes)?;
 
     // Golden vectors: raw observation groups in, the Rust forward pass's actions out.
     let actor = policy.actor();
@@ -84,7 +104,7 @@ pub fn run(args: &ExportArgs) -> Result<()> {
         sets.push(json!({"name": name, "inputs": inputs, "actions": actions}));
     }
     let text = serde_json::to_string_pretty(&json!({
-        "model": args.onnx.file_name().map(|f| f.to_string_lossy().to_string()),
+        "model": onnx.file_name().map(|f| f.to_string_lossy().to_string()),
         "checkpoint": stem.display().to_string(),
         "iteration": runner.iteration(),
         "tolerance": 1e-5,
@@ -95,7 +115,7 @@ pub fn run(args: &ExportArgs) -> Result<()> {
         "exported {} (iteration {}) to {} ({} bytes, inputs {}; opset {}) and {}",
         stem.display(),
         runner.iteration(),
-        args.onnx.display(),
+        onnx.display(),
         bytes.len(),
         actor
             .groups()

@@ -5,6 +5,7 @@ mod bench;
 mod compare;
 mod config;
 mod demo;
+mod deploy;
 mod episode_log;
 mod eval;
 mod export;
@@ -84,6 +85,8 @@ enum BenchWhat {
     Learn(bench::LearnBenchArgs),
     /// The perception pipeline: elevation-map fusion on one core.
     Perception(bench::PerceptionBenchArgs),
+    /// One step of the robot-side controller (observations, map update, policy) on one core.
+    Deploy(bench::DeployBenchArgs),
 }
 
 /// Options every command that builds an env takes.
@@ -171,5 +174,8 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Bench {
             what: BenchWhat::Perception(args),
         } => bench::perception(&args),
+        Command::Bench {
+            what: BenchWhat::Deploy(args),
+        } => bench::deploy(&args),
     }
 }

@@ -15,12 +15,11 @@ pub mod depth;
 pub mod domain_rand;
 pub mod env;
 pub mod eval;
-pub mod math;
 pub mod mirror;
 pub mod render;
 pub mod rewards;
 
-pub use dppo_obs::{gait, observations};
+pub use dppo_obs::{gait, math, observations};
 
 pub use config::EnvConfig;
 pub use env::{LocomotionEnv, TRACKING_ERROR_NAMES};

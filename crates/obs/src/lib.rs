@@ -1,12 +1,13 @@
 //! What a locomotion policy observes, computed the same way in simulation and on the robot:
 //! the observation layouts and writers ([`observations`]), their scales ([`config`]), the
-//! periodic gait clock the policy is driven by ([`gait`]) and the gait-cycle velocity average
-//! ([`velocity_window`]). Pure Rust with no simulator: the MuJoCo env and the robot-side
+//! periodic gait clock the policy is driven by ([`gait`]), the gait-cycle velocity average
+//! ([`velocity_window`]) and the frame conversions of the base state ([`math`]). Pure Rust with no simulator: the MuJoCo env and the robot-side
 //! controller both build on it, so the two cannot drift apart.
 #![warn(missing_docs)]
 
 pub mod config;
 pub mod gait;
+pub mod math;
 pub mod observations;
 pub mod velocity_window;
 

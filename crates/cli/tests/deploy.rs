@@ -1,0 +1,127 @@
+//! The robot-side controller computes what the policy was trained on: a checkpoint exported as
+//! a policy bundle (`dppo export --deploy`) drives the MuJoCo env, and at every step the
+//! controller's `proprio` frame and history — built from the robot state alone (joints, IMU
+//! orientation and rate, estimated base velocity) — equal the env's, except the gait phase,
+//! which the env draws at random and the controller starts at 0.
+
+mod common;
+
+use common::dppo;
+use dppo_deploy::{Controller, PolicyBundle, RobotState};
+use dppo_locomotion::{EnvConfig, LocomotionEnv, RobotDescription};
+use dppo_terrain::{CurriculumConfig, TerrainConfig, TerrainType};
+use dppo_vecenv::VecEnv;
+
+/// Settings under which env and controller see the same thing: no noise, no randomisation,
+/// one gait.
+const SETS: [&str; 10] = [
+    "env.observations.noise_level=0.0",
+    "env.domain_rand.enabled=false",
+    "env.gait.cycle_time=[0.8, 0.8]",
+    "env.gait.swing_ratio=[0.4, 0.4]",
+    "env.commands.lin_vel_x=[0.5, 0.5]",
+    "env.commands.lin_vel_y=[0.0, 0.0]",
+    "env.commands.ang_vel_yaw=[0.0, 0.0]",
+    "env.commands.standing_fraction=0.0",
+    "terrain.types=[\"flat\"]",
+    "train.num_steps_per_env=8",
+];
+
+#[test]
+fn the_controller_observes_what_the_env_does() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = dir.path().join("run");
+    let mut cmd = dppo();
+    cmd.args([
+        "train",
+        "--envs",
+        "4",
+        "--iterations",
+        "1",
+        "--threads",
+        "1",
+    ]);
+    for s in SETS {
+        cmd.args(["--set", s]);
+    }
+    let o = cmd.arg("--out").arg(&run).output().unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let bundle_dir = dir.path().join("bundle");
+    let o = dppo()
+        .args(["export", "--checkpoint"])
+        .arg(&run)
+        .arg("--deploy")
+        .arg(&bundle_dir)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let bundle = PolicyBundle::load(&bundle_dir).unwrap();
+    let deploy = bundle.deploy().clone();
+    let mut controller = Controller::new(bundle).unwrap();
+
+    let mut cfg = EnvConfig {
+        num_envs: 1,
+        ..Default::default()
+    };
+    cfg.observations.noise_level = 0.0;
+    cfg.domain_rand.enabled = false;
+    cfg.gait.cycle_time = [0.8, 0.8];
+    cfg.gait.swing_ratio = [0.4, 0.4];
+    cfg.commands.lin_vel_x = [0.5, 0.5];
+    cfg.commands.lin_vel_y = [0.0, 0.0];
+    cfg.commands.ang_vel_yaw = [0.0, 0.0];
+    cfg.commands.standing_fraction = 0.0;
+    let terrain = TerrainConfig {
+        types: vec![TerrainType::Flat],
+        ..Default::default()
+    };
+    let robot = RobotDescription::default_humanoid();
+    let mut env =
+        LocomotionEnv::new(cfg, &terrain, &CurriculumConfig::default(), &robot, 3).unwrap();
+    env.reset();
+    let index = env.world().index.clone();
+    let proprio = 16 + 3 * index.joints.len();
+    let phase = [proprio - 4, proprio - 3];
+    for step in 0..30 {
+        let e = &env.envs()[0];
+        let data = e.data();
+        let (qpos, qvel) = (data.qpos(), data.qvel());
+        let (a, d) = (index.base_qpos, index.base_dof);
+        let q: Vec<f64> = index.joints.iter().map(|j| qpos[j.qpos]).collect();
+        let qd: Vec<f64> = index.joints.iter().map(|j| qvel[j.dof]).collect();
+        let state = RobotState {
+            q: &q,
+            qd: &qd,
+            orientation: [qpos[a + 3], qpos[a + 4], qpos[a + 5], qpos[a + 6]],
+            ang_vel: [qvel[d + 3], qvel[d + 4], qvel[d + 5]],
+            position: [qpos[a], qpos[a + 1], qpos[a + 2]],
+            lin_vel: [qvel[d], qvel[d + 1], qvel[d + 2]],
+        };
+        let command = e.command();
+        let out = controller.step(&state, command, None).unwrap();
+        let action: Vec<f32> = out.action.iter().map(|&v| v as f32).collect();
+        for ((t, a), q0) in out.targets.iter().zip(out.action).zip(&deploy.q_default) {
+            assert!((t - (q0 + deploy.action_scale * a)).abs() < 1e-12);
+        }
+        let (frame, history, _) = controller.observations();
+        let env_frame = env.observations().row("proprio", 0).unwrap();
+        let env_history = env.observations().row("history", 0).unwrap();
+        for (k, (c, s)) in frame.iter().zip(env_frame).enumerate() {
+            if !phase.contains(&k) {
+                assert!(
+                    (c - s).abs() < 1e-5,
+                    "step {step}, proprio[{k}]: {c} vs env {s}"
+                );
+            }
+        }
+        for (k, (c, s)) in history.iter().zip(env_history).enumerate() {
+            if !phase.contains(&(k % proprio)) {
+                assert!(
+                    (c - s).abs() < 1e-5,
+                    "step {step}, history[{k}]: {c} vs env {s}"
+                );
+            }
+        }
+        let _ = env.step(&action);
+    }
+}
