@@ -177,7 +177,7 @@ pub fn run(args: &EvalArgs) -> Result<()> {
 }
 
 /// `TYPE` or `TYPE:LEVEL` rows; none means the default suite of the run's terrain.
-fn parse_cases(specs: &[String], cfg: &Config) -> Result<Vec<EvalCase>> {
+pub(crate) fn parse_cases(specs: &[String], cfg: &Config) -> Result<Vec<EvalCase>> {
     if specs.is_empty() {
         return Ok(eval::default_cases(&cfg.terrain));
     }

@@ -14,6 +14,7 @@ mod play;
 mod plot;
 mod policy;
 mod runtime;
+mod sim2sim;
 mod student;
 mod train;
 
@@ -62,6 +63,9 @@ enum Command {
     /// Run the teacher env for a while with a standing policy (optionally with open-loop action
     /// noise) and report what happens.
     Demo(DemoArgs),
+    /// Run the robot-side controller (dppo-deploy) against MuJoCo at 1 kHz physics on the
+    /// evaluation suite (`--sim2sim`): what works only at the training settings fails here.
+    Deploy(sim2sim::DeployArgs),
     /// Measure speed.
     Bench {
         #[command(subcommand)]
@@ -161,6 +165,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Export(args) => export::run(&args),
         Command::Plot(args) => plot::run(&args),
         Command::Compare(args) => compare::run(&args),
+        Command::Deploy(args) => sim2sim::run(&args),
         Command::Demo(args) => demo::run(&args.common, args.envs, args.seconds, args.action_noise),
         Command::Bench {
             what: BenchWhat::Env(args),

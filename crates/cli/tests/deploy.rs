@@ -125,3 +125,31 @@ fn the_controller_observes_what_the_env_does() {
         let _ = env.step(&action);
     }
 }
+
+/// `dppo deploy --sim2sim` runs the controller against MuJoCo at 1 kHz and reports the suite;
+/// a physics step that does not divide the policy period is refused in one line.
+#[test]
+fn sim2sim_runs_the_controller_and_refuses_a_bad_physics_step() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = dir.path().join("run");
+    common::tiny_run(&run);
+    let o = dppo()
+        .args(["deploy", "--sim2sim", "--checkpoint"])
+        .arg(&run)
+        .args(["--episodes", "1", "--threads", "1", "--json"])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let report: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(report["decimation"], 20);
+    assert!(report["episodes"].as_u64().unwrap() >= 9, "{report}");
+    let o = dppo()
+        .args(["deploy", "--sim2sim", "--checkpoint"])
+        .arg(&run)
+        .args(["--physics-dt", "0.003"])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && err.contains("--physics-dt"), "{err}");
+    assert_eq!(err.trim().lines().count(), 1, "{err}");
+}

@@ -81,8 +81,9 @@ const VERSION: u32 = 1;
 const META: &str = "deploy.json";
 const WEIGHTS: &str = "policy.safetensors";
 
-/// A loaded bundle: the networks with their weights and statistics, and the settings.
-#[derive(Debug)]
+/// A loaded bundle: the networks with their weights and statistics, and the settings. Clones
+/// share the weights (inference only reads them).
+#[derive(Clone, Debug)]
 pub struct PolicyBundle {
     /// The file's contents.
     pub file: BundleFile,

@@ -167,6 +167,23 @@ pub fn evaluate<P>(
 where
     P: FnMut(&Observations, &mut [f32]) -> std::result::Result<(), String>,
 {
+    evaluate_with_env(env_cfg, terrain, robot, suite, |env, actions| {
+        policy(env.observations(), actions)
+    })
+}
+
+/// As [`evaluate`], but the policy is handed the env itself (its MuJoCo states, for a
+/// controller that reads the robot's state as a robot would instead of the observations).
+pub fn evaluate_with_env<P>(
+    env_cfg: &EnvConfig,
+    terrain: &TerrainConfig,
+    robot: &RobotDescription,
+    suite: &SuiteConfig,
+    mut policy: P,
+) -> Result<Vec<EvalRow>>
+where
+    P: FnMut(&mut LocomotionEnv, &mut [f32]) -> std::result::Result<(), String>,
+{
     if suite.cases.is_empty() || suite.episodes == 0 || suite.commands.is_empty() {
         return Err(Error::Config(
             "evaluation needs at least one case, one episode and one command".into(),
@@ -230,7 +247,7 @@ where
     let mut pending = n;
     env.restart(suite.seed);
     for _ in 0..max_steps {
-        policy(env.observations(), &mut actions).map_err(Error::Policy)?;
+        policy(&mut env, &mut actions).map_err(Error::Policy)?;
         let out = env.step(&actions);
         for ep in out.episodes {
             if first[ep.env].is_none() {
