@@ -3,7 +3,8 @@
 //! For every run folder: its method and seed (`[train.student]`), its budget (`runner.iterations`
 //! × envs × steps per env) and how much of it ran (the newest checkpoint), its learning curve
 //! (`Eval/mean_return` against `Train/total_env_steps` in `progress.csv`), and its final policy
-//! evaluated at 0, 0.5, 1, 2 and 3 × the nominal noise (cached in the run's `robustness.json`,
+//! evaluated at 0, 0.5, 1, 2 and 3 × the nominal noise and, on the humanoid, through the
+//! elevation-map pipeline (cached in the run's `robustness.json`,
 //! keyed by checkpoint and episodes). The teacher all runs name is evaluated once at nominal
 //! noise for the reference return. Out come `comparison.md` (the table), `comparison.json`,
 //! `learning_curves.png` and `noise_robustness.png`.
@@ -41,6 +42,8 @@ struct Cached {
     episodes: usize,
     /// `(noise scale, success, mean return, tracking error vx)`.
     rows: Vec<(f64, f64, f64, f64)>,
+    /// Success through the elevation-map pipeline at nominal settings (humanoid runs).
+    map_success: Option<f64>,
 }
 
 const CACHE_FILE: &str = "robustness.json";
@@ -75,7 +78,7 @@ pub fn run(args: &CompareArgs) -> Result<()> {
         let meta = checkpoint::read_meta(&stem)?;
         let budget =
             cfg.runner.iterations * (cfg.env.num_envs * cfg.train.num_steps_per_env) as u64;
-        let rows = robustness(dir, &cfg, &stem)?;
+        let (rows, map_success) = robustness(dir, &cfg, &stem)?;
         runs.push((
             dir.display().to_string(),
             RunResult {
@@ -88,6 +91,7 @@ pub fn run(args: &CompareArgs) -> Result<()> {
                 tracking_error: (cfg.task == Task::Humanoid)
                     .then(|| rows.iter().find(|r| r.0 == 1.0).map(|r| r.3))
                     .flatten(),
+                map_success,
             },
         ));
         eprintln!(
@@ -180,8 +184,12 @@ fn evaluate(cfg: &Config, runner: &OnPolicyRunner, scale: f64) -> Result<(f64, f
     }
 }
 
-/// The final policy at every noise scale, from the run's cache when it holds this checkpoint.
-fn robustness(dir: &Path, cfg: &Config, stem: &Path) -> Result<Vec<(f64, f64, f64, f64)>> {
+/// Rows of [`Cached`]: `(noise scale, success, mean return, tracking error vx)`.
+type Rows = Vec<(f64, f64, f64, f64)>;
+
+/// The final policy at every noise scale and (humanoid runs) through the elevation map, from
+/// the run's cache when it holds this checkpoint.
+fn robustness(dir: &Path, cfg: &Config, stem: &Path) -> Result<(Rows, Option<f64>)> {
     let name = stem
         .file_name()
         .map(|n| n.to_string_lossy().into_owned())
@@ -192,21 +200,31 @@ fn robustness(dir: &Path, cfg: &Config, stem: &Path) -> Result<Vec<(f64, f64, f6
         && c.checkpoint == name
         && c.episodes == cfg.runner.eval_episodes
         && c.rows.iter().map(|r| r.0).eq(NOISE_SCALES)
+        && c.map_success.is_some() == (cfg.task == Task::Humanoid)
     {
-        return Ok(c.rows);
+        return Ok((c.rows, c.map_success));
     }
     let runner = load(cfg, stem)?;
     let rows = NOISE_SCALES
         .iter()
         .map(|&k| evaluate(cfg, &runner, k).map(|(s, r, t)| (k, s, r, t)))
         .collect::<Result<Vec<_>>>()?;
+    let map_success = match cfg.task {
+        Task::PitJumper => None,
+        Task::Humanoid => {
+            let mut map = cfg.clone();
+            map.env.perception.source = dppo_locomotion::config::ScanSource::ElevationMap;
+            Some(evaluate(&map, &runner, 1.0)?.0)
+        }
+    };
     let c = Cached {
         checkpoint: name,
         episodes: cfg.runner.eval_episodes,
         rows: rows.clone(),
+        map_success,
     };
     train::write_atomic(&cache, &serde_json::to_vec_pretty(&c)?)?;
-    Ok(rows)
+    Ok((rows, map_success))
 }
 
 fn plots(out: &Path, runs: &[(String, RunResult)], table: &Comparison) -> Result<()> {

@@ -73,19 +73,37 @@ pub struct ScanError {
     pub mean_m: f64,
     /// Root mean square error.
     pub rms_m: f64,
+    /// 95th percentile of the absolute error (1 mm bins).
+    pub p95_abs_m: f64,
     /// Fraction of dots more than 5 cm off.
     pub over_5cm: f64,
     /// Fraction of dots more than 10 cm off.
     pub over_10cm: f64,
 }
 
-#[derive(Default)]
+/// Bins of 1 mm of the absolute-error histogram; the last holds everything from 2 m up.
+const ERROR_BINS: usize = 2001;
+
 struct ErrorSums {
     n: u64,
     sum: f64,
     sum2: f64,
     over5: u64,
     over10: u64,
+    histogram: Vec<u64>,
+}
+
+impl Default for ErrorSums {
+    fn default() -> Self {
+        Self {
+            n: 0,
+            sum: 0.0,
+            sum2: 0.0,
+            over5: 0,
+            over10: 0,
+            histogram: vec![0; ERROR_BINS],
+        }
+    }
 }
 
 impl ErrorSums {
@@ -99,15 +117,27 @@ impl ErrorSums {
             self.sum2 += e * e;
             self.over5 += (e.abs() > 0.05) as u64;
             self.over10 += (e.abs() > 0.10) as u64;
+            self.histogram[((e.abs() * 1e3) as usize).min(ERROR_BINS - 1)] += 1;
         }
     }
 
     fn summary(&self) -> ScanError {
         let n = self.n.max(1) as f64;
+        let rank = (0.95 * self.n as f64).ceil() as u64;
+        let mut seen = 0;
+        let p95 = self
+            .histogram
+            .iter()
+            .position(|&c| {
+                seen += c;
+                seen >= rank.max(1)
+            })
+            .map_or(f64::NAN, |b| (b as f64 + 1.0) * 1e-3);
         ScanError {
             dots: self.n,
             mean_m: self.sum / n,
             rms_m: (self.sum2 / n).sqrt(),
+            p95_abs_m: p95,
             over_5cm: self.over5 as f64 / n,
             over_10cm: self.over10 as f64 / n,
         }
@@ -217,7 +247,7 @@ fn markdown(r: &Report<'_>) -> String {
     let mut s = format!(
         "checkpoint {} (iteration {}), perception {}, noise scale {}, seed {}\n\n\
          scan error (perceived − true height over {} dots): mean {:+.3} m, rms {:.3} m, \
-         {:.1} % over 5 cm, {:.1} % over 10 cm\n\n",
+         p95 |error| {:.3} m, {:.1} % over 5 cm, {:.1} % over 10 cm\n\n",
         r.checkpoint,
         r.iteration,
         r.perception,
@@ -226,6 +256,7 @@ fn markdown(r: &Report<'_>) -> String {
         e.dots,
         e.mean_m,
         e.rms_m,
+        e.p95_abs_m,
         100.0 * e.over_5cm,
         100.0 * e.over_10cm
     );
@@ -249,4 +280,28 @@ fn markdown(r: &Report<'_>) -> String {
         ));
     }
     s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn scan_errors_are_perceived_minus_true_heights() {
+        let mut e = ErrorSums::default();
+        // Readings are base z − h: a reading 0.1 lower means ground seen 0.1 higher.
+        let clean: Vec<f32> = vec![0.9; 100];
+        let mut seen = clean.clone();
+        for (k, s) in seen.iter_mut().enumerate().take(10) {
+            *s -= 0.03 * (k + 1) as f32;
+        }
+        e.add(&clean, &seen, 1.0);
+        let s = e.summary();
+        assert_eq!(s.dots, 100);
+        // Errors 0.03, 0.06, …, 0.30 m on ten dots, none on the rest.
+        assert!((s.mean_m - 0.0165).abs() < 1e-6, "{}", s.mean_m);
+        assert!((s.over_5cm - 0.09).abs() < 1e-12 && (s.over_10cm - 0.07).abs() < 1e-12);
+        // The 95th of 100 errors is the 5th of the ten, 0.15 m.
+        assert!((s.p95_abs_m - 0.15).abs() < 1.5e-3, "{}", s.p95_abs_m);
+    }
 }

@@ -38,6 +38,10 @@ pub struct RunResult {
     pub robustness: Vec<(f64, f64, f64)>,
     /// Velocity-tracking error at nominal noise (m/s), where the task tracks a command.
     pub tracking_error: Option<f64>,
+    /// Success at nominal settings with the scan read from the simulated elevation map
+    /// (depth camera → map) instead of the noise model, where the task has one.
+    #[serde(default)]
+    pub map_success: Option<f64>,
 }
 
 impl RunResult {
@@ -119,6 +123,8 @@ pub struct MethodRow {
     pub success: Spread,
     /// Tracking error at nominal noise, where measured.
     pub tracking_error: Option<Spread>,
+    /// Success through the elevation-map pipeline, where measured.
+    pub map_success: Option<Spread>,
     /// Success per noise scale (the order of [`Comparison::noise_scales`]).
     pub success_by_scale: Vec<Spread>,
     /// Area under the success-vs-noise curve.
@@ -193,6 +199,7 @@ impl Comparison {
                 .map(|s| s as f64)
                 .collect();
             let tracking: Vec<f64> = mine.iter().filter_map(|r| r.tracking_error).collect();
+            let map: Vec<f64> = mine.iter().filter_map(|r| r.map_success).collect();
             rows.push(MethodRow {
                 method,
                 seeds: mine.iter().map(|r| r.seed).collect(),
@@ -205,6 +212,7 @@ impl Comparison {
                         .collect::<Vec<_>>(),
                 ),
                 tracking_error: (tracking.len() == mine.len()).then(|| Spread::of(&tracking)),
+                map_success: (map.len() == mine.len()).then(|| Spread::of(&map)),
                 success_by_scale: (0..scales.len())
                     .map(|k| {
                         Spread::of(&mine.iter().map(|r| r.robustness[k].1).collect::<Vec<_>>())
@@ -241,9 +249,10 @@ impl Comparison {
             self.teacher_return
         );
         let mut head = "| method | seeds | training difficulty (env steps) | success at nominal | \
-                        tracking error (m/s) | noise robustness (AUC) |"
+                        success through the elevation map | tracking error (m/s) | \
+                        noise robustness (AUC) |"
             .to_string();
-        let mut rule = "|---|---|---|---|---|---|".to_string();
+        let mut rule = "|---|---|---|---|---|---|---|".to_string();
         for s in &self.noise_scales {
             let _ = write!(head, " success ×{s} |");
             rule.push_str("---|");
@@ -263,11 +272,12 @@ impl Comparison {
             };
             let _ = write!(
                 out,
-                "| {} | {} | {} | {} | {} | {} |",
+                "| {} | {} | {} | {} | {} | {} | {} |",
                 r.method.name(),
                 r.seeds.len(),
                 difficulty,
                 pm(&r.success, 2),
+                r.map_success.as_ref().map_or("–".into(), |t| pm(t, 2)),
                 r.tracking_error.as_ref().map_or("–".into(), |t| pm(t, 3)),
                 pm(&r.robustness_auc, 2)
             );
@@ -297,6 +307,7 @@ mod tests {
                 .map(|(&k, s)| (k, s, 0.0))
                 .collect(),
             tracking_error: None,
+            map_success: None,
         }
     }
 

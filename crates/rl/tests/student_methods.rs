@@ -96,6 +96,7 @@ fn train_student(method: StudentMethod, teacher: &OnPolicyRunner) -> RunResult {
             })
             .collect(),
         tracking_error: None,
+        map_success: None,
     }
 }
 
