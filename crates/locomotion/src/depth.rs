@@ -1,6 +1,8 @@
 //! The robot's depth camera in simulation: the pinhole rays of [`dppo_perception::Pinhole`] cast
 //! in the scene, the range noise and dropout of [`dppo_perception::depth_camera`], the
-//! self-occlusion filter, and the resulting point cloud in the world frame.
+//! self-occlusion filter, and the resulting point cloud in the world frame, placed with the
+//! robot's pose — optionally with a per-frame localisation error (`pose_position_std`,
+//! `pose_yaw_std`), as a robot places it with its estimated pose.
 //!
 //! **Rays.** The robot's own links are hit with MuJoCo's `mj_multiRay` (static geoms left out);
 //! the terrain with the heightfield's grid traversal ([`dppo_terrain::Heightfield::raycast`], the
@@ -20,6 +22,7 @@ use dppo_perception::depth_camera::{DepthCameraConfig, Pinhole, noisy_range};
 use mujoco_rs::prelude::*;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
+use rand_distr::Distribution;
 
 use dppo_terrain::Heightfield;
 
@@ -151,8 +154,19 @@ impl DepthCamera {
             None,
         );
         let model = data.model();
+        // The pose the robot believes it has: the true one with the localisation error.
+        let (dp, dyaw) = self.pose_error();
+        let (sy, cy) = dyaw.sin_cos();
+        let place = |p: [f64; 3]| {
+            let (x, y) = (p[0] - origin[0], p[1] - origin[1]);
+            [
+                origin[0] + cy * x - sy * y + dp[0],
+                origin[1] + sy * x + cy * y + dp[1],
+                p[2] + dp[2],
+            ]
+        };
         let mut frame = DepthFrame {
-            sensor: origin,
+            sensor: place(origin),
             occluded,
             ..Default::default()
         };
@@ -175,15 +189,27 @@ impl DepthCamera {
                 continue;
             };
             let w = self.rays[i];
-            frame.points.push([
-                (origin[0] + r * w[0]) as f32,
-                (origin[1] + r * w[1]) as f32,
-                (origin[2] + r * w[2]) as f32,
+            let p = place([
+                origin[0] + r * w[0],
+                origin[1] + r * w[1],
+                origin[2] + r * w[2],
             ]);
+            frame.points.push([p[0] as f32, p[1] as f32, p[2] as f32]);
             frame.pixels.push(i);
             frame.from_robot.push(from_robot);
         }
         frame
+    }
+
+    /// This frame's localisation error: a position offset (m) and a heading error (rad) about
+    /// the sensor, drawn when the config asks for one.
+    fn pose_error(&mut self) -> ([f64; 3], f64) {
+        let (sp, sy) = (self.cfg.pose_position_std, self.cfg.pose_yaw_std);
+        if sp == 0.0 && sy == 0.0 {
+            return ([0.0; 3], 0.0);
+        }
+        let mut n = || -> f64 { rand_distr::StandardNormal.sample(&mut self.rng) };
+        ([sp * n(), sp * n(), sp * n()], sy * n())
     }
 
     /// Marks the pixels inside every link's projected bounding box; returns how many.

@@ -146,3 +146,37 @@ fn the_elevation_map_scan_matches_the_terrain_the_camera_has_seen() {
         "{close} of {seen} dots ahead within 3 cm"
     );
 }
+
+/// With a localisation error, the cloud lands where the robot believes it is: on flat ground the
+/// frame's mean height moves by about the error each frame; without one it stays on the ground.
+#[test]
+fn a_pose_error_moves_the_cloud() {
+    let mut env = common::env(common::quiet_config(1), &common::flat_terrain(), 2);
+    env.reset();
+    let index = env.world().index.clone();
+    let model = env.envs()[0].data().model().clone();
+    let field = env.world().terrain.field().clone();
+    let ground = field.height_at(0.0, 0.0) as f64;
+    let mut spread = |pose_position_std: f64| {
+        let cfg = DepthCameraConfig {
+            alpha_d: 0.0,
+            dropout: 0.0,
+            pose_position_std,
+            ..Default::default()
+        };
+        let mut cam = DepthCamera::new(cfg, &model, &index, 7).unwrap();
+        let data = env.envs_mut()[0].data_mut();
+        let offsets: Vec<f64> = (0..20)
+            .map(|_| {
+                let f = cam.capture(data, &field, true);
+                let ground_pts: Vec<f64> = f.points.iter().map(|p| p[2] as f64 - ground).collect();
+                ground_pts.iter().sum::<f64>() / ground_pts.len() as f64
+            })
+            .collect();
+        (offsets.iter().map(|o| o * o).sum::<f64>() / offsets.len() as f64).sqrt()
+    };
+    let clean = spread(0.0);
+    let noisy = spread(0.05);
+    assert!(clean < 2e-3, "{clean}");
+    assert!(noisy > 0.025 && noisy < 0.1, "{noisy}");
+}

@@ -43,6 +43,11 @@ pub struct DepthCameraConfig {
     pub alpha_d: f64,
     /// Probability that a pixel returns nothing.
     pub dropout: f64,
+    /// Std of the error of the robot's estimated position (m, each axis, drawn per frame): the
+    /// cloud is placed in the world with that pose, as a robot's localisation places it.
+    pub pose_position_std: f64,
+    /// Std of the error of the estimated heading (rad, drawn per frame).
+    pub pose_yaw_std: f64,
 }
 
 impl Default for DepthCameraConfig {
@@ -64,6 +69,8 @@ impl Default for DepthCameraConfig {
             steps_per_frame: 2,
             alpha_d: 1e-4,
             dropout: 0.01,
+            pose_position_std: 0.0,
+            pose_yaw_std: 0.0,
         }
     }
 }
@@ -91,6 +98,10 @@ impl DepthCameraConfig {
         }
         if !(0.0..=1.0).contains(&self.dropout) {
             return Err("depth camera: dropout must lie in [0, 1]".into());
+        }
+        let ok = |v: f64| v >= 0.0 && v.is_finite();
+        if !(ok(self.pose_position_std) && ok(self.pose_yaw_std)) {
+            return Err("depth camera: pose_position_std and pose_yaw_std must be ≥ 0".into());
         }
         if self.mount_pos.iter().any(|v| !v.is_finite()) || !self.mount_pitch.is_finite() {
             return Err("depth camera: mount_pos and mount_pitch must be finite".into());
