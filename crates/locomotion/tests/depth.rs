@@ -156,7 +156,7 @@ fn a_pose_error_moves_the_cloud() {
     let index = env.world().index.clone();
     let model = env.envs()[0].data().model().clone();
     let field = env.world().terrain.field().clone();
-    let ground = field.height_at(0.0, 0.0) as f64;
+    let ground = field.height_at(0.0, 0.0);
     let mut spread = |pose_position_std: f64| {
         let cfg = DepthCameraConfig {
             alpha_d: 0.0,
