@@ -152,7 +152,7 @@ fn config_show_prints_the_effective_config() {
     assert!(out.status.success());
     let text = String::from_utf8(out.stdout).unwrap();
     assert!(
-        text.contains("num_envs = 7") && text.starts_with("seed = 5"),
+        text.contains("num_envs = 7") && text.starts_with("task = \"humanoid\"\nseed = 5"),
         "{text}"
     );
 }
