@@ -12,6 +12,7 @@ use anyhow::{Result, bail};
 use clap::Args;
 use dppo_deploy::{Controller, DepthFrame, RobotState};
 use dppo_locomotion::depth::DepthCamera;
+use dppo_locomotion::env::measured_state;
 use dppo_locomotion::eval::{self, SuiteConfig};
 use serde_json::json;
 
@@ -96,18 +97,14 @@ pub fn run(args: &DeployArgs) -> Result<()> {
             }
             let frame = (*steps % every == 0).then(|| cam.capture(e.data_mut(), &field, true));
             *steps += 1;
-            let data = e.data();
-            let (qpos, qvel) = (data.qpos(), data.qvel());
-            let (a, d) = (index.base_qpos, index.base_dof);
-            let q: Vec<f64> = index.joints.iter().map(|j| qpos[j.qpos]).collect();
-            let qd: Vec<f64> = index.joints.iter().map(|j| qvel[j.dof]).collect();
+            let m = measured_state(e.data(), &index);
             let state = RobotState {
-                q: &q,
-                qd: &qd,
-                orientation: [qpos[a + 3], qpos[a + 4], qpos[a + 5], qpos[a + 6]],
-                ang_vel: [qvel[d + 3], qvel[d + 4], qvel[d + 5]],
-                position: [qpos[a], qpos[a + 1], qpos[a + 2]],
-                lin_vel: [qvel[d], qvel[d + 1], qvel[d + 2]],
+                q: &m.q,
+                qd: &m.qd,
+                orientation: m.orientation,
+                ang_vel: m.ang_vel,
+                position: m.position,
+                lin_vel: m.lin_vel,
             };
             let depth = frame.as_ref().map(|f| DepthFrame {
                 points: &f.points,

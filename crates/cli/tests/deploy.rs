@@ -84,18 +84,14 @@ fn the_controller_observes_what_the_env_does() {
     let phase = [proprio - 4, proprio - 3];
     for step in 0..30 {
         let e = &env.envs()[0];
-        let data = e.data();
-        let (qpos, qvel) = (data.qpos(), data.qvel());
-        let (a, d) = (index.base_qpos, index.base_dof);
-        let q: Vec<f64> = index.joints.iter().map(|j| qpos[j.qpos]).collect();
-        let qd: Vec<f64> = index.joints.iter().map(|j| qvel[j.dof]).collect();
+        let m = dppo_locomotion::env::measured_state(e.data(), &index);
         let state = RobotState {
-            q: &q,
-            qd: &qd,
-            orientation: [qpos[a + 3], qpos[a + 4], qpos[a + 5], qpos[a + 6]],
-            ang_vel: [qvel[d + 3], qvel[d + 4], qvel[d + 5]],
-            position: [qpos[a], qpos[a + 1], qpos[a + 2]],
-            lin_vel: [qvel[d], qvel[d + 1], qvel[d + 2]],
+            q: &m.q,
+            qd: &m.qd,
+            orientation: m.orientation,
+            ang_vel: m.ang_vel,
+            position: m.position,
+            lin_vel: m.lin_vel,
         };
         let command = e.command();
         let out = controller.step(&state, command, None).unwrap();

@@ -20,7 +20,7 @@ use dppo_terrain::{Curriculum, CurriculumConfig, Terrain, TerrainConfig};
 use dppo_vecenv::{EnvSpec, EpisodeInfo, Observations, StepOut, VecEnv};
 use rayon::prelude::*;
 
-pub use sensing::{BodyRole, Data, geom_lowest_z};
+pub use sensing::{BodyRole, Data, MeasuredState, geom_lowest_z, measured_state};
 pub use state::{EnvState, FallCause, Probe, Rows, StepFlags, TRACKING_ERROR_NAMES};
 pub use world::World;
 

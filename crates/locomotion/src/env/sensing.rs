@@ -93,6 +93,39 @@ fn normalise(q: [f64; 4]) -> [f64; 4] {
     [q[0] / n, q[1] / n, q[2] / n, q[3] / n]
 }
 
+/// What a robot measures of itself: joints, the IMU's orientation and rate, and the base
+/// position and velocity a state estimator gives — the inputs of a robot-side controller, read
+/// from the simulation.
+#[derive(Clone, Debug, PartialEq)]
+pub struct MeasuredState {
+    /// Joint positions (rad), policy order.
+    pub q: Vec<f64>,
+    /// Joint velocities (rad/s), policy order.
+    pub qd: Vec<f64>,
+    /// Base orientation, body to world, `(w, x, y, z)`.
+    pub orientation: [f64; 4],
+    /// Base angular velocity, body frame (rad/s).
+    pub ang_vel: [f64; 3],
+    /// Base position, world frame (m).
+    pub position: [f64; 3],
+    /// Base linear velocity, world frame (m/s).
+    pub lin_vel: [f64; 3],
+}
+
+/// The robot's [`MeasuredState`] in `data`.
+pub fn measured_state(data: &Data, index: &RobotIndex) -> MeasuredState {
+    let (qpos, qvel) = (data.qpos(), data.qvel());
+    let (a, d) = (index.base_qpos, index.base_dof);
+    MeasuredState {
+        q: index.joints.iter().map(|j| qpos[j.qpos]).collect(),
+        qd: index.joints.iter().map(|j| qvel[j.dof]).collect(),
+        orientation: [qpos[a + 3], qpos[a + 4], qpos[a + 5], qpos[a + 6]],
+        ang_vel: [qvel[d + 3], qvel[d + 4], qvel[d + 5]],
+        position: [qpos[a], qpos[a + 1], qpos[a + 2]],
+        lin_vel: [qvel[d], qvel[d + 1], qvel[d + 2]],
+    }
+}
+
 /// Joint positions, velocities and torques in policy order.
 pub fn joint_state(
     data: &Data,
