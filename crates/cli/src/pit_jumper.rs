@@ -163,11 +163,7 @@ impl IterationHooks<PitJumper> for Hooks<'_> {
             stats.mean_episode_length,
             u.kl,
             u.learning_rate,
-            if u.distillation_loss > 0.0 {
-                format!(" distill {:.4}", u.distillation_loss)
-            } else {
-                String::new()
-            },
+            train::distill_note(u),
             stats.action_std,
         );
         if stats

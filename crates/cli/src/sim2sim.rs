@@ -77,13 +77,17 @@ pub fn run(args: &DeployArgs) -> Result<()> {
     let camera_cfg = cfg.env.perception.camera.clone();
     let every = camera_cfg.steps_per_frame.max(1);
     let mut robots: Vec<(Controller, DepthCamera, usize)> = Vec::new();
+    // The robot's indices and the terrain, copied once (the envs are borrowed mutably below).
+    let mut world = None;
     let t0 = std::time::Instant::now();
     let rows = eval::evaluate_with_env(&sim.env, &sim.terrain, &robot, &suite, |env, actions| {
-        let index = env.world().index.clone();
-        let field = env.world().terrain.field().clone();
+        let (index, field) = world.get_or_insert_with(|| {
+            let w = env.world();
+            (w.index.clone(), w.terrain.field().clone())
+        });
         if robots.is_empty() {
             for (i, e) in env.envs().iter().enumerate() {
-                let cam = DepthCamera::new(camera_cfg.clone(), e.data().model(), &index, i as u64)?;
+                let cam = DepthCamera::new(camera_cfg.clone(), e.data().model(), index, i as u64)?;
                 let c = Controller::new(bundle.clone()).map_err(|e| e.to_string())?;
                 robots.push((c, cam, 0));
             }
@@ -95,9 +99,9 @@ pub fn run(args: &DeployArgs) -> Result<()> {
                 controller.reset();
                 *steps = 0;
             }
-            let frame = (*steps % every == 0).then(|| cam.capture(e.data_mut(), &field, true));
+            let frame = (*steps % every == 0).then(|| cam.capture(e.data_mut(), field, true));
             *steps += 1;
-            let m = measured_state(e.data(), &index);
+            let m = measured_state(e.data(), index);
             let state = RobotState {
                 q: &m.q,
                 qd: &m.qd,

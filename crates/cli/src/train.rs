@@ -510,11 +510,7 @@ fn line(s: &IterationStats, total: u64, level: f64, unstable: u64) -> String {
         u.value_loss,
         u.surrogate_loss,
         u.entropy,
-        if u.distillation_loss > 0.0 {
-            format!(" distill {:.4}", u.distillation_loss)
-        } else {
-            String::new()
-        },
+        distill_note(u),
         u.kl,
         u.learning_rate,
         s.action_std,
@@ -532,6 +528,15 @@ fn line(s: &IterationStats, total: u64, level: f64, unstable: u64) -> String {
             String::new()
         }
     )
+}
+
+/// ` distill X` for a student whose loss has the distillation term, nothing otherwise.
+pub(crate) fn distill_note(u: &dppo_rl::UpdateStats) -> String {
+    if u.distillation_loss > 0.0 {
+        format!(" distill {:.4}", u.distillation_loss)
+    } else {
+        String::new()
+    }
 }
 
 /// Seed of the env restart at iteration `it` of a run seeded `seed`.
