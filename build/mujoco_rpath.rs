@@ -6,7 +6,7 @@ use std::path::PathBuf;
 
 const MUJOCO_VERSION: &str = "3.17.0";
 
-fn main() {
+pub fn main() {
     println!("cargo::rerun-if-env-changed=DPPO_MUJOCO_LIB_DIR");
     let Some(dir) = std::env::var_os("DPPO_MUJOCO_LIB_DIR") else {
         fail("DPPO_MUJOCO_LIB_DIR is not set (see .cargo/config.toml)");

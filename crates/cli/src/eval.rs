@@ -17,7 +17,8 @@ use crate::{CommonArgs, runtime};
 pub struct EvalArgs {
     #[command(flatten)]
     pub common: CommonArgs,
-    /// A checkpoint (`model_N`, or any of its files) or a run folder (its newest checkpoint).
+    /// A checkpoint (`model_N`, or any of its files), a run folder (its newest checkpoint), or
+    /// `teacher` / `student`: the built-in ones.
     #[arg(long)]
     pub checkpoint: PathBuf,
     /// Terrain rows to run, `TYPE` (the default levels) or `TYPE:LEVEL`; repeatable. Default:
@@ -41,6 +42,9 @@ pub struct EvalArgs {
     /// Print one JSON object instead of a Markdown table.
     #[arg(long)]
     pub json: bool,
+    /// Also write the JSON object to this file (written whole or not at all).
+    #[arg(long, value_name = "FILE")]
+    pub save_json: Option<PathBuf>,
 }
 
 /// `--perception`.
@@ -198,6 +202,9 @@ pub fn run(args: &EvalArgs) -> Result<()> {
         scan_error: errors.summary(),
         rows: &rows,
     };
+    if let Some(path) = &args.save_json {
+        crate::train::write_atomic(path, serde_json::to_string_pretty(&report)?.as_bytes())?;
+    }
     if args.json {
         println!("{}", serde_json::to_string(&report)?);
     } else {

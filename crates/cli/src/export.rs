@@ -17,7 +17,8 @@ use crate::{CommonArgs, runtime};
 pub struct ExportArgs {
     #[command(flatten)]
     pub common: CommonArgs,
-    /// A checkpoint (`model_N`, or any of its files) or a run folder (its newest checkpoint).
+    /// A checkpoint (`model_N`, or any of its files), a run folder (its newest checkpoint), or
+    /// `teacher` / `student`: the built-in ones.
     #[arg(long)]
     pub checkpoint: PathBuf,
     /// The ONNX file to write; the golden vectors go beside it as `OUT.vectors.json`.

@@ -2,6 +2,7 @@
 //! libraries together and maps errors to exit codes; it holds no algorithm.
 
 mod bench;
+mod builtin;
 mod compare;
 mod config;
 mod demo;
@@ -9,6 +10,7 @@ mod deploy;
 mod episode_log;
 mod eval;
 mod export;
+mod pipeline;
 mod pit_jumper;
 mod play;
 mod plot;
@@ -43,6 +45,9 @@ enum Command {
         #[command(subcommand)]
         action: ConfigAction,
     },
+    /// The main job on a small budget: the built-in teacher evaluated on the terrain suite, one
+    /// `play` episode with its video, and a short continuation of its training, in one folder.
+    Pipeline(pipeline::PipelineArgs),
     /// Train a policy (the PPO teacher or a stage-2 student; logs, checkpoints, exact resume).
     Train(train::TrainArgs),
     /// Evaluate a checkpoint's deterministic policy on the terrain suite (success, falls,
@@ -159,6 +164,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             print!("{}", common.config()?.to_toml());
             Ok(())
         }
+        Command::Pipeline(args) => pipeline::run(&args),
         Command::Train(args) => train::run(&args),
         Command::Eval(args) => eval::run(&args),
         Command::Play(args) => play::run(&args),

@@ -27,7 +27,8 @@ const PLAY_BORDER_M: f64 = 3.0;
 pub struct PlayArgs {
     #[command(flatten)]
     pub common: CommonArgs,
-    /// A checkpoint (`model_N`, or any of its files) or a run folder (its newest checkpoint).
+    /// A checkpoint (`model_N`, or any of its files), a run folder (its newest checkpoint), or
+    /// `teacher` / `student`: the built-in ones.
     #[arg(long)]
     pub checkpoint: PathBuf,
     /// The tile, `TYPE:LEVEL` (e.g. `stairs_up:6`).
@@ -136,11 +137,18 @@ pub fn run(args: &PlayArgs) -> Result<()> {
     let mut probes = vec![env.envs()[0].probe(env.world())];
     let mut actions = vec![0.0f32; env.spec().action_dim];
     let mut end: Option<EpisodeInfo> = None;
+    // The still is the frame halfway through the episode (the last one if it ends sooner).
+    let still_step = env.spec().max_episode_steps / 2;
+    let mut still: Option<Vec<u8>> = None;
     for step in 0..=env.spec().max_episode_steps {
         if let Some((renderer, gif)) = video.as_mut()
             && step % every == 0
         {
-            gif.push_rgb(renderer.render(env.envs_mut()[0].data_mut())?)?;
+            let rgb = renderer.render(env.envs_mut()[0].data_mut())?;
+            if step <= still_step {
+                still = Some(rgb.to_vec());
+            }
+            gif.push_rgb(rgb)?;
         }
         runner.act_deterministic(env.observations(), &mut actions)?;
         let out = env.step(&actions);
@@ -158,6 +166,14 @@ pub fn run(args: &PlayArgs) -> Result<()> {
         }
         None => 0,
     };
+    if let Some(rgb) = &still {
+        dppo_metrics::video::write_png_rgb(
+            &args.out.join("still.png"),
+            args.width,
+            args.height,
+            rgb,
+        )?;
+    }
     let feet: Vec<String> = robot.config.feet.iter().map(|f| f.body.clone()).collect();
     let threshold = cfg.env.rewards.contact_threshold;
     let joints: Vec<String> = robot.config.joints.iter().map(|j| j.name.clone()).collect();
@@ -198,7 +214,7 @@ pub fn run(args: &PlayArgs) -> Result<()> {
         eyaw,
         args.out.display(),
         if frames > 0 {
-            format!(", video.gif of {frames} frames")
+            format!(", video.gif of {frames} frames, still.png")
         } else {
             String::new()
         }

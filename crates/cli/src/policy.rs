@@ -10,8 +10,11 @@ use dppo_vecenv::VecEnv;
 use crate::config::Config;
 use crate::{CommonArgs, runtime, train};
 
-/// A checkpoint stem from a path: a run folder gives its newest complete checkpoint.
+/// A checkpoint stem from a path: a run folder gives its newest complete checkpoint; the bare
+/// names `teacher` and `student` give the built-in ones (unless a path of that name exists).
 pub fn resolve_checkpoint(path: &Path) -> Result<PathBuf> {
+    let builtin = crate::builtin::resolve(path)?;
+    let path = builtin.as_deref().unwrap_or(path);
     if path.is_dir() {
         return match train::newest_checkpoint(path)? {
             Some((_, stem)) => Ok(stem),
@@ -21,9 +24,10 @@ pub fn resolve_checkpoint(path: &Path) -> Result<PathBuf> {
     let paths = checkpoint::CheckpointPaths::new(path);
     if !paths.sidecar.is_file() {
         bail!(
-            "no checkpoint at {} ({} is missing)",
+            "no checkpoint at {} ({} is missing; built-in checkpoints: {})",
             path.display(),
-            paths.sidecar.display()
+            paths.sidecar.display(),
+            crate::builtin::shipped_names()
         );
     }
     Ok(paths.sidecar.with_extension(""))

@@ -27,7 +27,8 @@ pub struct DeployArgs {
     /// Run the controller against MuJoCo (the only mode so far).
     #[arg(long, required = true)]
     pub sim2sim: bool,
-    /// A checkpoint (`model_N`, or any of its files) or a run folder (its newest checkpoint).
+    /// A checkpoint (`model_N`, or any of its files), a run folder (its newest checkpoint), or
+    /// `teacher` / `student`: the built-in ones.
     #[arg(long)]
     pub checkpoint: PathBuf,
     /// Terrain rows, `TYPE` or `TYPE:LEVEL` (repeatable); default: the evaluation suite.

@@ -36,6 +36,9 @@ impl From<MethodArg> for StudentMethod {
     }
 }
 
+/// The teacher a humanoid student learns from when `--teacher` is not given.
+const BUILTIN_TEACHER: &str = "teacher";
+
 /// The scan group the teacher reads and the one its student reads in its place.
 const CLEAN_SCAN: &str = "scan_clean";
 const NOISY_SCAN: &str = "scan";
@@ -47,13 +50,18 @@ pub fn configure(
     method: StudentMethod,
     teacher: Option<&Path>,
 ) -> Result<()> {
-    let stem = match teacher {
-        Some(p) => crate::policy::resolve_checkpoint(p)
-            .with_context(|| format!("--teacher {}", p.display()))?,
-        None => bail!(
-            "--stage student needs --teacher CHECKPOINT (a teacher's model_N or its run folder)"
+    // The humanoid's default teacher is the built-in one; the toy task ships none.
+    let teacher = match (teacher, cfg.task) {
+        (Some(p), _) => p,
+        (None, crate::config::Task::Humanoid) => Path::new(BUILTIN_TEACHER),
+        (None, task) => bail!(
+            "--stage student on the {} task needs --teacher CHECKPOINT (a teacher's \
+             model_N or its run folder)",
+            task.name()
         ),
     };
+    let stem = crate::policy::resolve_checkpoint(teacher)
+        .with_context(|| format!("--teacher {}", teacher.display()))?;
     let stem = std::path::absolute(&stem).unwrap_or(stem);
     let saved =
         checkpoint::saved_config(&stem).with_context(|| format!("--teacher {}", stem.display()))?;

@@ -61,12 +61,12 @@ pub struct TrainArgs {
     #[arg(long, value_enum, default_value = "dppo")]
     pub method: crate::student::MethodArg,
     /// The teacher's checkpoint (`model_N`, any of its files, or its run folder) a student
-    /// learns from (with `--stage student`).
+    /// learns from (with `--stage student`; default: the built-in `teacher`).
     #[arg(long, value_name = "CHECKPOINT")]
     pub teacher: Option<PathBuf>,
     /// Start the new run from this checkpoint's networks, normaliser, optimiser and counters
-    /// (`model_N`, any of its files, or a run folder for its newest), trained with this run's
-    /// config: the next stage of a staged recipe.
+    /// (`model_N`, any of its files, a run folder for its newest, or the built-in `teacher`),
+    /// trained with this run's config: the next stage of a staged recipe.
     #[arg(long, value_name = "CHECKPOINT", conflicts_with_all = ["resume", "resume_or_start"])]
     pub init_from: Option<PathBuf>,
 }

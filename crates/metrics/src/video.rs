@@ -112,6 +112,43 @@ impl GifWriter {
     }
 }
 
+/// Writes one RGB frame (`width × height × 3` bytes, top row first) as a PNG, under a temporary
+/// name first: a still of a video, for documents and quick looks.
+pub fn write_png_rgb(path: &Path, width: usize, height: usize, rgb: &[u8]) -> Result<()> {
+    let corrupt = |why: String| Error::Corrupt {
+        path: path.to_path_buf(),
+        why,
+    };
+    if rgb.len() != width * height * 3 {
+        return Err(corrupt(format!(
+            "frame has {} bytes, expected {}",
+            rgb.len(),
+            width * height * 3
+        )));
+    }
+    let (Ok(w), Ok(h)) = (u32::try_from(width), u32::try_from(height)) else {
+        return Err(corrupt(format!("{width}×{height} is too large")));
+    };
+    let tmp = path.with_extension("png.tmp");
+    let io = |source| Error::Io {
+        path: tmp.clone(),
+        source,
+    };
+    let file = File::create(&tmp).map_err(io)?;
+    let mut encoder = png::Encoder::new(BufWriter::new(file), w, h);
+    encoder.set_color(png::ColorType::Rgb);
+    encoder.set_depth(png::BitDepth::Eight);
+    let mut writer = encoder.write_header().map_err(|e| corrupt(e.to_string()))?;
+    writer
+        .write_image_data(rgb)
+        .map_err(|e| corrupt(e.to_string()))?;
+    writer.finish().map_err(|e| corrupt(e.to_string()))?;
+    std::fs::rename(&tmp, path).map_err(|source| Error::Io {
+        path: path.to_path_buf(),
+        source,
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -139,5 +176,20 @@ mod tests {
             n += 1;
         }
         assert_eq!(n, 3);
+    }
+
+    #[test]
+    fn a_still_round_trips_through_a_png_decoder() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("still.png");
+        let rgb: Vec<u8> = (0..4 * 3 * 3).map(|i| (i * 7) as u8).collect();
+        write_png_rgb(&path, 4, 3, &rgb).unwrap();
+        let decoder = png::Decoder::new(std::io::BufReader::new(File::open(&path).unwrap()));
+        let mut reader = decoder.read_info().unwrap();
+        let mut buf = vec![0; reader.output_buffer_size().unwrap()];
+        let info = reader.next_frame(&mut buf).unwrap();
+        assert_eq!((info.width, info.height), (4, 3));
+        assert_eq!(&buf[..info.buffer_size()], &rgb[..]);
+        assert!(write_png_rgb(&path, 5, 3, &rgb).is_err());
     }
 }

@@ -1,0 +1,168 @@
+//! The built-in checkpoints and `dppo pipeline` end to end: the shipped teacher is reachable by
+//! name from every command that takes a checkpoint, and the pipeline evaluates it, plays one
+//! episode with a video, continues its training, and goes on where it stopped when rerun.
+
+use std::path::Path;
+
+mod common;
+
+use common::dppo;
+
+/// `dppo` with its built-ins unpacked under `cache`.
+fn dppo_in(cache: &Path) -> std::process::Command {
+    let mut c = dppo();
+    c.env("DPPO_CACHE_DIR", cache);
+    c
+}
+
+#[test]
+fn the_pipeline_evaluates_plays_and_continues_the_built_in_teacher() {
+    let dir = tempfile::tempdir().unwrap();
+    let cache = dir.path().join("cache");
+    let out = dir.path().join("pipeline");
+    let args = [
+        "pipeline",
+        "--terrain",
+        "flat:0",
+        "--episodes",
+        "1",
+        "--iterations",
+        "1",
+        "--play-terrain",
+        "flat:0",
+        "--play-seconds",
+        "1",
+        "--threads",
+        "2",
+    ];
+    let o = dppo_in(&cache)
+        .args(args)
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        o.status.success(),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+
+    // The evaluation: the shipped teacher walks off a flat tile.
+    let report: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("eval.json")).unwrap()).unwrap();
+    let rows = report["rows"].as_array().unwrap();
+    assert_eq!(rows.len(), 1);
+    assert_eq!(rows[0]["terrain"], "flat");
+    assert_eq!(rows[0]["success_rate"], 1.0, "{report}");
+    assert!(
+        std::fs::read_to_string(out.join("eval.md"))
+            .unwrap()
+            .contains("| flat | 0 |")
+    );
+
+    // The episode, with its charts and a video of 25 frames.
+    for f in [
+        "trajectory.csv",
+        "velocity.png",
+        "contacts.png",
+        "video.gif",
+        "still.png",
+    ] {
+        assert!(out.join("play").join(f).is_file(), "play/{f}");
+    }
+    let mut gif = gif::DecodeOptions::new()
+        .read_info(std::fs::File::open(out.join("play/video.gif")).unwrap())
+        .unwrap();
+    let mut frames = 0;
+    while gif.read_next_frame().unwrap().is_some() {
+        frames += 1;
+    }
+    assert_eq!(frames, 25);
+
+    // The training went one iteration past the shipped checkpoint, in the same run.
+    let iteration = report["iteration"].as_u64().unwrap();
+    let next = out
+        .join("train")
+        .join(format!("model_{}.json", iteration + 1));
+    assert!(next.is_file(), "{} is missing", next.display());
+    let csv = std::fs::read_to_string(out.join("train/progress.csv")).unwrap();
+    assert_eq!(csv.lines().count(), 2, "{csv}");
+    assert!(out.join("train/plots/return.png").is_file());
+
+    let readme = std::fs::read_to_string(out.join("README.md")).unwrap();
+    assert!(readme.contains("success 1.00"), "{readme}");
+    let script = std::fs::read_to_string(out.join("commands.sh")).unwrap();
+    assert!(
+        script.contains("dppo eval --checkpoint teacher"),
+        "{script}"
+    );
+    assert!(
+        script.contains("dppo play --checkpoint teacher"),
+        "{script}"
+    );
+
+    // Rerun: the finished steps are skipped, the training is already at its total.
+    let o = dppo_in(&cache)
+        .args(args)
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        o.status.success(),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    assert_eq!(stdout.matches("skipped (done:").count(), 2, "{stdout}");
+    let csv_again = std::fs::read_to_string(out.join("train/progress.csv")).unwrap();
+    assert_eq!(csv_again, csv);
+}
+
+#[test]
+fn a_built_in_name_that_is_not_shipped_is_a_one_line_error() {
+    let dir = tempfile::tempdir().unwrap();
+    let o = dppo_in(dir.path())
+        .args(["eval", "--checkpoint", "student", "--episodes", "1"])
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(err.trim().lines().count(), 1, "{err}");
+    assert!(err.contains("no built-in student"), "{err}");
+    assert!(err.contains("built-in: teacher"), "{err}");
+}
+
+#[test]
+fn a_student_learns_from_the_built_in_teacher_when_none_is_named() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("student");
+    let o = dppo_in(&dir.path().join("cache"))
+        .args([
+            "train",
+            "--stage",
+            "student",
+            "--envs",
+            "4",
+            "--iterations",
+            "1",
+        ])
+        .args([
+            "--threads",
+            "2",
+            "--set",
+            "train.num_steps_per_env=8",
+            "--out",
+        ])
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let cfg = std::fs::read_to_string(out.join("config.toml")).unwrap();
+    let teacher = cfg
+        .lines()
+        .find(|l| l.starts_with("teacher = "))
+        .unwrap_or_else(|| panic!("no teacher in {cfg}"));
+    assert!(teacher.contains("cache/teacher-"), "{teacher}");
+}
