@@ -43,6 +43,29 @@ pub fn resolve(arg: &Path) -> Result<Option<PathBuf>> {
     }
 }
 
+/// Unpacks again the built-in a path inside its cache folder belongs to, when that folder is
+/// gone (a cleared cache) and this binary carries the same content: a student's run names its
+/// built-in teacher by such a path.
+pub fn restore(path: &Path) -> Result<()> {
+    let Some(dir) = path.parent() else {
+        return Ok(());
+    };
+    if dir.exists() {
+        return Ok(());
+    }
+    let (Some(folder), Some(root)) = (dir.file_name().and_then(|n| n.to_str()), dir.parent())
+    else {
+        return Ok(());
+    };
+    match BUILTINS
+        .iter()
+        .find(|b| folder == format!("{}-{}", b.name, b.hash))
+    {
+        Some(b) => unpack(b, root).map(|_| ()),
+        None => Ok(()),
+    }
+}
+
 /// The names this binary ships, comma-separated, for messages.
 pub fn shipped_names() -> String {
     let names: Vec<&str> = BUILTINS.iter().map(|b| b.name).collect();
@@ -113,6 +136,23 @@ mod tests {
         assert_eq!(unpack(teacher, root.path()).unwrap(), dir);
         let left: Vec<_> = std::fs::read_dir(root.path()).unwrap().collect();
         assert_eq!(left.len(), 1);
+    }
+
+    #[test]
+    fn a_cleared_cache_folder_is_restored_from_the_binary() {
+        let teacher = BUILTINS
+            .iter()
+            .find(|b| b.name == "teacher")
+            .expect("shipped");
+        let root = tempfile::tempdir().unwrap();
+        let dir = unpack(teacher, root.path()).unwrap();
+        std::fs::remove_dir_all(&dir).unwrap();
+        restore(&dir.join("model_1")).unwrap();
+        assert!(dir.join("config.toml").is_file());
+        // A folder of another content is left alone.
+        let other = root.path().join("teacher-0000000000000000");
+        restore(&other.join("model_1")).unwrap();
+        assert!(!other.exists());
     }
 
     #[test]

@@ -62,6 +62,7 @@ pub fn run(args: &CompareArgs) -> Result<()> {
             )
         })?;
         let t = PathBuf::from(&student.teacher);
+        crate::builtin::restore(&t)?;
         match &teacher {
             None => teacher = Some((t, cfg.clone())),
             Some((first, _)) if *first != t => bail!(

@@ -41,6 +41,10 @@ pub struct PipelineArgs {
     /// The `play` episode's length (s).
     #[arg(long, default_value_t = 10.0)]
     pub play_seconds: f64,
+    /// A student to evaluate as on the robot (its scan from each robot's depth camera through an
+    /// elevation map): default the built-in `student` when this binary ships one.
+    #[arg(long, value_name = "CHECKPOINT")]
+    pub student: Option<PathBuf>,
     /// Iterations of training continued from the checkpoint (its run's settings, exact resume).
     #[arg(long, default_value_t = 10)]
     pub iterations: u64,
@@ -48,6 +52,11 @@ pub struct PipelineArgs {
     #[arg(long)]
     pub threads: Option<usize>,
 }
+
+/// The evaluation table, the play summary line and the student's table, as the steps print them.
+const EVAL_MD: &str = "eval.md";
+const PLAY_TXT: &str = "play.txt";
+const STUDENT_EVAL_MD: &str = "student_eval.md";
 
 /// The parts of `dppo eval --save-json` the summary reads.
 #[derive(Deserialize)]
@@ -84,7 +93,7 @@ pub fn run(args: &PipelineArgs) -> Result<()> {
     );
 
     // 1. Evaluation on the terrain suite.
-    let eval_md = out.join("eval.md");
+    let eval_md = out.join(EVAL_MD);
     let eval_json = out.join("eval.json");
     let mut a: Vec<OsString> = vec![
         "eval".into(),
@@ -103,15 +112,11 @@ pub fn run(args: &PipelineArgs) -> Result<()> {
     } else {
         steps.skip(&a, &eval_json)?;
     }
-    let report: EvalReport = serde_json::from_slice(
-        &std::fs::read(&eval_json)
-            .with_context(|| format!("cannot read {}", eval_json.display()))?,
-    )
-    .with_context(|| format!("{} is not an eval report", eval_json.display()))?;
+    let report = read_report(&eval_json)?;
 
     // 2. One episode with its video.
     let play_dir = out.join("play");
-    let play_summary = out.join("play.txt");
+    let play_summary = out.join(PLAY_TXT);
     let a: Vec<OsString> = vec![
         "play".into(),
         "--checkpoint".into(),
@@ -131,7 +136,42 @@ pub fn run(args: &PipelineArgs) -> Result<()> {
         steps.skip(&a, &play_summary)?;
     }
 
-    // 3. Training continued from the checkpoint: its run folder's config and curriculum, so the
+    // 3. The student through the robot's perception pipeline, when there is one.
+    let student = args.student.clone().or_else(|| {
+        crate::builtin::BUILTINS
+            .iter()
+            .any(|b| b.name == "student")
+            .then(|| PathBuf::from("student"))
+    });
+    let student_md = out.join(STUDENT_EVAL_MD);
+    let student_report = match &student {
+        Some(s) => {
+            let json = out.join("student_eval.json");
+            let mut a: Vec<OsString> = vec![
+                "eval".into(),
+                "--checkpoint".into(),
+                s.into(),
+                "--perception".into(),
+                "elevation-map".into(),
+                "--episodes".into(),
+                args.episodes.to_string().into(),
+                "--save-json".into(),
+                json.clone().into(),
+            ];
+            for t in &args.terrains {
+                a.extend(["--terrain".into(), t.into()]);
+            }
+            if json.is_file() {
+                steps.skip(&a, &json)?;
+            } else {
+                steps.run(&a, Some(&student_md))?;
+            }
+            Some(read_report(&json)?)
+        }
+        None => None,
+    };
+
+    // 4. Training continued from the checkpoint: its run folder's config and curriculum, so the
     // continuation is the same run, resumed.
     let train_dir = out.join("train");
     let start = seed_run(&stem, &train_dir)?;
@@ -147,9 +187,18 @@ pub fn run(args: &PipelineArgs) -> Result<()> {
     steps.run(&a, None)?;
     steps.run(&["plot".into(), train_dir.clone().into()], None)?;
 
-    let readme = summary(args, &stem, &report, &eval_md, &play_summary, start, total)?;
-    crate::train::write_atomic(&out.join("README.md"), readme.as_bytes())?;
     let (succ, eps) = overall_success(&report);
+    let readme = summary(
+        args,
+        &Outcome {
+            stem,
+            report,
+            student: student.zip(student_report),
+            start,
+            total,
+        },
+    );
+    crate::train::write_atomic(&out.join("README.md"), readme.as_bytes())?;
     println!(
         "pipeline done: success {succ:.2} over {eps} evaluation episodes; training {start}→{total}; \
          see {}",
@@ -305,6 +354,13 @@ fn is_curriculum(p: &Path) -> bool {
     p.to_string_lossy().ends_with(".curriculum.json")
 }
 
+fn read_report(path: &Path) -> Result<EvalReport> {
+    serde_json::from_slice(
+        &std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?,
+    )
+    .with_context(|| format!("{} is not an eval report", path.display()))
+}
+
 /// Success over every evaluation episode, and their number.
 fn overall_success(r: &EvalReport) -> (f64, usize) {
     let eps: usize = r.rows.iter().map(|row| row.episodes).sum();
@@ -316,16 +372,19 @@ fn overall_success(r: &EvalReport) -> (f64, usize) {
     (ok / eps.max(1) as f64, eps)
 }
 
-/// The folder's `README.md`: what each file is, the evaluation table and the play summary.
-fn summary(
-    args: &PipelineArgs,
-    stem: &Path,
-    report: &EvalReport,
-    eval_md: &Path,
-    play_summary: &Path,
+/// What the pipeline made, for its `README.md`.
+struct Outcome {
+    stem: PathBuf,
+    report: EvalReport,
+    /// The student evaluated and its report.
+    student: Option<(PathBuf, EvalReport)>,
     start: u64,
     total: u64,
-) -> Result<String> {
+}
+
+/// The folder's `README.md`: what each file is, the evaluation tables and the play summary.
+fn summary(args: &PipelineArgs, o: &Outcome) -> String {
+    let (report, stem, start, total) = (&o.report, &o.stem, o.start, o.total);
     let read = |p: &Path| std::fs::read_to_string(p).unwrap_or_default();
     let (succ, eps) = overall_success(report);
     let falls: f64 = report
@@ -340,18 +399,38 @@ fn summary(
         .filter(|r| r.success_rate >= 0.5)
         .map(|r| format!("{}:{}", r.terrain, r.level))
         .collect::<Vec<_>>();
-    Ok(format!(
+    let (student_line, student_section) = match &o.student {
+        Some((name, r)) => {
+            let (succ, eps) = overall_success(r);
+            (
+                format!(
+                    "- `student_eval.md`, `student_eval.json`: the student `{}` (iteration {}) on \
+                     the same rows, its scan from each robot's depth camera through an elevation \
+                     map — success {succ:.2} over {eps} episodes.\n",
+                    name.display(),
+                    r.iteration
+                ),
+                format!(
+                    "\n## Student, through the elevation map\n\n{}\n",
+                    read(&args.out.join(STUDENT_EVAL_MD)).trim()
+                ),
+            )
+        }
+        None => (String::new(), String::new()),
+    };
+    format!(
         "# dppo pipeline\n\n\
          Checkpoint `{}` (`{}`, iteration {}).\n\n\
          - `eval.md`, `eval.json`: the evaluation suite, {} episodes per row — success {succ:.2}, \
          falls {falls:.2} over {eps} episodes; rows at ≥ 50 % success: {}.\n\
          - `play/`: one episode on `{}` at command `{}` — `video.gif`, `still.png` (its middle frame), `contacts.png` (foot \
          contacts against the gait's expected stance), `velocity.png`, `trajectory.csv`.\n\
+         {student_line}\
          - `train/`: the training continued from iteration {start} to {total} (`progress.csv`, \
          TensorBoard events, checkpoints, `plots/`); `dppo train --resume --iterations N --out \
          {}` goes on with it.\n\
          - `commands.sh`: the commands that made all of this.\n\n\
-         ## Evaluation\n\n{}\n\n## Play\n\n{}\n",
+         ## Evaluation\n\n{}\n\n## Play\n\n{}\n{student_section}",
         args.checkpoint.display(),
         stem.display(),
         report.iteration,
@@ -364,7 +443,7 @@ fn summary(
         args.play_terrain,
         args.play_command,
         args.out.join("train").display(),
-        read(eval_md).trim(),
-        read(play_summary).trim(),
-    ))
+        read(&args.out.join(EVAL_MD)).trim(),
+        read(&args.out.join(PLAY_TXT)).trim(),
+    )
 }

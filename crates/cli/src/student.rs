@@ -103,6 +103,7 @@ pub fn attach_teacher(runner: &mut OnPolicyRunner, spec: &EnvSpec, fresh: bool) 
         return Ok(());
     };
     let stem = PathBuf::from(&s.teacher);
+    crate::builtin::restore(&stem)?;
     let teacher = Teacher::from_checkpoint(&stem, spec)
         .with_context(|| format!("the student's teacher {}", stem.display()))?;
     if fresh && s.method.starts_from_teacher() {

@@ -1,6 +1,7 @@
 //! The built-in checkpoints and `dppo pipeline` end to end: the shipped teacher is reachable by
 //! name from every command that takes a checkpoint, and the pipeline evaluates it, plays one
-//! episode with a video, continues its training, and goes on where it stopped when rerun.
+//! episode with a video, evaluates a student through the elevation map, continues the teacher's
+//! training, and goes on where it stopped when rerun.
 
 use std::path::Path;
 
@@ -20,6 +21,36 @@ fn the_pipeline_evaluates_plays_and_continues_the_built_in_teacher() {
     let dir = tempfile::tempdir().unwrap();
     let cache = dir.path().join("cache");
     let out = dir.path().join("pipeline");
+
+    // A student of the built-in teacher (no --teacher), for the pipeline's student step.
+    let student = dir.path().join("student");
+    let o = dppo_in(&cache)
+        .args([
+            "train",
+            "--stage",
+            "student",
+            "--envs",
+            "4",
+            "--iterations",
+            "1",
+        ])
+        .args([
+            "--threads",
+            "2",
+            "--set",
+            "train.num_steps_per_env=8",
+            "--out",
+        ])
+        .arg(&student)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let cfg = std::fs::read_to_string(student.join("config.toml")).unwrap();
+    let teacher = cfg
+        .lines()
+        .find(|l| l.starts_with("teacher = "))
+        .unwrap_or_else(|| panic!("no teacher in {cfg}"));
+    assert!(teacher.contains("cache/teacher-"), "{teacher}");
     let args = [
         "pipeline",
         "--terrain",
@@ -34,6 +65,8 @@ fn the_pipeline_evaluates_plays_and_continues_the_built_in_teacher() {
         "1",
         "--threads",
         "2",
+        "--student",
+        student.to_str().unwrap(),
     ];
     let o = dppo_in(&cache)
         .args(args)
@@ -90,7 +123,18 @@ fn the_pipeline_evaluates_plays_and_continues_the_built_in_teacher() {
     assert_eq!(csv.lines().count(), 2, "{csv}");
     assert!(out.join("train/plots/return.png").is_file());
 
+    // The student, through its depth camera and elevation map, on the same row.
+    let student_report: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("student_eval.json")).unwrap()).unwrap();
+    assert_eq!(student_report["perception"], "elevation-map");
+    assert_eq!(student_report["rows"].as_array().unwrap().len(), 1);
+    assert!(student_report["scan_error"]["dots"].as_u64().unwrap() > 0);
+
     let readme = std::fs::read_to_string(out.join("README.md")).unwrap();
+    assert!(
+        readme.contains("## Student, through the elevation map"),
+        "{readme}"
+    );
     assert!(readme.contains("success 1.00"), "{readme}");
     let script = std::fs::read_to_string(out.join("commands.sh")).unwrap();
     assert!(
@@ -115,7 +159,7 @@ fn the_pipeline_evaluates_plays_and_continues_the_built_in_teacher() {
         "{stdout}\n{}",
         String::from_utf8_lossy(&o.stderr)
     );
-    assert_eq!(stdout.matches("skipped (done:").count(), 2, "{stdout}");
+    assert_eq!(stdout.matches("skipped (done:").count(), 3, "{stdout}");
     let csv_again = std::fs::read_to_string(out.join("train/progress.csv")).unwrap();
     assert_eq!(csv_again, csv);
 }
@@ -132,37 +176,4 @@ fn a_built_in_name_that_is_not_shipped_is_a_one_line_error() {
     assert_eq!(err.trim().lines().count(), 1, "{err}");
     assert!(err.contains("no built-in student"), "{err}");
     assert!(err.contains("built-in: teacher"), "{err}");
-}
-
-#[test]
-fn a_student_learns_from_the_built_in_teacher_when_none_is_named() {
-    let dir = tempfile::tempdir().unwrap();
-    let out = dir.path().join("student");
-    let o = dppo_in(&dir.path().join("cache"))
-        .args([
-            "train",
-            "--stage",
-            "student",
-            "--envs",
-            "4",
-            "--iterations",
-            "1",
-        ])
-        .args([
-            "--threads",
-            "2",
-            "--set",
-            "train.num_steps_per_env=8",
-            "--out",
-        ])
-        .arg(&out)
-        .output()
-        .unwrap();
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let cfg = std::fs::read_to_string(out.join("config.toml")).unwrap();
-    let teacher = cfg
-        .lines()
-        .find(|l| l.starts_with("teacher = "))
-        .unwrap_or_else(|| panic!("no teacher in {cfg}"));
-    assert!(teacher.contains("cache/teacher-"), "{teacher}");
 }
