@@ -165,15 +165,52 @@ fn the_pipeline_evaluates_plays_and_continues_the_built_in_teacher() {
 }
 
 #[test]
-fn a_built_in_name_that_is_not_shipped_is_a_one_line_error() {
+fn the_built_in_teacher_and_student_export_by_name() {
+    let dir = tempfile::tempdir().unwrap();
+    for name in ["teacher", "student"] {
+        let onnx = dir.path().join(format!("{name}.onnx"));
+        let o = dppo_in(&dir.path().join("cache"))
+            .args(["export", "--checkpoint", name, "--onnx"])
+            .arg(&onnx)
+            .output()
+            .unwrap();
+        assert!(
+            o.status.success(),
+            "{name}: {}",
+            String::from_utf8_lossy(&o.stderr)
+        );
+        let v: serde_json::Value = serde_json::from_slice(
+            &std::fs::read(dir.path().join(format!("{name}.vectors.json"))).unwrap(),
+        )
+        .unwrap();
+        // The teacher reads the clean scan, the student the perceived one.
+        let scan = if name == "teacher" {
+            "scan_clean"
+        } else {
+            "scan"
+        };
+        let inputs = &v["sets"][0]["inputs"];
+        assert_eq!(
+            inputs[scan].as_array().unwrap().len(),
+            441,
+            "{name}: {inputs}"
+        );
+    }
+}
+
+#[test]
+fn a_name_that_is_not_a_built_in_stays_a_path() {
     let dir = tempfile::tempdir().unwrap();
     let o = dppo_in(dir.path())
-        .args(["eval", "--checkpoint", "student", "--episodes", "1"])
+        .args(["eval", "--checkpoint", "teachers", "--episodes", "1"])
         .output()
         .unwrap();
     assert!(!o.status.success());
     let err = String::from_utf8_lossy(&o.stderr);
     assert_eq!(err.trim().lines().count(), 1, "{err}");
-    assert!(err.contains("no built-in student"), "{err}");
-    assert!(err.contains("built-in: teacher"), "{err}");
+    assert!(err.contains("no checkpoint at teachers"), "{err}");
+    assert!(
+        err.contains("built-in checkpoints: teacher, student"),
+        "{err}"
+    );
 }
