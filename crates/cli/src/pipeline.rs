@@ -57,6 +57,8 @@ pub struct PipelineArgs {
 const EVAL_MD: &str = "eval.md";
 const PLAY_TXT: &str = "play.txt";
 const STUDENT_EVAL_MD: &str = "student_eval.md";
+/// The settings the folder's steps were made with.
+const SETTINGS_JSON: &str = "pipeline.json";
 
 /// The parts of `dppo eval --save-json` the summary reads.
 #[derive(Deserialize)]
@@ -85,6 +87,7 @@ pub fn run(args: &PipelineArgs) -> Result<()> {
     std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
     let stem = resolve_checkpoint(&args.checkpoint)?;
     let stem = std::path::absolute(&stem).unwrap_or(stem);
+    check_same_settings(args, &stem)?;
     let mut steps = Steps::new(out, args.threads)?;
     println!(
         "pipeline: {} → {}",
@@ -95,18 +98,7 @@ pub fn run(args: &PipelineArgs) -> Result<()> {
     // 1. Evaluation on the terrain suite.
     let eval_md = out.join(EVAL_MD);
     let eval_json = out.join("eval.json");
-    let mut a: Vec<OsString> = vec![
-        "eval".into(),
-        "--checkpoint".into(),
-        args.checkpoint.clone().into(),
-        "--episodes".into(),
-        args.episodes.to_string().into(),
-        "--save-json".into(),
-        eval_json.clone().into(),
-    ];
-    for t in &args.terrains {
-        a.extend(["--terrain".into(), t.into()]);
-    }
+    let a = eval_args(args, &args.checkpoint, &eval_json, None);
     if !eval_json.is_file() {
         steps.run(&a, Some(&eval_md))?;
     } else {
@@ -147,20 +139,7 @@ pub fn run(args: &PipelineArgs) -> Result<()> {
     let student_report = match &student {
         Some(s) => {
             let json = out.join("student_eval.json");
-            let mut a: Vec<OsString> = vec![
-                "eval".into(),
-                "--checkpoint".into(),
-                s.into(),
-                "--perception".into(),
-                "elevation-map".into(),
-                "--episodes".into(),
-                args.episodes.to_string().into(),
-                "--save-json".into(),
-                json.clone().into(),
-            ];
-            for t in &args.terrains {
-                a.extend(["--terrain".into(), t.into()]);
-            }
+            let a = eval_args(args, s, &json, Some("elevation-map"));
             if json.is_file() {
                 steps.skip(&a, &json)?;
             } else {
@@ -352,6 +331,63 @@ fn seed_run(stem: &Path, dir: &Path) -> Result<u64> {
 
 fn is_curriculum(p: &Path) -> bool {
     p.to_string_lossy().ends_with(".curriculum.json")
+}
+
+/// `dppo eval` of `checkpoint` on the pipeline's rows, its report saved to `json`.
+fn eval_args(
+    args: &PipelineArgs,
+    checkpoint: &Path,
+    json: &Path,
+    perception: Option<&str>,
+) -> Vec<OsString> {
+    let mut a: Vec<OsString> = vec!["eval".into(), "--checkpoint".into(), checkpoint.into()];
+    if let Some(p) = perception {
+        a.extend(["--perception".into(), p.into()]);
+    }
+    a.extend([
+        "--episodes".into(),
+        args.episodes.to_string().into(),
+        "--save-json".into(),
+        json.into(),
+    ]);
+    for t in &args.terrains {
+        a.extend(["--terrain".into(), t.into()]);
+    }
+    a
+}
+
+/// Records the settings a folder's finished steps were made with, and refuses other settings
+/// there: a rerun skips finished steps, which must not belong to another checkpoint.
+fn check_same_settings(args: &PipelineArgs, stem: &Path) -> Result<()> {
+    let settings = serde_json::json!({
+        "checkpoint": stem.display().to_string(),
+        "student": args.student.as_ref().map(|s| s.display().to_string()),
+        "terrains": args.terrains,
+        "episodes": args.episodes,
+        "play_terrain": args.play_terrain,
+        "play_command": args.play_command,
+        "play_seconds": args.play_seconds,
+    });
+    let path = args.out.join(SETTINGS_JSON);
+    if let Ok(bytes) = std::fs::read(&path) {
+        let saved: serde_json::Value = serde_json::from_slice(&bytes)
+            .with_context(|| format!("{} is not a pipeline's settings file", path.display()))?;
+        if saved != settings {
+            let changed = settings
+                .as_object()
+                .into_iter()
+                .flatten()
+                .find(|(k, v)| saved.get(k.as_str()) != Some(v))
+                .map_or("?".to_string(), |(k, _)| k.clone());
+            bail!(
+                "{} holds a pipeline made with other settings ({changed} differs): choose \
+                 another --out",
+                args.out.display()
+            );
+        }
+        return Ok(());
+    }
+    crate::train::write_atomic(&path, serde_json::to_string_pretty(&settings)?.as_bytes())
 }
 
 fn read_report(path: &Path) -> Result<EvalReport> {

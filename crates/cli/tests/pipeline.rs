@@ -162,6 +162,19 @@ fn the_pipeline_evaluates_plays_and_continues_the_built_in_teacher() {
     assert_eq!(stdout.matches("skipped (done:").count(), 3, "{stdout}");
     let csv_again = std::fs::read_to_string(out.join("train/progress.csv")).unwrap();
     assert_eq!(csv_again, csv);
+
+    // Other settings in the same folder would mix two pipelines' results: refused.
+    let mut other = args.to_vec();
+    other[4] = "2";
+    let o = dppo_in(&cache)
+        .args(&other)
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("episodes differs"), "{err}");
 }
 
 #[test]
