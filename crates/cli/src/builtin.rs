@@ -120,14 +120,20 @@ fn unpack(b: &Builtin, root: &Path) -> Result<PathBuf> {
 mod tests {
     use super::*;
 
-    #[test]
-    fn the_teacher_is_built_in_and_unpacks_whole() {
+    /// The built-in teacher, unpacked into a fresh temporary cache: `(built-in, cache, folder)`.
+    fn unpacked_teacher() -> (&'static Builtin, tempfile::TempDir, PathBuf) {
         let teacher = BUILTINS
             .iter()
             .find(|b| b.name == "teacher")
             .expect("shipped");
         let root = tempfile::tempdir().unwrap();
         let dir = unpack(teacher, root.path()).unwrap();
+        (teacher, root, dir)
+    }
+
+    #[test]
+    fn the_teacher_is_built_in_and_unpacks_whole() {
+        let (teacher, root, dir) = unpacked_teacher();
         for (file, bytes) in teacher.files {
             assert_eq!(std::fs::read(dir.join(file)).unwrap(), *bytes, "{file}");
         }
@@ -140,12 +146,7 @@ mod tests {
 
     #[test]
     fn a_cleared_cache_folder_is_restored_from_the_binary() {
-        let teacher = BUILTINS
-            .iter()
-            .find(|b| b.name == "teacher")
-            .expect("shipped");
-        let root = tempfile::tempdir().unwrap();
-        let dir = unpack(teacher, root.path()).unwrap();
+        let (_, root, dir) = unpacked_teacher();
         std::fs::remove_dir_all(&dir).unwrap();
         restore(&dir.join("model_1")).unwrap();
         assert!(dir.join("config.toml").is_file());

@@ -16,6 +16,23 @@ fn dppo_in(cache: &Path) -> std::process::Command {
     c
 }
 
+/// Runs `dppo ARGS --out OUT`, asserts that it succeeded and returns its stdout.
+fn run_pipeline(cache: &Path, args: &[&str], out: &Path) -> String {
+    let o = dppo_in(cache)
+        .args(args)
+        .arg("--out")
+        .arg(out)
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&o.stdout).into_owned();
+    assert!(
+        o.status.success(),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    stdout
+}
+
 #[test]
 fn the_pipeline_evaluates_plays_and_continues_the_built_in_teacher() {
     let dir = tempfile::tempdir().unwrap();
@@ -68,18 +85,7 @@ fn the_pipeline_evaluates_plays_and_continues_the_built_in_teacher() {
         "--student",
         student.to_str().unwrap(),
     ];
-    let o = dppo_in(&cache)
-        .args(args)
-        .arg("--out")
-        .arg(&out)
-        .output()
-        .unwrap();
-    let stdout = String::from_utf8_lossy(&o.stdout);
-    assert!(
-        o.status.success(),
-        "{stdout}\n{}",
-        String::from_utf8_lossy(&o.stderr)
-    );
+    run_pipeline(&cache, &args, &out);
 
     // The evaluation: the shipped teacher walks off a flat tile.
     let report: serde_json::Value =
@@ -147,18 +153,7 @@ fn the_pipeline_evaluates_plays_and_continues_the_built_in_teacher() {
     );
 
     // Rerun: the finished steps are skipped, the training is already at its total.
-    let o = dppo_in(&cache)
-        .args(args)
-        .arg("--out")
-        .arg(&out)
-        .output()
-        .unwrap();
-    let stdout = String::from_utf8_lossy(&o.stdout);
-    assert!(
-        o.status.success(),
-        "{stdout}\n{}",
-        String::from_utf8_lossy(&o.stderr)
-    );
+    let stdout = run_pipeline(&cache, &args, &out);
     assert_eq!(stdout.matches("skipped (done:").count(), 3, "{stdout}");
     let csv_again = std::fs::read_to_string(out.join("train/progress.csv")).unwrap();
     assert_eq!(csv_again, csv);

@@ -321,6 +321,13 @@ pub struct RewardConfig {
     /// Stride S of the swing reference: hip swing (rad) per m/s of commanded forward speed;
     /// 0 folds the legs in place.
     pub swing_reference_stride: f64,
+    /// x = Σ over swinging feet of how far the foot's lowest point stays below
+    /// `swing_clearance_height · sin(π φ/ρ)` above the terrain under it (m). Not one of the
+    /// paper's rewards: weight 0 by default; the stairs stage of the training recipe uses it
+    /// (docs/TRAINING.md).
+    pub swing_clearance: Term,
+    /// Peak of the clearance profile at mid-swing (m).
+    pub swing_clearance_height: f64,
     /// Reward per step on the step that fails (not scaled by dt).
     pub termination: f64,
     /// Clip the per-step sum at zero before the termination term (legged_gym).
@@ -355,6 +362,8 @@ impl Default for RewardConfig {
             swing_reference: term(0.0, 2.0),
             swing_reference_amplitude: 0.25,
             swing_reference_stride: 0.0,
+            swing_clearance: term(0.0, 0.0),
+            swing_clearance_height: 0.1,
             termination: -2.0,
             only_positive: true,
         }
@@ -371,6 +380,11 @@ pub struct TerminationConfig {
     pub min_base_height: f64,
     /// Contact force (N) on a termination body that counts as touching.
     pub contact_force: f64,
+    /// Bodies of the robot's `termination_contacts` whose contact with the terrain is only
+    /// penalised (the `collision` reward) instead of ending the episode: e.g. the shanks,
+    /// which brush a stair's nosing on the way up (legged_gym-style set-ups end episodes on
+    /// base contact only).
+    pub penalise_only: Vec<String>,
 }
 
 impl Default for TerminationConfig {
@@ -379,6 +393,7 @@ impl Default for TerminationConfig {
             max_tilt: 1.0,
             min_base_height: 0.45,
             contact_force: 1.0,
+            penalise_only: Vec::new(),
         }
     }
 }

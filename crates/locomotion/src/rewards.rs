@@ -11,7 +11,7 @@ use crate::config::{RewardConfig, Term};
 use crate::gait::{GaitClock, VonMisesCdf};
 
 /// Names of the reward terms, in the order of [`RewardTerms::values`].
-pub const TERM_NAMES: [&str; 19] = [
+pub const TERM_NAMES: [&str; 20] = [
     "tracking_x",
     "tracking_y",
     "tracking_yaw",
@@ -31,6 +31,7 @@ pub const TERM_NAMES: [&str; 19] = [
     "collision",
     "contact_schedule",
     "swing_reference",
+    "swing_clearance",
 ];
 
 /// Number of reward terms.
@@ -76,6 +77,9 @@ pub struct RewardState<'a> {
     pub foot_force: &'a [f64],
     /// Speed of each foot (m/s).
     pub foot_speed: &'a [f64],
+    /// Height of each foot's lowest point above the terrain under it (m); empty when no term
+    /// reads it.
+    pub foot_clearance: &'a [f64],
     /// Penalised bodies in contact.
     pub collisions: usize,
     /// The gait clock.
@@ -158,6 +162,11 @@ pub fn compute(cfg: &RewardConfig, vm: &VonMisesCdf, s: &RewardState<'_>) -> Rew
     } else {
         cfg.swing_reference.eval(swing_reference_error(cfg, s))
     };
+    v[19] = if cfg.swing_clearance.weight == 0.0 {
+        0.0
+    } else {
+        cfg.swing_clearance.eval(swing_clearance_deficit(cfg, s))
+    };
     RewardTerms { values: v }
 }
 
@@ -230,6 +239,27 @@ pub fn swing_reference_error(cfg: &RewardConfig, s: &RewardState<'_>) -> f64 {
         .sqrt()
 }
 
+/// How far the swinging feet stay below a clearance profile, summed over feet (m): a foot in
+/// swing should be at least `h · sin(π · φ_leg / ρ)` above the terrain under it (`h` =
+/// `swing_clearance_height`, highest at mid-swing); a foot in stance, or above the profile,
+/// adds nothing. One-sided, as Walk-These-Ways' foot-height term is not: a step onto a stair
+/// needs a foot that lifts *at least* this far, and a higher one is no fault.
+pub fn swing_clearance_deficit(cfg: &RewardConfig, s: &RewardState<'_>) -> f64 {
+    let rho = s.gait.params.swing_ratio;
+    s.leg_offsets
+        .iter()
+        .zip(s.foot_clearance)
+        .map(|(&offset, &clearance)| {
+            let p = s.gait.leg_phase(offset);
+            if p >= rho {
+                return 0.0;
+            }
+            let target = cfg.swing_clearance_height * (std::f64::consts::PI * p / rho).sin();
+            (target - clearance).max(0.0)
+        })
+        .sum()
+}
+
 /// Total distance of joint positions outside their soft limits (rad).
 pub fn limit_violation(q: &[f64], soft: &[[f64; 2]]) -> f64 {
     q.iter()
@@ -271,6 +301,7 @@ mod tests {
         gait: GaitClock,
         force: Vec<f64>,
         speed: Vec<f64>,
+        clearance: Vec<f64>,
         action: Vec<f64>,
     }
 
@@ -289,6 +320,7 @@ mod tests {
                 },
                 force: vec![0.0, 1.0],
                 speed: vec![0.0, 0.0],
+                clearance: vec![0.0, 0.0],
                 action: vec![0.0; 4],
             }
         }
@@ -312,6 +344,7 @@ mod tests {
                 arm_joints: &[2, 3],
                 foot_force: &self.force,
                 foot_speed: &self.speed,
+                foot_clearance: &self.clearance,
                 collisions: 0,
                 gait: &self.gait,
                 leg_offsets: &[0.0, 0.5],
@@ -449,6 +482,37 @@ mod tests {
         assert!(wrong_foot < -0.99, "{wrong_foot}");
         // Off by default: the shipped rewards are the paper's.
         assert_eq!(terms(&f).values[idx("contact_schedule")], 0.0);
+    }
+
+    #[test]
+    fn swing_clearance_asks_the_swinging_foot_to_lift() {
+        let cfg = RewardConfig {
+            swing_clearance: term(-10.0, 0.0),
+            swing_clearance_height: 0.1,
+            ..RewardConfig::default()
+        };
+        let vm = VonMisesCdf::new(50.0);
+        // Phase 0.2 of ρ = 0.4: the left foot is at mid-swing (target 0.1 m), the right stands.
+        let mut f = Fixture::new();
+        f.clearance = vec![0.02, 0.0];
+        let low = compute(&cfg, &vm, &f.state()).values[idx("swing_clearance")];
+        assert!((low + 10.0 * 0.08).abs() < 1e-12, "{low}");
+        // A foot at or above the profile, and a standing foot on the ground, cost nothing.
+        f.clearance = vec![0.15, 0.0];
+        assert_eq!(
+            compute(&cfg, &vm, &f.state()).values[idx("swing_clearance")],
+            0.0
+        );
+        // A quarter into the swing the profile is at sin(π/4) of its peak.
+        f.gait.phase = 0.1;
+        f.clearance = vec![0.0, 0.0];
+        let early = swing_clearance_deficit(&cfg, &f.state());
+        assert!(
+            (early - 0.1 * std::f64::consts::FRAC_1_SQRT_2).abs() < 1e-12,
+            "{early}"
+        );
+        // Off by default.
+        assert_eq!(terms(&f).values[idx("swing_clearance")], 0.0);
     }
 
     #[test]

@@ -3,8 +3,8 @@
 
 mod common;
 
-use dppo_locomotion::RobotDescription;
-use dppo_terrain::TerrainConfig;
+use dppo_locomotion::{LocomotionEnv, RobotDescription};
+use dppo_terrain::{CurriculumConfig, TerrainConfig};
 use dppo_vecenv::{EpisodeEnd, VecEnv};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -375,4 +375,61 @@ fn the_arena_holds_fallen_robots_on_rough_terrain() {
         "{arena} of {narena} bytes used with {contacts} contacts"
     );
     assert_eq!(env.counters().unstable_resets, 0);
+}
+
+/// How many episodes of flailing robots end by a contact of each knee link, over `steps`.
+fn knee_contact_falls(penalise_only: Vec<String>, steps: usize) -> (usize, usize) {
+    let mut cfg = common::quiet_config(8);
+    cfg.termination.penalise_only = penalise_only;
+    let mut env = common::env(cfg, &common::flat_terrain(), 5);
+    env.reset();
+    let mut rng = ChaCha8Rng::seed_from_u64(5);
+    let (mut knee, mut falls) = (0, 0);
+    for _ in 0..steps {
+        let out = env.step(&random_actions(&mut rng, 8 * 18, 8.0));
+        for ep in out.episodes {
+            falls += usize::from(ep.end == EpisodeEnd::Terminated);
+            knee += ep
+                .extras
+                .iter()
+                .filter(|(k, v)| k.starts_with("fall_contact/knee") && *v > 0.0)
+                .count();
+        }
+    }
+    (knee, falls)
+}
+
+#[test]
+fn penalise_only_contacts_no_longer_end_the_episode() {
+    let knees = || {
+        vec![
+            "knee_pitch_l_link".to_string(),
+            "knee_pitch_r_link".to_string(),
+        ]
+    };
+    let (knee_before, _) = knee_contact_falls(Vec::new(), 300);
+    assert!(knee_before > 0, "flailing robots fall on their knees");
+    let (knee_after, falls) = knee_contact_falls(knees(), 300);
+    assert_eq!(knee_after, 0, "knee contacts are only penalised");
+    assert!(
+        falls > 0,
+        "the robots still fall, by tilt, height or another body"
+    );
+
+    let mut cfg = common::quiet_config(1);
+    cfg.termination.penalise_only = vec!["thigh".to_string()];
+    let err = LocomotionEnv::new(
+        cfg,
+        &common::flat_terrain(),
+        &CurriculumConfig::default(),
+        &RobotDescription::default_humanoid(),
+        0,
+    )
+    .err()
+    .expect("an unknown body is refused")
+    .to_string();
+    assert!(
+        err.contains("penalise_only") && err.contains("`thigh`"),
+        "{err}"
+    );
 }

@@ -95,7 +95,19 @@ impl LocomotionEnv {
             memory_bytes: cfg.mujoco_memory_bytes,
         };
         let (model, index) = build_model(robot, &hf, sim)?;
-        let roles = sensing::body_roles(&model, &index);
+        let mut roles = sensing::body_roles(&model, &index);
+        for name in &cfg.termination.penalise_only {
+            let b = model
+                .name_to_id(mujoco_rs::prelude::MjtObjBase::mjOBJ_BODY, name)
+                .filter(|b| index.termination_bodies.contains(b))
+                .ok_or_else(|| {
+                    Error::Config(format!(
+                        "env.termination.penalise_only: `{name}` is not one of the robot's termination_contacts"
+                    ))
+                })?;
+            roles[b].terminates = false;
+            roles[b].penalised = true;
+        }
         let body_names = (0..model.ffi().nbody as usize)
             .map(|b| {
                 model

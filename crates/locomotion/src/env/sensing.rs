@@ -220,6 +220,19 @@ pub fn geom_lowest_z(data: &Data, g: usize) -> f64 {
     c[2] - depth
 }
 
+/// Height of a foot's lowest point above the terrain: the least, over its contact geoms, of
+/// the geom's lowest point minus the terrain height under the geom's centre (so a toe over a
+/// stair's riser reads the step it is about to hit).
+pub fn foot_clearance(data: &Data, geoms: &[usize], height_at: impl Fn(f64, f64) -> f64) -> f64 {
+    geoms
+        .iter()
+        .map(|&g| {
+            let p = data.geom_xpos()[g];
+            geom_lowest_z(data, g) - height_at(p[0], p[1])
+        })
+        .fold(f64::INFINITY, f64::min)
+}
+
 /// Speed (m/s) and heading (rad) of each foot.
 pub fn feet(data: &Data, index: &RobotIndex, speed: &mut [f64], yaw: &mut [f64]) {
     let xmat = data.xmat();

@@ -141,6 +141,8 @@ pub struct EnvState {
     frame: Vec<f32>,
     foot_speed: Vec<f64>,
     foot_yaw: Vec<f64>,
+    /// Lowest point of each foot above the terrain under it; filled only when a reward reads it.
+    foot_clearance: Vec<f64>,
     /// Contact force per foot in body weights (from the last `sense`).
     foot_force_bw: Vec<f64>,
     /// Base height above the terrain under it (from the last `sense`).
@@ -208,6 +210,7 @@ impl EnvState {
             frame: vec![0.0; layout.proprio()],
             foot_speed: vec![0.0; nf],
             foot_yaw: vec![0.0; nf],
+            foot_clearance: Vec::new(),
             foot_force_bw: vec![0.0; nf],
             base_height: 0.0,
             contacts: ContactSummary {
@@ -413,11 +416,7 @@ impl EnvState {
             .index
             .feet
             .iter()
-            .flat_map(|f| &f.geoms)
-            .map(|&g| {
-                let p = self.data.geom_xpos()[g];
-                sensing::geom_lowest_z(&self.data, g) - field.height_at(p[0], p[1])
-            })
+            .map(|f| sensing::foot_clearance(&self.data, &f.geoms, |x, y| field.height_at(x, y)))
             .fold(f64::INFINITY, f64::min);
         if clearance.is_finite() {
             let z = world.index.base_qpos + 2;
@@ -455,6 +454,13 @@ impl EnvState {
         let idx = &world.index;
         let base = self.sense(world);
         sensing::feet(&self.data, idx, &mut self.foot_speed, &mut self.foot_yaw);
+        if cfg.rewards.swing_clearance.weight != 0.0 {
+            let field = world.terrain.field();
+            self.foot_clearance.clear();
+            self.foot_clearance.extend(idx.feet.iter().map(|f| {
+                sensing::foot_clearance(&self.data, &f.geoms, |x, y| field.height_at(x, y))
+            }));
+        }
         self.gait.advance(world.dt);
         self.tally.step += 1;
         self.since_push += world.dt;
@@ -490,6 +496,7 @@ impl EnvState {
                 arm_joints: &idx.arm_joints,
                 foot_force: &self.foot_force_bw,
                 foot_speed: &self.foot_speed,
+                foot_clearance: &self.foot_clearance,
                 collisions: self.contacts.penalised,
                 gait: &self.gait,
                 leg_offsets: &cfg.gait.leg_offsets,
