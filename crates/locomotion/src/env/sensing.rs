@@ -5,6 +5,7 @@
 //! by one physics step (5 ms) — the usual compromise, as a second forward pass would cost more
 //! than the rest of the env.
 
+use dppo_terrain::Heightfield;
 use mujoco_rs::prelude::*;
 
 /// The `MjData` type of every env: data over a shared model.
@@ -223,12 +224,12 @@ pub fn geom_lowest_z(data: &Data, g: usize) -> f64 {
 /// Height of a foot's lowest point above the terrain: the least, over its contact geoms, of
 /// the geom's lowest point minus the terrain height under the geom's centre (so a toe over a
 /// stair's riser reads the step it is about to hit).
-pub fn foot_clearance(data: &Data, geoms: &[usize], height_at: impl Fn(f64, f64) -> f64) -> f64 {
+pub fn foot_clearance(data: &Data, geoms: &[usize], field: &Heightfield) -> f64 {
     geoms
         .iter()
         .map(|&g| {
             let p = data.geom_xpos()[g];
-            geom_lowest_z(data, g) - height_at(p[0], p[1])
+            geom_lowest_z(data, g) - field.height_at(p[0], p[1])
         })
         .fold(f64::INFINITY, f64::min)
 }

@@ -416,7 +416,7 @@ impl EnvState {
             .index
             .feet
             .iter()
-            .map(|f| sensing::foot_clearance(&self.data, &f.geoms, |x, y| field.height_at(x, y)))
+            .map(|f| sensing::foot_clearance(&self.data, &f.geoms, field))
             .fold(f64::INFINITY, f64::min);
         if clearance.is_finite() {
             let z = world.index.base_qpos + 2;
@@ -457,9 +457,11 @@ impl EnvState {
         if cfg.rewards.swing_clearance.weight != 0.0 {
             let field = world.terrain.field();
             self.foot_clearance.clear();
-            self.foot_clearance.extend(idx.feet.iter().map(|f| {
-                sensing::foot_clearance(&self.data, &f.geoms, |x, y| field.height_at(x, y))
-            }));
+            self.foot_clearance.extend(
+                idx.feet
+                    .iter()
+                    .map(|f| sensing::foot_clearance(&self.data, &f.geoms, field)),
+            );
         }
         self.gait.advance(world.dt);
         self.tally.step += 1;
