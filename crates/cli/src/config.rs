@@ -253,6 +253,27 @@ fn apply_set(tree: &mut Value, set: &str) -> Result<()> {
 mod tests {
     use super::*;
 
+    /// The stage configs of `configs/` and the run configs of the shipped checkpoints are what
+    /// the docs tell users to pass: each must load as `--config` (or as a run folder's config).
+    #[test]
+    fn every_shipped_config_loads() {
+        let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
+        let mut stage_configs = 0;
+        for entry in std::fs::read_dir(root.join("configs")).unwrap() {
+            let path = entry.unwrap().path();
+            if path.extension().is_some_and(|e| e == "toml") {
+                Config::load(Some(&path), &[]).unwrap_or_else(|e| panic!("{e:#}"));
+                stage_configs += 1;
+            }
+        }
+        assert!(stage_configs >= 5, "{stage_configs} configs");
+        for name in ["teacher", "student"] {
+            let path = root.join("checkpoints").join(name).join("config.toml");
+            let text = std::fs::read_to_string(&path).unwrap();
+            Config::from_toml_str(&text).unwrap_or_else(|e| panic!("{}: {e:#}", path.display()));
+        }
+    }
+
     #[test]
     fn defaults_load_and_show_round_trips() {
         let c = Config::load(None, &[]).unwrap();
