@@ -267,11 +267,13 @@ fn markdown(r: &Report<'_>) -> String {
         100.0 * e.over_5cm,
         100.0 * e.over_10cm
     );
-    s.push_str("| terrain | level | parameter | episodes | success | 95 % CI | falls | distance (m) | err vx | err vy | err yaw |\n");
-    s.push_str("| --- | ---: | ---: | ---: | ---: | --- | ---: | ---: | ---: | ---: | ---: |\n");
+    s.push_str("| terrain | level | parameter | episodes | success | 95 % CI | falls | fell later | distance (m) | err vx | err vy | err yaw |\n");
+    s.push_str(
+        "| --- | ---: | ---: | ---: | ---: | --- | ---: | ---: | ---: | ---: | ---: | ---: |\n",
+    );
     for row in r.rows {
         s.push_str(&format!(
-            "| {} | {} | {:.3} | {} | {:.2} | [{:.2}, {:.2}] | {:.2} | {:.2} | {:.3} | {:.3} | {:.3} |\n",
+            "| {} | {} | {:.3} | {} | {:.2} | [{:.2}, {:.2}] | {:.2} | {} | {:.2} | {:.3} | {:.3} | {:.3} |\n",
             row.terrain,
             row.level,
             row.parameter,
@@ -280,6 +282,7 @@ fn markdown(r: &Report<'_>) -> String {
             row.success_ci95[0],
             row.success_ci95[1],
             row.fall_rate,
+            row.falls_after_leaving,
             row.mean_distance_m,
             row.tracking_error.vx,
             row.tracking_error.vy,

@@ -88,13 +88,18 @@ pub struct EvalRow {
     pub parameter: f64,
     /// Episodes counted.
     pub episodes: usize,
-    /// Episodes that left the tile (walked at least half a tile length from the spawn point)
-    /// without falling.
+    /// Episodes that left the tile (got at least half a tile length from the spawn point)
+    /// before they fell, if they fell at all.
     pub success_rate: f64,
     /// Wilson 95 % interval of the success rate.
     pub success_ci95: [f64; 2],
-    /// Episodes that ended in a fall (tilt, base height or a body touching the ground).
+    /// Episodes that ended in a fall (tilt, base height or a forbidden contact) on the tile,
+    /// before leaving it. Success, these falls and the episodes that timed out on the tile
+    /// add up to the row.
     pub fall_rate: f64,
+    /// Episodes that left the tile and fell later, on the tiles around it (counted as
+    /// successes).
+    pub falls_after_leaving: usize,
     /// Episodes ended because the simulation became unstable.
     pub unstable: usize,
     /// Mean planar distance from the spawn point at the episode's end (m).
@@ -294,13 +299,23 @@ fn summarise(
             eps.iter().map(|e| f(e)).sum::<f64>() / n as f64
         }
     };
-    let fell = |e: &EpisodeInfo| e.end == EpisodeEnd::Terminated;
+    // An episode runs on after the robot left its tile, over the neighbouring tiles (other
+    // levels and types, in a random heading): a fall there does not undo the crossing, so
+    // success is "got half a tile length away before the episode ended" and a fall counts
+    // against the row only when it came first.
+    let left_tile = |e: &EpisodeInfo| extra(e, "max_distance_m") >= success_distance;
     let successes = eps
         .iter()
-        .filter(|e| !fell(e) && e.end != EpisodeEnd::Unstable)
-        .filter(|e| extra(e, "distance_m") >= success_distance)
+        .filter(|e| e.end != EpisodeEnd::Unstable && left_tile(e))
         .count();
-    let falls = eps.iter().filter(|e| fell(e)).count();
+    let falls = eps
+        .iter()
+        .filter(|e| e.end == EpisodeEnd::Terminated && !left_tile(e))
+        .count();
+    let falls_after = eps
+        .iter()
+        .filter(|e| e.end == EpisodeEnd::Terminated && left_tile(e))
+        .count();
     let [vx, vy, yaw] = TRACKING_ERROR_NAMES.map(|name| mean(&|e| extra(e, name)));
     EvalRow {
         terrain: type_name(case.terrain).to_string(),
@@ -310,6 +325,7 @@ fn summarise(
         success_rate: ratio(successes, n),
         success_ci95: wilson_ci95(successes, n),
         fall_rate: ratio(falls, n),
+        falls_after_leaving: falls_after,
         unstable: eps.iter().filter(|e| e.end == EpisodeEnd::Unstable).count(),
         mean_distance_m: mean(&|e| extra(e, "distance_m")),
         mean_episode_s: mean(&|e| e.length as f64 * step_dt),
@@ -361,6 +377,50 @@ mod tests {
         assert!((hi - 0.277_532_8).abs() < 1e-6, "{hi}");
         assert_eq!(wilson_ci95(10, 10)[1], 1.0);
         assert_eq!(wilson_ci95(0, 0), [0.0, 1.0]);
+    }
+
+    fn episode(end: EpisodeEnd, distance: f64, max_distance: f64) -> EpisodeInfo {
+        EpisodeInfo {
+            env: 0,
+            return_: 1.0,
+            length: 100,
+            end,
+            extras: vec![
+                ("distance_m".into(), distance),
+                ("max_distance_m".into(), max_distance),
+            ],
+        }
+    }
+
+    #[test]
+    fn a_fall_after_leaving_the_tile_is_a_success_and_one_before_is_a_fall() {
+        let t = TerrainConfig::default();
+        let case = EvalCase {
+            terrain: TerrainType::StairsUp,
+            level: 6,
+        };
+        let eps = [
+            // Crossed, then fell on a neighbouring tile.
+            episode(EpisodeEnd::Terminated, 6.0, 6.0),
+            // Fell on the tile.
+            episode(EpisodeEnd::Terminated, 2.0, 2.5),
+            // Crossed and kept going.
+            episode(EpisodeEnd::TimeOut, 9.0, 9.0),
+            // Crossed, walked back and timed out inside the tile's radius.
+            episode(EpisodeEnd::TimeOut, 3.0, 4.5),
+            // Stayed on the tile.
+            episode(EpisodeEnd::TimeOut, 1.0, 1.0),
+            // Blew up after crossing: never a success.
+            episode(EpisodeEnd::Unstable, 5.0, 5.0),
+        ];
+        let eps: Vec<&EpisodeInfo> = eps.iter().collect();
+        let row = summarise(&case, &t, &eps, 0.02, 0.5 * t.tile_length);
+        assert_eq!(row.episodes, 6);
+        assert!((row.success_rate - 3.0 / 6.0).abs() < 1e-12, "{row:?}");
+        assert!((row.fall_rate - 1.0 / 6.0).abs() < 1e-12, "{row:?}");
+        assert_eq!(row.falls_after_leaving, 1);
+        assert_eq!(row.unstable, 1);
+        assert!((row.mean_distance_m - 26.0 / 6.0).abs() < 1e-12, "{row:?}");
     }
 
     #[test]

@@ -27,6 +27,9 @@ pub struct EpisodeTally {
     pub out_of_bounds: bool,
     /// Planar distance from the spawn point (for the curriculum).
     pub distance_walked: f64,
+    /// The farthest [`Self::distance_walked`] of the episode: whether the robot left its tile
+    /// before it fell (evaluation).
+    pub max_distance: f64,
     /// Distance the commands asked for (for the curriculum).
     pub commanded_distance: f64,
 }
@@ -43,6 +46,7 @@ impl EpisodeTally {
             fall: None,
             out_of_bounds: false,
             distance_walked: 0.0,
+            max_distance: 0.0,
             commanded_distance: 0.0,
         }
     }
@@ -69,6 +73,7 @@ impl EpisodeTally {
             .collect();
         extras.push(("terrain_level".into(), level as f64));
         extras.push(("distance_m".into(), self.distance_walked));
+        extras.push(("max_distance_m".into(), self.max_distance));
         extras.push((
             "out_of_bounds".into(),
             f64::from(u8::from(self.out_of_bounds)),

@@ -470,6 +470,7 @@ impl EnvState {
         self.tally.commanded_distance += self.command[0].hypot(self.command[1]) * world.dt;
         self.tally.distance_walked =
             (base.pos[0] - self.spawn[0]).hypot(base.pos[1] - self.spawn[1]);
+        self.tally.max_distance = self.tally.max_distance.max(self.tally.distance_walked);
 
         let base_height = self.base_height;
         let torso_yaw = match idx.torso_yaw {
