@@ -39,8 +39,9 @@ fn builtin_files(dir: &Path) -> Option<Vec<PathBuf>> {
     Some(files)
 }
 
-/// One `Builtin { … }` literal: its files by name and a hash of names and contents, which names
-/// the folder the binary unpacks it to (a changed checkpoint never reuses an old folder).
+/// One `Builtin { … }` literal: its files by name and a hash of names and contents (all but the
+/// README), which names the folder the binary unpacks it to (a changed checkpoint never reuses
+/// an old folder).
 fn write_builtin(code: &mut String, name: &str, files: &[PathBuf]) {
     let mut hash = Fnv::new();
     let mut list = String::new();
@@ -52,8 +53,12 @@ fn write_builtin(code: &mut String, name: &str, files: &[PathBuf]) {
                 panic!("{}: file names must be UTF-8", path.display());
             });
         let bytes = std::fs::read(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
-        hash.add(file.as_bytes());
-        hash.add(&bytes);
+        // The README describes the checkpoint; editing it must not move the folder that a
+        // student's run names its built-in teacher by.
+        if file != "README.md" {
+            hash.add(file.as_bytes());
+            hash.add(&bytes);
+        }
         let abs = path.canonicalize().expect("the file exists");
         writeln!(
             list,

@@ -12,7 +12,8 @@ use anyhow::{Context, Result, bail};
 pub struct Builtin {
     /// The name that stands for it where a checkpoint is taken (`teacher`, `student`).
     pub name: &'static str,
-    /// Hash of its files' names and contents (hex): the cache folder's suffix.
+    /// Hash of its files' names and contents, the README's aside (hex): the cache folder's
+    /// suffix.
     pub hash: &'static str,
     /// `(file name, contents)`.
     pub files: &'static [(&'static str, &'static [u8])],
