@@ -12,7 +12,7 @@ use anyhow::{Context, Result, bail};
 pub struct Builtin {
     /// The name that stands for it where a checkpoint is taken (`teacher`, `student`).
     pub name: &'static str,
-    /// Hash of its files' names and contents, the README's aside (hex): the cache folder's
+    /// Hash of its files' names and contents, all but the README (hex): the cache folder's
     /// suffix.
     pub hash: &'static str,
     /// `(file name, contents)`.
