@@ -44,26 +44,31 @@ pub fn resolve(arg: &Path) -> Result<Option<PathBuf>> {
     }
 }
 
-/// Unpacks again the built-in a path inside its cache folder belongs to, when that folder is
-/// gone (a cleared cache) and this binary carries the same content: a student's run names its
-/// built-in teacher by such a path.
-pub fn restore(path: &Path) -> Result<()> {
-    let Some(dir) = path.parent() else {
-        return Ok(());
+/// The path to read `path` by, where `path` may name a file of a built-in's cache folder
+/// (`…/NAME-HASH/FILE`, as a student's run names its built-in teacher): `path` itself when its
+/// folder exists or is no built-in's; else the folder is unpacked again from this binary (when
+/// it carries that content) where it was, or, where that cannot be written (the run came from
+/// another machine or user), into this machine's cache, and the path there is returned.
+pub fn restore(path: &Path) -> Result<PathBuf> {
+    let (Some(dir), Some(file)) = (path.parent(), path.file_name()) else {
+        return Ok(path.to_path_buf());
     };
     if dir.exists() {
-        return Ok(());
+        return Ok(path.to_path_buf());
     }
     let (Some(folder), Some(root)) = (dir.file_name().and_then(|n| n.to_str()), dir.parent())
     else {
-        return Ok(());
+        return Ok(path.to_path_buf());
     };
-    match BUILTINS
+    let Some(b) = BUILTINS
         .iter()
         .find(|b| folder == format!("{}-{}", b.name, b.hash))
-    {
-        Some(b) => unpack(b, root).map(|_| ()),
-        None => Ok(()),
+    else {
+        return Ok(path.to_path_buf());
+    };
+    match unpack(b, root) {
+        Ok(d) => Ok(d.join(file)),
+        Err(_) => Ok(unpack(b, &cache_root())?.join(file)),
     }
 }
 
@@ -149,12 +154,26 @@ mod tests {
     fn a_cleared_cache_folder_is_restored_from_the_binary() {
         let (_, root, dir) = unpacked_teacher();
         std::fs::remove_dir_all(&dir).unwrap();
-        restore(&dir.join("model_1")).unwrap();
+        assert_eq!(restore(&dir.join("model_1")).unwrap(), dir.join("model_1"));
         assert!(dir.join("config.toml").is_file());
         // A folder of another content is left alone.
         let other = root.path().join("teacher-0000000000000000");
-        restore(&other.join("model_1")).unwrap();
+        assert_eq!(
+            restore(&other.join("model_1")).unwrap(),
+            other.join("model_1")
+        );
         assert!(!other.exists());
+        // Where the folder cannot be written again (a file blocks its parent), the built-in is
+        // unpacked into this machine's cache instead.
+        let blocked = root.path().join("not-a-folder");
+        std::fs::write(&blocked, b"").unwrap();
+        let moved = blocked.join(dir.file_name().unwrap()).join("model_1");
+        let found = restore(&moved).unwrap();
+        assert_eq!(
+            found,
+            cache_root().join(dir.file_name().unwrap()).join("model_1")
+        );
+        assert!(found.with_file_name("config.toml").is_file());
     }
 
     #[test]

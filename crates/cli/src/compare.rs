@@ -61,8 +61,7 @@ pub fn run(args: &CompareArgs) -> Result<()> {
                 dir.display()
             )
         })?;
-        let t = PathBuf::from(&student.teacher);
-        crate::builtin::restore(&t)?;
+        let t = crate::builtin::restore(Path::new(&student.teacher))?;
         match &teacher {
             None => teacher = Some((t, cfg.clone())),
             Some((first, _)) if *first != t => bail!(

@@ -4,7 +4,7 @@
 //! actor's `scan_clean` switched to the noisy `scan`; the critic keeps its privileged view. The method, the teacher's checkpoint and α, β go into the run's
 //! `config.toml` (`[train.student]`), so `--resume` reattaches the same teacher.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use anyhow::{Context, Result, bail};
 use clap::ValueEnum;
@@ -102,8 +102,7 @@ pub fn attach_teacher(runner: &mut OnPolicyRunner, spec: &EnvSpec, fresh: bool) 
     let Some(s) = runner.config().student.clone() else {
         return Ok(());
     };
-    let stem = PathBuf::from(&s.teacher);
-    crate::builtin::restore(&stem)?;
+    let stem = crate::builtin::restore(Path::new(&s.teacher))?;
     let teacher = Teacher::from_checkpoint(&stem, spec)
         .with_context(|| format!("the student's teacher {}", stem.display()))?;
     if fresh && s.method.starts_from_teacher() {

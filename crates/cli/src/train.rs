@@ -81,6 +81,9 @@ pub fn run(args: &TrainArgs) -> Result<()> {
     std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
     let has_run = !checkpoints(out)?.is_empty();
     let resume = args.resume || (args.resume_or_start && has_run);
+    if resume && !has_run {
+        bail!("--resume: no checkpoint in {}", out.display());
+    }
     let mut cfg = run_config(args, resume)?;
     match (args.stage, resume) {
         (Stage::Student, false) => {
@@ -122,7 +125,7 @@ pub fn run(args: &TrainArgs) -> Result<()> {
             env.set_curriculum(curriculum)?;
             runner
         }
-        (false, true) => bail!("--resume: no checkpoint in {}", out.display()),
+        (false, true) => unreachable!("a resume without a checkpoint is refused above"),
         (true, false) => bail!(
             "{} already holds a run: pass --resume to continue it, or choose another --out",
             out.display()

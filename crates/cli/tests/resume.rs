@@ -201,3 +201,18 @@ fn init_from_starts_a_new_run_from_a_checkpoint_with_its_own_config() {
     assert!(!o.status.success());
     assert_eq!(stderr(&o).trim().lines().count(), 1, "{}", stderr(&o));
 }
+
+#[test]
+fn resuming_a_folder_without_a_checkpoint_says_so_for_either_stage() {
+    let dir = tempfile::tempdir().unwrap();
+    for stage in ["teacher", "student"] {
+        let o = train(
+            dir.path(),
+            &["--stage", stage, "--resume", "--iterations", "1"],
+        );
+        let err = stderr(&o);
+        assert!(!o.status.success());
+        assert!(err.contains("--resume: no checkpoint in"), "{stage}: {err}");
+        assert_eq!(err.trim().lines().count(), 1, "{stage}: {err}");
+    }
+}
