@@ -33,6 +33,10 @@ pub struct CompareArgs {
     /// Worker threads (default: RAYON_NUM_THREADS, else all cores).
     #[arg(long)]
     pub threads: Option<usize>,
+    /// Robot TOML the humanoid runs were trained with (as `dppo train --robot`); default: the
+    /// built-in humanoid.
+    #[arg(long)]
+    pub robot: Option<PathBuf>,
 }
 
 /// What `robustness.json` caches.
@@ -44,6 +48,9 @@ struct Cached {
     rows: Vec<(f64, f64, f64, f64)>,
     /// Success through the elevation-map pipeline at nominal settings (humanoid runs).
     map_success: Option<f64>,
+    /// The `--robot` file evaluated with (none: the built-in humanoid).
+    #[serde(default)]
+    robot: Option<String>,
 }
 
 const CACHE_FILE: &str = "robustness.json";
@@ -52,6 +59,7 @@ pub fn run(args: &CompareArgs) -> Result<()> {
     dppo_nn::memory::keep_freed_memory();
     crate::runtime::init_threads(args.threads)?;
     let mut runs = Vec::new();
+    let robot = args.robot.as_deref();
     let mut teacher: Option<(PathBuf, Config)> = None;
     for dir in &args.runs {
         let cfg = read_config(dir)?;
@@ -78,7 +86,7 @@ pub fn run(args: &CompareArgs) -> Result<()> {
         let meta = checkpoint::read_meta(&stem)?;
         let budget =
             cfg.runner.iterations * (cfg.env.num_envs * cfg.train.num_steps_per_env) as u64;
-        let (rows, map_success) = robustness(dir, &cfg, &stem)?;
+        let (rows, map_success) = robustness(dir, &cfg, &stem, robot)?;
         runs.push((
             dir.display().to_string(),
             RunResult {
@@ -103,8 +111,8 @@ pub fn run(args: &CompareArgs) -> Result<()> {
         );
     }
     let (teacher_stem, cfg) = teacher.expect("at least one run");
-    let teacher_runner = load(&cfg, &teacher_stem)?;
-    let teacher_return = evaluate(&cfg, &teacher_runner, 1.0)?.1;
+    let teacher_runner = load(&cfg, &teacher_stem, robot)?;
+    let teacher_return = evaluate(&cfg, &teacher_runner, 1.0, robot)?.1;
     let table = Comparison::new(&runs, teacher_return)?;
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("cannot create {}", args.out.display()))?;
@@ -128,6 +136,14 @@ pub fn run(args: &CompareArgs) -> Result<()> {
     Ok(())
 }
 
+/// The humanoid `--robot` names, or the built-in one.
+fn robot_description(robot: Option<&Path>) -> Result<dppo_locomotion::RobotDescription> {
+    crate::runtime::robot(&crate::CommonArgs {
+        robot: robot.map(Path::to_path_buf),
+        ..Default::default()
+    })
+}
+
 fn read_config(dir: &Path) -> Result<Config> {
     let p = dir.join(CONFIG_FILE);
     let text = std::fs::read_to_string(&p)
@@ -149,7 +165,7 @@ fn curve(dir: &Path) -> Result<Vec<(u64, f64)>> {
 }
 
 /// The checkpoint's learner for the env of `cfg`.
-fn load(cfg: &Config, stem: &Path) -> Result<OnPolicyRunner> {
+fn load(cfg: &Config, stem: &Path, robot: Option<&Path>) -> Result<OnPolicyRunner> {
     match cfg.task {
         Task::PitJumper => {
             use dppo_vecenv::VecEnv;
@@ -158,15 +174,19 @@ fn load(cfg: &Config, stem: &Path) -> Result<OnPolicyRunner> {
         }
         Task::Humanoid => {
             crate::runtime::check_mujoco()?;
-            let robot = crate::runtime::robot(&crate::CommonArgs::default())?;
-            crate::policy::load_policy(cfg, &robot, stem)
+            crate::policy::load_policy(cfg, &robot_description(robot)?, stem)
         }
     }
 }
 
 /// `(success, mean return, tracking error vx)` of `runner` at `scale` × the run's nominal noise
 /// (the task's evaluation suite).
-fn evaluate(cfg: &Config, runner: &OnPolicyRunner, scale: f64) -> Result<(f64, f64, f64)> {
+fn evaluate(
+    cfg: &Config,
+    runner: &OnPolicyRunner,
+    scale: f64,
+    robot: Option<&Path>,
+) -> Result<(f64, f64, f64)> {
     match cfg.task {
         Task::PitJumper => {
             let (s, r) = crate::pit_jumper::evaluate(
@@ -177,8 +197,7 @@ fn evaluate(cfg: &Config, runner: &OnPolicyRunner, scale: f64) -> Result<(f64, f
             Ok((s, r, f64::NAN))
         }
         Task::Humanoid => {
-            let robot = crate::runtime::robot(&crate::CommonArgs::default())?;
-            let r = train::evaluate(cfg, &robot, runner, scale)?;
+            let r = train::evaluate(cfg, &robot_description(robot)?, runner, scale)?;
             Ok((r.success_rate, r.mean_return, r.tracking_error_vx))
         }
     }
@@ -189,7 +208,13 @@ type Rows = Vec<(f64, f64, f64, f64)>;
 
 /// The final policy at every noise scale and (humanoid runs) through the elevation map, from
 /// the run's cache when it holds this checkpoint.
-fn robustness(dir: &Path, cfg: &Config, stem: &Path) -> Result<(Rows, Option<f64>)> {
+fn robustness(
+    dir: &Path,
+    cfg: &Config,
+    stem: &Path,
+    robot: Option<&Path>,
+) -> Result<(Rows, Option<f64>)> {
+    let robot_name = robot.map(|p| p.display().to_string());
     let name = stem
         .file_name()
         .map(|n| n.to_string_lossy().into_owned())
@@ -201,20 +226,21 @@ fn robustness(dir: &Path, cfg: &Config, stem: &Path) -> Result<(Rows, Option<f64
         && c.episodes == cfg.runner.eval_episodes
         && c.rows.iter().map(|r| r.0).eq(NOISE_SCALES)
         && c.map_success.is_some() == (cfg.task == Task::Humanoid)
+        && c.robot == robot_name
     {
         return Ok((c.rows, c.map_success));
     }
-    let runner = load(cfg, stem)?;
+    let runner = load(cfg, stem, robot)?;
     let rows = NOISE_SCALES
         .iter()
-        .map(|&k| evaluate(cfg, &runner, k).map(|(s, r, t)| (k, s, r, t)))
+        .map(|&k| evaluate(cfg, &runner, k, robot).map(|(s, r, t)| (k, s, r, t)))
         .collect::<Result<Vec<_>>>()?;
     let map_success = match cfg.task {
         Task::PitJumper => None,
         Task::Humanoid => {
             let mut map = cfg.clone();
             map.env.perception.source = dppo_locomotion::config::ScanSource::ElevationMap;
-            Some(evaluate(&map, &runner, 1.0)?.0)
+            Some(evaluate(&map, &runner, 1.0, robot)?.0)
         }
     };
     let c = Cached {
@@ -222,6 +248,7 @@ fn robustness(dir: &Path, cfg: &Config, stem: &Path) -> Result<(Rows, Option<f64
         episodes: cfg.runner.eval_episodes,
         rows: rows.clone(),
         map_success,
+        robot: robot_name,
     };
     train::write_atomic(&cache, &serde_json::to_vec_pretty(&c)?)?;
     Ok((rows, map_success))

@@ -68,6 +68,21 @@ fn the_pipeline_evaluates_plays_and_continues_the_built_in_teacher() {
         .find(|l| l.starts_with("teacher = "))
         .unwrap_or_else(|| panic!("no teacher in {cfg}"));
     assert!(teacher.contains("cache/teacher-"), "{teacher}");
+    // `dppo compare` evaluates humanoid runs with the robot they were trained with.
+    let o = dppo_in(&cache)
+        .args(["compare", "--robot"])
+        .arg(dir.path().join("missing-robot.toml"))
+        .arg(&student)
+        .arg("--out")
+        .arg(dir.path().join("cmp"))
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !o.status.success() && err.contains("missing-robot.toml"),
+        "{err}"
+    );
+    assert_eq!(err.trim().lines().count(), 1, "{err}");
     let args = [
         "pipeline",
         "--terrain",
