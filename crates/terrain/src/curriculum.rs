@@ -344,6 +344,26 @@ mod tests {
         }
     }
 
+    /// The ceiling of the mean level: robots that cross every tile they are given climb one
+    /// level per episode and restart at a random level from the top, so level `k` holds robots
+    /// in proportion to `k + 1` and the mean settles at `Σ k(k+1) / Σ (k+1)` = 6.0 of 0–9.
+    #[test]
+    fn a_policy_that_crosses_every_tile_settles_at_a_mean_level_of_six() {
+        let mut curriculum = at_level(0, 1000);
+        assert_eq!(curriculum.num_levels, 10);
+        let mut means = Vec::new();
+        for episode in 0..400 {
+            for env in 0..curriculum.num_envs() {
+                curriculum.update(env, 10.0, 4.0);
+            }
+            if episode >= 200 {
+                means.push(curriculum.mean_level());
+            }
+        }
+        let mean = means.iter().sum::<f64>() / means.len() as f64;
+        assert!((mean - 6.0).abs() < 0.05, "{mean}");
+    }
+
     #[test]
     fn same_seed_same_levels_different_seed_different_levels() {
         let (mut a, mut b, mut c) = (at_level(5, 64), at_level(5, 64), at_level(5, 64));
