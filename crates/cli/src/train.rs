@@ -151,6 +151,15 @@ pub fn run(args: &TrainArgs) -> Result<()> {
 
     let total = cfg.runner.iterations;
     let start = runner.iteration();
+    if let Some(from) = &args.init_from
+        && !resume
+        && start >= total
+    {
+        bail!(
+            "--iterations {total}: {} is at iteration {start} and a run started from it counts on from there; pass --iterations above {start}",
+            from.display()
+        );
+    }
     println!(
         "train --stage {}: {} envs × {} steps, {} threads, iterations {start}→{total}, out {}",
         match &cfg.train.student {

@@ -190,6 +190,28 @@ fn init_from_starts_a_new_run_from_a_checkpoint_with_its_own_config() {
         "3 × 4 × 8 env steps"
     );
     assert!(sidecar.contains("0.002"), "the new run's settings");
+    // A run length that is not past the checkpoint's iteration would train nothing.
+    let o = dppo()
+        .args([
+            "train",
+            "--threads",
+            "2",
+            "--iterations",
+            "2",
+            "--init-from",
+        ])
+        .arg(&first)
+        .arg("--out")
+        .arg(dir.path().join("short"))
+        .args(["--envs", "4", "--set", "train.num_steps_per_env=8"])
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    assert!(
+        stderr(&o).contains("pass --iterations above 2"),
+        "{}",
+        stderr(&o)
+    );
     // A path that is no checkpoint is a one-line error.
     let o = dppo()
         .args(["train", "--iterations", "1", "--init-from"])

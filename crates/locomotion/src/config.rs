@@ -328,6 +328,14 @@ pub struct RewardConfig {
     pub swing_clearance: Term,
     /// Peak of the clearance profile at mid-swing (m).
     pub swing_clearance_height: f64,
+    /// x = number of feet in contact that stand on an edge: the terrain under the foot (its
+    /// contact geoms' centres and [`crate::rewards::EDGE_REACH`] around them) spans more than
+    /// `feet_edge_height`. Parkour set-ups' `feet_edge` term: a foot put on a ditch's or a
+    /// step's rim costs before the slip it leads to. Not one of the paper's rewards: weight 0
+    /// by default.
+    pub feet_edge: Term,
+    /// Height range under a foot from which it stands on an edge (m).
+    pub feet_edge_height: f64,
     /// Reward per step on the step that fails (not scaled by dt).
     pub termination: f64,
     /// Clip the per-step sum at zero before the termination term (legged_gym).
@@ -364,6 +372,8 @@ impl Default for RewardConfig {
             swing_reference_stride: 0.0,
             swing_clearance: term(0.0, 0.0),
             swing_clearance_height: 0.1,
+            feet_edge: term(0.0, 0.0),
+            feet_edge_height: 0.05,
             termination: -2.0,
             only_positive: true,
         }

@@ -11,7 +11,7 @@ use crate::config::{RewardConfig, Term};
 use crate::gait::{GaitClock, VonMisesCdf};
 
 /// Names of the reward terms, in the order of [`RewardTerms::values`].
-pub const TERM_NAMES: [&str; 20] = [
+pub const TERM_NAMES: [&str; 21] = [
     "tracking_x",
     "tracking_y",
     "tracking_yaw",
@@ -32,7 +32,12 @@ pub const TERM_NAMES: [&str; 20] = [
     "contact_schedule",
     "swing_reference",
     "swing_clearance",
+    "feet_edge",
 ];
+
+/// How far around a foot's contact geoms the terrain is read for [`feet_on_edges`] (m): half
+/// the default foot's width, so the samples cover the sole.
+pub const EDGE_REACH: f64 = 0.05;
 
 /// Number of reward terms.
 pub const NUM_TERMS: usize = TERM_NAMES.len();
@@ -80,6 +85,8 @@ pub struct RewardState<'a> {
     /// Height of each foot's lowest point above the terrain under it (m); empty when no term
     /// reads it.
     pub foot_clearance: &'a [f64],
+    /// Height range of the terrain under each foot (m); empty when no term reads it.
+    pub foot_terrain_range: &'a [f64],
     /// Penalised bodies in contact.
     pub collisions: usize,
     /// The gait clock.
@@ -166,6 +173,11 @@ pub fn compute(cfg: &RewardConfig, vm: &VonMisesCdf, s: &RewardState<'_>) -> Rew
         0.0
     } else {
         cfg.swing_clearance.eval(swing_clearance_deficit(cfg, s))
+    };
+    v[20] = if cfg.feet_edge.weight == 0.0 {
+        0.0
+    } else {
+        cfg.feet_edge.eval(feet_on_edges(cfg, s) as f64)
     };
     RewardTerms { values: v }
 }
@@ -260,6 +272,16 @@ pub fn swing_clearance_deficit(cfg: &RewardConfig, s: &RewardState<'_>) -> f64 {
         .sum()
 }
 
+/// Feet in contact (force above `contact_threshold`) whose terrain spans more than
+/// `feet_edge_height`: standing on a rim, half over a ditch or a step.
+pub fn feet_on_edges(cfg: &RewardConfig, s: &RewardState<'_>) -> usize {
+    s.foot_force
+        .iter()
+        .zip(s.foot_terrain_range)
+        .filter(|&(&force, &range)| force > cfg.contact_threshold && range > cfg.feet_edge_height)
+        .count()
+}
+
 /// Total distance of joint positions outside their soft limits (rad).
 pub fn limit_violation(q: &[f64], soft: &[[f64; 2]]) -> f64 {
     q.iter()
@@ -302,6 +324,7 @@ mod tests {
         force: Vec<f64>,
         speed: Vec<f64>,
         clearance: Vec<f64>,
+        terrain_range: Vec<f64>,
         action: Vec<f64>,
     }
 
@@ -321,6 +344,7 @@ mod tests {
                 force: vec![0.0, 1.0],
                 speed: vec![0.0, 0.0],
                 clearance: vec![0.0, 0.0],
+                terrain_range: vec![0.0, 0.0],
                 action: vec![0.0; 4],
             }
         }
@@ -345,6 +369,7 @@ mod tests {
                 foot_force: &self.force,
                 foot_speed: &self.speed,
                 foot_clearance: &self.clearance,
+                foot_terrain_range: &self.terrain_range,
                 collisions: 0,
                 gait: &self.gait,
                 leg_offsets: &[0.0, 0.5],
@@ -482,6 +507,31 @@ mod tests {
         assert!(wrong_foot < -0.99, "{wrong_foot}");
         // Off by default: the shipped rewards are the paper's.
         assert_eq!(terms(&f).values[idx("contact_schedule")], 0.0);
+    }
+
+    #[test]
+    fn feet_edge_penalises_a_loaded_foot_on_a_rim_only() {
+        let cfg = RewardConfig {
+            feet_edge: term(-1.0, 0.0),
+            feet_edge_height: 0.05,
+            ..Default::default()
+        };
+        let vm = VonMisesCdf::new(50.0);
+        let mut f = Fixture::new();
+        f.force = vec![1.0, 0.0];
+        let edge = |f: &Fixture| compute(&cfg, &vm, &f.state()).values[idx("feet_edge")];
+        // Both feet on even ground.
+        f.terrain_range = vec![0.01, 0.01];
+        assert_eq!(edge(&f), 0.0);
+        // The loaded foot half over a ditch: one foot on an edge.
+        f.terrain_range = vec![0.30, 0.01];
+        assert_eq!(edge(&f), -1.0);
+        // Over the edge but in the air: nothing.
+        f.terrain_range = vec![0.01, 0.30];
+        assert_eq!(edge(&f), 0.0);
+        // Off by default.
+        f.terrain_range = vec![0.30, 0.30];
+        assert_eq!(terms(&f).values[idx("feet_edge")], 0.0);
     }
 
     #[test]

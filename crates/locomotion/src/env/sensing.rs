@@ -234,6 +234,27 @@ pub fn foot_clearance(data: &Data, geoms: &[usize], field: &Heightfield) -> f64 
         .fold(f64::INFINITY, f64::min)
 }
 
+/// Height range (m) of the terrain under a foot: max − min over its contact geoms' centres and
+/// `reach` in front, behind and to either side of each.
+pub fn foot_terrain_range(data: &Data, geoms: &[usize], field: &Heightfield, reach: f64) -> f64 {
+    let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
+    for &g in geoms {
+        let p = data.geom_xpos()[g];
+        for (dx, dy) in [
+            (0.0, 0.0),
+            (reach, 0.0),
+            (-reach, 0.0),
+            (0.0, reach),
+            (0.0, -reach),
+        ] {
+            let h = field.height_at(p[0] + dx, p[1] + dy);
+            lo = lo.min(h);
+            hi = hi.max(h);
+        }
+    }
+    if hi >= lo { hi - lo } else { 0.0 }
+}
+
 /// Speed (m/s) and heading (rad) of each foot.
 pub fn feet(data: &Data, index: &RobotIndex, speed: &mut [f64], yaw: &mut [f64]) {
     let xmat = data.xmat();

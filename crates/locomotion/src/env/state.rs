@@ -143,6 +143,8 @@ pub struct EnvState {
     foot_yaw: Vec<f64>,
     /// Lowest point of each foot above the terrain under it; filled only when a reward reads it.
     foot_clearance: Vec<f64>,
+    /// Height range of the terrain under each foot, when the `feet_edge` term reads it.
+    foot_terrain_range: Vec<f64>,
     /// Contact force per foot in body weights (from the last `sense`).
     foot_force_bw: Vec<f64>,
     /// Base height above the terrain under it (from the last `sense`).
@@ -211,6 +213,7 @@ impl EnvState {
             foot_speed: vec![0.0; nf],
             foot_yaw: vec![0.0; nf],
             foot_clearance: Vec::new(),
+            foot_terrain_range: Vec::new(),
             foot_force_bw: vec![0.0; nf],
             base_height: 0.0,
             contacts: ContactSummary {
@@ -463,6 +466,13 @@ impl EnvState {
                     .map(|f| sensing::foot_clearance(&self.data, &f.geoms, field)),
             );
         }
+        if cfg.rewards.feet_edge.weight != 0.0 {
+            let field = world.terrain.field();
+            self.foot_terrain_range.clear();
+            self.foot_terrain_range.extend(idx.feet.iter().map(|f| {
+                sensing::foot_terrain_range(&self.data, &f.geoms, field, rewards::EDGE_REACH)
+            }));
+        }
         self.gait.advance(world.dt);
         self.tally.step += 1;
         self.since_push += world.dt;
@@ -500,6 +510,7 @@ impl EnvState {
                 foot_force: &self.foot_force_bw,
                 foot_speed: &self.foot_speed,
                 foot_clearance: &self.foot_clearance,
+                foot_terrain_range: &self.foot_terrain_range,
                 collisions: self.contacts.penalised,
                 gait: &self.gait,
                 leg_offsets: &cfg.gait.leg_offsets,
