@@ -13,6 +13,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
 use clap::Args;
+use dppo_locomotion::RobotDescription;
 use dppo_metrics::plot::{Series, line_chart};
 use dppo_rl::comparison::{Comparison, NOISE_SCALES, REACH_FRACTION, RunResult};
 use dppo_rl::{OnPolicyRunner, checkpoint};
@@ -59,7 +60,12 @@ pub fn run(args: &CompareArgs) -> Result<()> {
     dppo_nn::memory::keep_freed_memory();
     crate::runtime::init_threads(args.threads)?;
     let mut runs = Vec::new();
-    let robot = args.robot.as_deref();
+    // Read once: every evaluation of every run uses it.
+    let robot = crate::runtime::robot(&crate::CommonArgs {
+        robot: args.robot.clone(),
+        ..Default::default()
+    })?;
+    let robot_name = args.robot.as_ref().map(|p| p.display().to_string());
     let mut teacher: Option<(PathBuf, Config)> = None;
     for dir in &args.runs {
         let cfg = read_config(dir)?;
@@ -86,7 +92,7 @@ pub fn run(args: &CompareArgs) -> Result<()> {
         let meta = checkpoint::read_meta(&stem)?;
         let budget =
             cfg.runner.iterations * (cfg.env.num_envs * cfg.train.num_steps_per_env) as u64;
-        let (rows, map_success) = robustness(dir, &cfg, &stem, robot)?;
+        let (rows, map_success) = robustness(dir, &cfg, &stem, &robot, robot_name.as_deref())?;
         runs.push((
             dir.display().to_string(),
             RunResult {
@@ -111,8 +117,8 @@ pub fn run(args: &CompareArgs) -> Result<()> {
         );
     }
     let (teacher_stem, cfg) = teacher.expect("at least one run");
-    let teacher_runner = load(&cfg, &teacher_stem, robot)?;
-    let teacher_return = evaluate(&cfg, &teacher_runner, 1.0, robot)?.1;
+    let teacher_runner = load(&cfg, &teacher_stem, &robot)?;
+    let teacher_return = evaluate(&cfg, &teacher_runner, 1.0, &robot)?.1;
     let table = Comparison::new(&runs, teacher_return)?;
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("cannot create {}", args.out.display()))?;
@@ -136,14 +142,6 @@ pub fn run(args: &CompareArgs) -> Result<()> {
     Ok(())
 }
 
-/// The humanoid `--robot` names, or the built-in one.
-fn robot_description(robot: Option<&Path>) -> Result<dppo_locomotion::RobotDescription> {
-    crate::runtime::robot(&crate::CommonArgs {
-        robot: robot.map(Path::to_path_buf),
-        ..Default::default()
-    })
-}
-
 fn read_config(dir: &Path) -> Result<Config> {
     let p = dir.join(CONFIG_FILE);
     let text = std::fs::read_to_string(&p)
@@ -165,7 +163,7 @@ fn curve(dir: &Path) -> Result<Vec<(u64, f64)>> {
 }
 
 /// The checkpoint's learner for the env of `cfg`.
-fn load(cfg: &Config, stem: &Path, robot: Option<&Path>) -> Result<OnPolicyRunner> {
+fn load(cfg: &Config, stem: &Path, robot: &RobotDescription) -> Result<OnPolicyRunner> {
     match cfg.task {
         Task::PitJumper => {
             use dppo_vecenv::VecEnv;
@@ -174,7 +172,7 @@ fn load(cfg: &Config, stem: &Path, robot: Option<&Path>) -> Result<OnPolicyRunne
         }
         Task::Humanoid => {
             crate::runtime::check_mujoco()?;
-            crate::policy::load_policy(cfg, &robot_description(robot)?, stem)
+            crate::policy::load_policy(cfg, robot, stem)
         }
     }
 }
@@ -185,7 +183,7 @@ fn evaluate(
     cfg: &Config,
     runner: &OnPolicyRunner,
     scale: f64,
-    robot: Option<&Path>,
+    robot: &RobotDescription,
 ) -> Result<(f64, f64, f64)> {
     match cfg.task {
         Task::PitJumper => {
@@ -197,7 +195,7 @@ fn evaluate(
             Ok((s, r, f64::NAN))
         }
         Task::Humanoid => {
-            let r = train::evaluate(cfg, &robot_description(robot)?, runner, scale)?;
+            let r = train::evaluate(cfg, robot, runner, scale)?;
             Ok((r.success_rate, r.mean_return, r.tracking_error_vx))
         }
     }
@@ -212,9 +210,9 @@ fn robustness(
     dir: &Path,
     cfg: &Config,
     stem: &Path,
-    robot: Option<&Path>,
+    robot: &RobotDescription,
+    robot_name: Option<&str>,
 ) -> Result<(Rows, Option<f64>)> {
-    let robot_name = robot.map(|p| p.display().to_string());
     let name = stem
         .file_name()
         .map(|n| n.to_string_lossy().into_owned())
@@ -226,7 +224,7 @@ fn robustness(
         && c.episodes == cfg.runner.eval_episodes
         && c.rows.iter().map(|r| r.0).eq(NOISE_SCALES)
         && c.map_success.is_some() == (cfg.task == Task::Humanoid)
-        && c.robot == robot_name
+        && c.robot.as_deref() == robot_name
     {
         return Ok((c.rows, c.map_success));
     }
@@ -248,7 +246,7 @@ fn robustness(
         episodes: cfg.runner.eval_episodes,
         rows: rows.clone(),
         map_success,
-        robot: robot_name,
+        robot: robot_name.map(str::to_owned),
     };
     train::write_atomic(&cache, &serde_json::to_vec_pretty(&c)?)?;
     Ok((rows, map_success))

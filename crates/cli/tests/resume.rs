@@ -191,21 +191,19 @@ fn init_from_starts_a_new_run_from_a_checkpoint_with_its_own_config() {
     );
     assert!(sidecar.contains("0.002"), "the new run's settings");
     // A run length that is not past the checkpoint's iteration would train nothing.
-    let o = dppo()
-        .args([
-            "train",
-            "--threads",
-            "2",
+    let o = train(
+        &dir.path().join("short"),
+        &[
             "--iterations",
             "2",
             "--init-from",
-        ])
-        .arg(&first)
-        .arg("--out")
-        .arg(dir.path().join("short"))
-        .args(["--envs", "4", "--set", "train.num_steps_per_env=8"])
-        .output()
-        .unwrap();
+            first.to_str().unwrap(),
+            "--envs",
+            "4",
+            "--set",
+            "train.num_steps_per_env=8",
+        ],
+    );
     assert!(!o.status.success());
     assert!(
         stderr(&o).contains("pass --iterations above 2"),
