@@ -32,6 +32,14 @@ pub fn init_threads(threads: Option<usize>) -> Result<usize> {
         if t == 0 {
             bail!("--threads must be ≥ 1");
         }
+        // candle sizes its own pool of spinning workers (element-wise ops) from these
+        // variables, not from rayon's pool: without them a `--threads 1` run kept a second
+        // core busy.
+        // SAFETY: set before any thread of this process is started.
+        unsafe {
+            std::env::set_var("RAYON_NUM_THREADS", t.to_string());
+            std::env::set_var("CANDLE_NUM_THREADS", t.to_string());
+        }
         b = b.num_threads(t);
     }
     b.build_global().context("cannot start the thread pool")?;

@@ -66,7 +66,7 @@ fn main() -> dppo_rl::Result<()> {
     let args: Vec<String> = std::env::args().skip(1).collect();
     let n: usize = args.first().and_then(|s| s.parse().ok()).unwrap_or(6144);
     let reps: usize = args.get(1).and_then(|s| s.parse().ok()).unwrap_or(5);
-    let threads = candle_core::utils::get_num_threads();
+    let threads = rayon::current_num_threads();
     println!("batch {n}, {threads} threads, median of {reps}");
     let mut rng = ChaCha8Rng::seed_from_u64(0);
     let mut store = ParamStore::new(DType::F32);

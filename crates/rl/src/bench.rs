@@ -167,7 +167,7 @@ pub fn learn_benchmark(cfg: &LearnBenchConfig) -> Result<LearnBench> {
     let update_samples_per_s = samples / median(&update_runs_s);
     let inference_samples_per_s = b as f64 / median(&inference_runs_s);
     Ok(LearnBench {
-        threads: candle_core::utils::get_num_threads(),
+        threads: rayon::current_num_threads(),
         batch: b,
         transitions,
         minibatch_size: transitions / cfg.ppo.num_mini_batches.max(1),

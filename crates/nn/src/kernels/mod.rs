@@ -217,7 +217,8 @@ pub(crate) fn matmul_serial<T: Float>(
     unsafe { gemm_raw(1, shape, dst.as_mut_ptr(), accumulate, lhs, rhs) }
 }
 
-/// `lhs[m × k] · rhs[k × n]` as a new row-major vector, on candle's thread count. The product is
+/// `lhs[m × k] · rhs[k × n]` as a new row-major vector, on the current rayon pool's threads
+/// (candle's own count reads `RAYON_NUM_THREADS` only, so it ignored `--threads`). The product is
 /// written straight into fresh capacity: zero-filling buffers of tens of megabytes that gemm
 /// overwrites at once cost about 7% of a PPO update (measured with `dppo bench learn`).
 pub(crate) fn matmul_new<T: Float>(
@@ -225,7 +226,7 @@ pub(crate) fn matmul_new<T: Float>(
     lhs: MatRef<'_, T>,
     rhs: MatRef<'_, T>,
 ) -> Vec<T> {
-    let threads = candle_core::utils::get_num_threads();
+    let threads = rayon::current_num_threads();
     let len = shape.0 * shape.1;
     let mut v = Vec::with_capacity(len);
     // SAFETY: the capacity is `len` and the new vector aliases nothing; without `accumulate`

@@ -55,11 +55,60 @@ fn bias_act_body<T: Float>(act: Activation, rows: &mut [T], bias: &[T]) {
     }
 }
 
+/// The f32 lanes of the widest vector register (AVX-512), to which the row passes align.
+const LANES: usize = 16;
+
+/// `v` repeated to the shortest length that is a multiple of both its length and [`LANES`]
+/// (`v` itself when its length already is one).
+///
+/// The passes walk the rows a tile at a time against it: a loop over rows of a width that is
+/// not a multiple of the vector width (30, 20, 10 in the history encoder) ran its last few
+/// columns scalar, about two thirds of the time of `bias_act` at 30 columns.
+fn tile<T: Copy>(v: &[T]) -> std::borrow::Cow<'_, [T]> {
+    let n = v.len();
+    if n == tile_len(n) {
+        return std::borrow::Cow::Borrowed(v);
+    }
+    std::borrow::Cow::Owned(v.repeat(tile_len(n) / n))
+}
+
+/// The length of [`tile`]'s result for `n` values.
+fn tile_len(n: usize) -> usize {
+    n / gcd(n, LANES) * LANES
+}
+
+fn gcd(mut a: usize, mut b: usize) -> usize {
+    while b != 0 {
+        (a, b) = (b, a % b);
+    }
+    a
+}
+
 #[inline(always)]
 fn each_row<T: Float>(rows: &mut [T], bias: &[T], f: impl Fn(T) -> T) {
-    for row in rows.chunks_exact_mut(bias.len()) {
+    if bias.is_empty() {
+        return;
+    }
+    let tiled = tile(bias);
+    let mut tiles = rows.chunks_exact_mut(tiled.len());
+    for t in &mut tiles {
+        for (y, &b) in t.iter_mut().zip(tiled.iter()) {
+            *y = f(*y + b);
+        }
+    }
+    for row in tiles.into_remainder().chunks_exact_mut(bias.len()) {
         for (y, &b) in row.iter_mut().zip(bias) {
             *y = f(*y + b);
+        }
+    }
+}
+
+/// Adds a tile's column sums (`tile_sums`, a whole number of rows `cols` wide) into `colsum`,
+/// row by row in order.
+fn fold_tile_sums<T: Float>(tile_sums: &[T], colsum: &mut [T]) {
+    for row in tile_sums.chunks_exact(colsum.len()) {
+        for (s, &v) in colsum.iter_mut().zip(row) {
+            *s += v;
         }
     }
 }
@@ -77,12 +126,28 @@ fn grad_colsum_body<T: Float>(act: Activation, y: &[T], g: &mut [T], colsum: &mu
 
 #[inline(always)]
 fn grad_rows<T: Float>(y: &[T], g: &mut [T], colsum: &mut [T], cols: usize, d: impl Fn(T) -> T) {
-    for (yr, gr) in y.chunks_exact(cols).zip(g.chunks_exact_mut(cols)) {
-        for ((&y, g), s) in yr.iter().zip(gr.iter_mut()).zip(colsum.iter_mut()) {
+    let n = y.len().min(g.len());
+    let (y, g) = (&y[..n], &mut g[..n]);
+    let width = tile_len(cols);
+    let mut sums = vec![T::ZERO; width];
+    let mut tiles = y.chunks_exact(width).zip(g.chunks_exact_mut(width));
+    for (yt, gt) in &mut tiles {
+        for ((&y, g), s) in yt.iter().zip(gt.iter_mut()).zip(sums.iter_mut()) {
             *g *= d(y);
             *s += *g;
         }
     }
+    let full = y.len() / width * width;
+    for (yr, gr) in y[full..]
+        .chunks_exact(cols)
+        .zip(g[full..].chunks_exact_mut(cols))
+    {
+        for ((&y, g), s) in yr.iter().zip(gr.iter_mut()).zip(sums.iter_mut()) {
+            *g *= d(y);
+            *s += *g;
+        }
+    }
+    fold_tile_sums(&sums, colsum);
 }
 
 #[inline(always)]
@@ -110,16 +175,32 @@ fn grad_rows_from<T: Float>(
     d: impl Fn(T) -> T,
 ) {
     let cols = colsum.len();
-    for ((yr, gi), gr) in y
-        .chunks_exact(cols)
-        .zip(g_in.chunks_exact(cols))
-        .zip(g.chunks_exact_mut(cols))
-    {
-        for (((&y, &gi), g), s) in yr.iter().zip(gi).zip(gr.iter_mut()).zip(colsum.iter_mut()) {
+    let n = y.len().min(g_in.len()).min(g.len());
+    let (y, g_in, g) = (&y[..n], &g_in[..n], &mut g[..n]);
+    let width = tile_len(cols);
+    let mut sums = vec![T::ZERO; width];
+    let mut tiles = y
+        .chunks_exact(width)
+        .zip(g_in.chunks_exact(width))
+        .zip(g.chunks_exact_mut(width));
+    for ((yt, gi), gt) in &mut tiles {
+        for (((&y, &gi), g), s) in yt.iter().zip(gi).zip(gt.iter_mut()).zip(sums.iter_mut()) {
             *g = gi * d(y);
             *s += *g;
         }
     }
+    let full = y.len() / width * width;
+    for ((yr, gi), gr) in y[full..]
+        .chunks_exact(cols)
+        .zip(g_in[full..].chunks_exact(cols))
+        .zip(g[full..].chunks_exact_mut(cols))
+    {
+        for (((&y, &gi), g), s) in yr.iter().zip(gi).zip(gr.iter_mut()).zip(sums.iter_mut()) {
+            *g = gi * d(y);
+            *s += *g;
+        }
+    }
+    fold_tile_sums(&sums, colsum);
 }
 
 #[inline(always)]
@@ -252,6 +333,48 @@ mod tests {
             .collect();
         for (a, b) in s1.iter().zip(&want) {
             assert!((*a as f64 - b).abs() < 1e-3, "{a} vs {b}");
+        }
+    }
+
+    /// The tiled passes give every element what the plain per-row loop gives, at widths that
+    /// are and are not multiples of the vector width and with rows left over after the tiles.
+    #[test]
+    fn tiled_passes_match_the_per_element_definition() {
+        for cols in [1, 7, 16, 20, 30, 33, 512] {
+            for rows in [1, 13, 3 * BLOCK_ROWS + 5] {
+                let x: Vec<f64> = (0..rows * cols)
+                    .map(|i| ((i * 37 % 101) as f64 - 50.0) / 30.0)
+                    .collect();
+                let bias: Vec<f64> = (0..cols).map(|j| (j as f64 - 3.0) / 7.0).collect();
+                let mut y = x.clone();
+                bias_act(Activation::Elu, &mut y, &bias);
+                for (i, (&yi, &xi)) in y.iter().zip(&x).enumerate() {
+                    let want = act_value(Activation::Elu, xi + bias[i % cols]);
+                    assert_eq!(yi, want, "bias_act {cols} × {rows} at {i}");
+                }
+                let g_in: Vec<f64> = (0..rows * cols)
+                    .map(|i| ((i * 53 % 97) as f64 - 48.0) / 17.0)
+                    .collect();
+                let (g, sums) = grad_colsum_from(Activation::Elu, &y, &g_in, cols);
+                let mut want_sums = vec![0.0; cols];
+                for (i, &gi) in g.iter().enumerate() {
+                    assert_eq!(gi, g_in[i] * act_grad(Activation::Elu, y[i]), "grad at {i}");
+                    want_sums[i % cols] += gi;
+                }
+                for (a, b) in sums.iter().zip(&want_sums) {
+                    assert!(
+                        (a - b).abs() < 1e-9,
+                        "column sum {a} vs {b} ({cols} × {rows})"
+                    );
+                }
+                let mut g2 = g_in.clone();
+                let mut sums2 = vec![0.0; cols];
+                grad_colsum_block(Activation::Elu, &y, &mut g2, &mut sums2);
+                assert_eq!(g2, g, "grad_colsum_block {cols} × {rows}");
+                for (a, b) in sums2.iter().zip(&want_sums) {
+                    assert!((a - b).abs() < 1e-9, "block column sum {a} vs {b}");
+                }
+            }
         }
     }
 }
