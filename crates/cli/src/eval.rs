@@ -64,6 +64,9 @@ struct Report<'a> {
     perception: &'static str,
     seed: u64,
     scan_error: ScanError,
+    /// Bodies of the robot's termination list whose touch this config does not end the
+    /// episode on (`env.termination.penalise_only`); the strict columns judge without them.
+    excused_contacts: &'a [String],
     rows: &'a [EvalRow],
 }
 
@@ -200,6 +203,7 @@ pub fn run(args: &EvalArgs) -> Result<()> {
         },
         seed: cfg.seed,
         scan_error: errors.summary(),
+        excused_contacts: &cfg.env.termination.penalise_only,
         rows: &rows,
     };
     if let Some(path) = &args.save_json {
@@ -267,13 +271,28 @@ fn markdown(r: &Report<'_>) -> String {
         100.0 * e.over_5cm,
         100.0 * e.over_10cm
     );
-    s.push_str("| terrain | level | parameter | episodes | success | 95 % CI | falls | fell later | distance (m) | err vx | err vy | err yaw |\n");
+    // The strict columns only mean something when the config excuses a body.
+    let excused = !r.excused_contacts.is_empty();
+    if excused {
+        s.push_str(&format!(
+            "touches of {} do not end an episode here; the strict columns judge as if they did\n\n",
+            r.excused_contacts.join(", ")
+        ));
+    }
+    s.push_str("| terrain | level | parameter | episodes | success | 95 % CI | falls | fell later | distance (m) | err vx | err vy | err yaw |");
+    if excused {
+        s.push_str(" touched on tile | strict success | strict 95 % CI |");
+    }
     s.push_str(
-        "| --- | ---: | ---: | ---: | ---: | --- | ---: | ---: | ---: | ---: | ---: | ---: |\n",
+        "\n| --- | ---: | ---: | ---: | ---: | --- | ---: | ---: | ---: | ---: | ---: | ---: |",
     );
+    if excused {
+        s.push_str(" ---: | ---: | --- |");
+    }
+    s.push('\n');
     for row in r.rows {
         s.push_str(&format!(
-            "| {} | {} | {:.3} | {} | {:.2} | [{:.2}, {:.2}] | {:.2} | {} | {:.2} | {:.3} | {:.3} | {:.3} |\n",
+            "| {} | {} | {:.3} | {} | {:.2} | [{:.2}, {:.2}] | {:.2} | {} | {:.2} | {:.3} | {:.3} | {:.3} |",
             row.terrain,
             row.level,
             row.parameter,
@@ -288,6 +307,16 @@ fn markdown(r: &Report<'_>) -> String {
             row.tracking_error.vy,
             row.tracking_error.yaw,
         ));
+        if excused {
+            s.push_str(&format!(
+                " {} | {:.2} | [{:.2}, {:.2}] |",
+                row.excused_touches_on_tile,
+                row.strict_success_rate,
+                row.strict_success_ci95[0],
+                row.strict_success_ci95[1]
+            ));
+        }
+        s.push('\n');
     }
     s
 }

@@ -100,6 +100,17 @@ pub struct EvalRow {
     /// Episodes that left the tile and fell later, on the tiles around it (counted as
     /// successes).
     pub falls_after_leaving: usize,
+    /// Episodes in which a body that `env.termination.penalise_only` excuses (a shank on a
+    /// step nosing) touched the terrain before the robot left the tile. 0 when none is excused.
+    pub excused_touches_on_tile: usize,
+    /// The success rate under the strict rule, where every body of the robot's termination
+    /// list ends the episode: episodes that left the tile before any fall and before their
+    /// first excused touch. The episode is the same under either rule up to that touch, so
+    /// this is what a run with `penalise_only = []` measures. Equals `success_rate` when no
+    /// body is excused.
+    pub strict_success_rate: f64,
+    /// Wilson 95 % interval of the strict success rate.
+    pub strict_success_ci95: [f64; 2],
     /// Episodes ended because the simulation became unstable.
     pub unstable: usize,
     /// Mean planar distance from the spawn point at the episode's end (m).
@@ -316,6 +327,23 @@ fn summarise(
         .iter()
         .filter(|e| e.end == EpisodeEnd::Terminated && left_tile(e))
         .count();
+    // Episodes that report no strict distance had no excused body.
+    let left_tile_strictly = |e: &EpisodeInfo| {
+        let d = extra(e, "max_distance_strict_m");
+        (if d.is_nan() {
+            extra(e, "max_distance_m")
+        } else {
+            d
+        }) >= success_distance
+    };
+    let strict_successes = eps
+        .iter()
+        .filter(|e| e.end != EpisodeEnd::Unstable && left_tile_strictly(e))
+        .count();
+    let touches = eps
+        .iter()
+        .filter(|e| extra(e, "excused_touch") > 0.0 && !left_tile_strictly(e))
+        .count();
     let [vx, vy, yaw] = TRACKING_ERROR_NAMES.map(|name| mean(&|e| extra(e, name)));
     EvalRow {
         terrain: type_name(case.terrain).to_string(),
@@ -326,6 +354,9 @@ fn summarise(
         success_ci95: wilson_ci95(successes, n),
         fall_rate: ratio(falls, n),
         falls_after_leaving: falls_after,
+        excused_touches_on_tile: touches,
+        strict_success_rate: ratio(strict_successes, n),
+        strict_success_ci95: wilson_ci95(strict_successes, n),
         unstable: eps.iter().filter(|e| e.end == EpisodeEnd::Unstable).count(),
         mean_distance_m: mean(&|e| extra(e, "distance_m")),
         mean_episode_s: mean(&|e| e.length as f64 * step_dt),
@@ -421,6 +452,46 @@ mod tests {
         assert_eq!(row.falls_after_leaving, 1);
         assert_eq!(row.unstable, 1);
         assert!((row.mean_distance_m - 26.0 / 6.0).abs() < 1e-12, "{row:?}");
+        assert_eq!(row.strict_success_rate, row.success_rate);
+        assert_eq!(row.excused_touches_on_tile, 0);
+    }
+
+    #[test]
+    fn an_excused_touch_before_leaving_the_tile_fails_the_strict_rule_only() {
+        let t = TerrainConfig::default();
+        let case = EvalCase {
+            terrain: TerrainType::StairsUp,
+            level: 6,
+        };
+        let touched = |max_distance: f64, at_touch: f64| {
+            let mut e = episode(EpisodeEnd::TimeOut, max_distance, max_distance);
+            e.extras.push(("excused_touch".into(), 1.0));
+            e.extras.push(("max_distance_strict_m".into(), at_touch));
+            e
+        };
+        let eps = [
+            // A shank touched a step at 1.5 m and the robot walked on across the tile.
+            touched(9.0, 1.5),
+            // It touched only after leaving the tile.
+            touched(9.0, 5.0),
+            // No touch at all.
+            episode(EpisodeEnd::TimeOut, 9.0, 9.0),
+            // Touched, then fell on the tile.
+            {
+                let mut e = touched(2.0, 1.0);
+                e.end = EpisodeEnd::Terminated;
+                e
+            },
+        ];
+        let eps: Vec<&EpisodeInfo> = eps.iter().collect();
+        let row = summarise(&case, &t, &eps, 0.02, 0.5 * t.tile_length);
+        assert!((row.success_rate - 3.0 / 4.0).abs() < 1e-12, "{row:?}");
+        assert!(
+            (row.strict_success_rate - 2.0 / 4.0).abs() < 1e-12,
+            "{row:?}"
+        );
+        assert_eq!(row.strict_success_ci95, wilson_ci95(2, 4));
+        assert_eq!(row.excused_touches_on_tile, 2);
     }
 
     #[test]

@@ -32,6 +32,10 @@ pub struct EpisodeTally {
     pub max_distance: f64,
     /// Distance the commands asked for (for the curriculum).
     pub commanded_distance: f64,
+    /// [`Self::max_distance`] at the first step an excused body touched the terrain: where
+    /// the strict rule (every body of the robot's termination list ends the episode) would
+    /// have ended it. The run is the same up to that step under either rule.
+    pub max_distance_at_excused_touch: Option<f64>,
 }
 
 impl EpisodeTally {
@@ -48,6 +52,7 @@ impl EpisodeTally {
             distance_walked: 0.0,
             max_distance: 0.0,
             commanded_distance: 0.0,
+            max_distance_at_excused_touch: None,
         }
     }
 
@@ -74,6 +79,15 @@ impl EpisodeTally {
         extras.push(("terrain_level".into(), level as f64));
         extras.push(("distance_m".into(), self.distance_walked));
         extras.push(("max_distance_m".into(), self.max_distance));
+        extras.push((
+            "excused_touch".into(),
+            f64::from(u8::from(self.max_distance_at_excused_touch.is_some())),
+        ));
+        extras.push((
+            "max_distance_strict_m".into(),
+            self.max_distance_at_excused_touch
+                .unwrap_or(self.max_distance),
+        ));
         extras.push((
             "out_of_bounds".into(),
             f64::from(u8::from(self.out_of_bounds)),

@@ -107,6 +107,7 @@ impl LocomotionEnv {
                 })?;
             roles[b].terminates = false;
             roles[b].penalised = true;
+            roles[b].excused = true;
         }
         let body_names = (0..model.ffi().nbody as usize)
             .map(|b| {

@@ -23,6 +23,9 @@ pub struct BodyRole {
     pub terminates: bool,
     /// Its contact is penalised.
     pub penalised: bool,
+    /// The robot's termination list has it, but the config's `penalise_only` moved it to the
+    /// penalised ones: its touch is recorded (the strict rule would have ended the episode).
+    pub excused: bool,
 }
 
 /// Per-body roles, indexed by body id.
@@ -156,6 +159,9 @@ pub struct ContactSummary {
     pub terminating: Option<usize>,
     /// Number of penalised bodies in contact (counted per contact point).
     pub penalised: usize,
+    /// An excused body ([`BodyRole::excused`]) touches the terrain with more than the
+    /// threshold force.
+    pub excused_touch: bool,
 }
 
 /// Sums terrain contact forces per foot and checks forbidden contacts.
@@ -169,6 +175,7 @@ pub fn contacts(
     out.foot_force.iter_mut().for_each(|f| *f = 0.0);
     out.terminating = None;
     out.penalised = 0;
+    out.excused_touch = false;
     let geom_body = data.model().geom_bodyid();
     for (i, c) in data.contact().iter().enumerate() {
         let other = if c.geom[0] as usize == index.terrain_geom {
@@ -195,6 +202,9 @@ pub fn contacts(
         }
         if role.penalised && mag > threshold {
             out.penalised += 1;
+        }
+        if role.excused && mag > threshold {
+            out.excused_touch = true;
         }
     }
 }

@@ -481,6 +481,9 @@ impl EnvState {
         self.tally.distance_walked =
             (base.pos[0] - self.spawn[0]).hypot(base.pos[1] - self.spawn[1]);
         self.tally.max_distance = self.tally.max_distance.max(self.tally.distance_walked);
+        if self.contacts.excused_touch && self.tally.max_distance_at_excused_touch.is_none() {
+            self.tally.max_distance_at_excused_touch = Some(self.tally.max_distance);
+        }
 
         let base_height = self.base_height;
         let torso_yaw = match idx.torso_yaw {
