@@ -219,11 +219,13 @@ pub fn learn(args: &LearnBenchArgs) -> Result<()> {
         println!("{}", serde_json::to_string(&r)?);
     } else {
         println!(
-            "learn: update {:.0} samples/s ({:.1} GFLOP/s), inference {:.0} samples/s ({:.1} GFLOP/s); gemm alone {:.1} GFLOP/s ({} threads, {} parameters)",
+            "learn: update {:.0} samples/s ({:.1} GFLOP/s, {:.0} % of gemm), inference {:.0} samples/s ({:.1} GFLOP/s, {:.0} % of gemm); gemm alone {:.1} GFLOP/s ({} threads, {} parameters)",
             r.update_samples_per_s,
             r.update_gflop_per_s,
+            100.0 * r.update_to_gemm,
             r.inference_samples_per_s,
             r.inference_gflop_per_s,
+            100.0 * r.inference_to_gemm,
             r.gemm_gflop_per_s,
             r.threads,
             r.parameters

@@ -161,7 +161,7 @@ pub fn run(args: &TrainArgs) -> Result<()> {
         );
     }
     println!(
-        "train --stage {}: {} envs × {} steps, {} threads, iterations {start}→{total}, out {}",
+        "train --stage {}: {} envs × {} steps, threads {}, iterations {start}→{total}, out {}",
         match &cfg.train.student {
             Some(s) => format!("student, {}", crate::student::describe(s)),
             None => "teacher".into(),

@@ -95,6 +95,78 @@ pub struct LearnBench {
     pub gemm_gflop_per_s: f64,
     /// Seconds of each timed product of the `gemm` measurement.
     pub gemm_runs_s: Vec<f64>,
+    /// The update's GFLOP/s over the ceiling's, per timed update against the products timed
+    /// right before and after it: the median. On a shared machine whose speed drifts, this is
+    /// steadier than the ratio of the two medians.
+    pub update_to_gemm: f64,
+    /// The same for inference.
+    pub inference_to_gemm: f64,
+}
+
+/// Products timed on each side of a timed update or inference pass.
+const GEMM_BURST: usize = 5;
+
+/// The ceiling's product: `[m × k] · [k × n]` on fixed random data.
+struct GemmProbe {
+    shape: (usize, usize, usize),
+    lhs: Vec<f32>,
+    rhs: Vec<f32>,
+    runs_s: Vec<f64>,
+}
+
+impl GemmProbe {
+    fn new(shape: (usize, usize, usize), rng: &mut ChaCha8Rng) -> Self {
+        let (m, n, k) = shape;
+        let lhs = (0..m * k).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let rhs = (0..k * n).map(|_| rng.random_range(-1.0..1.0)).collect();
+        Self {
+            shape,
+            lhs,
+            rhs,
+            runs_s: Vec::new(),
+        }
+    }
+
+    /// Times [`GEMM_BURST`] products (recorded) and returns their median GFLOP/s.
+    fn burst(&mut self) -> f64 {
+        let mut s = Vec::with_capacity(GEMM_BURST);
+        for _ in 0..GEMM_BURST {
+            let t0 = Instant::now();
+            let y = kernels::gemm_rows_f32(self.shape, &self.lhs, &self.rhs);
+            std::hint::black_box(&y);
+            s.push(t0.elapsed().as_secs_f64());
+        }
+        self.runs_s.extend_from_slice(&s);
+        self.gflop_per_s(median(&s))
+    }
+
+    fn gflop_per_s(&self, seconds: f64) -> f64 {
+        let (m, n, k) = self.shape;
+        2.0 * (m * n * k) as f64 / seconds / 1e9
+    }
+}
+
+/// Runs `f` `runs + 1` times (the first untimed) with a gemm burst on each side of every timed
+/// run; returns the run times and, per run, `work_gflop / time` over the mean of its two bursts.
+fn timed_against_gemm(
+    runs: usize,
+    work_gflop: f64,
+    gemm: &mut GemmProbe,
+    mut f: impl FnMut() -> Result<()>,
+) -> Result<(Vec<f64>, Vec<f64>)> {
+    f()?;
+    let (mut times, mut ratios) = (Vec::with_capacity(runs), Vec::with_capacity(runs));
+    let mut before = gemm.burst();
+    for _ in 0..runs {
+        let t0 = Instant::now();
+        f()?;
+        let t = t0.elapsed().as_secs_f64();
+        let after = gemm.burst();
+        times.push(t);
+        ratios.push(work_gflop / t / (0.5 * (before + after)));
+        before = after;
+    }
+    Ok((times, ratios))
 }
 
 /// The locomotion env's observation groups for the built-in humanoid
@@ -122,14 +194,15 @@ pub fn learn_benchmark(cfg: &LearnBenchConfig) -> Result<LearnBench> {
     let mut storage = random_rollout(cfg, &dims, spec.action_dim, &mut rng);
     let transitions = storage.len();
 
-    let mut update_runs_s = Vec::with_capacity(cfg.update_runs);
-    for run in 0..=cfg.update_runs {
-        let t0 = Instant::now();
-        ppo.update(&policy, &mut storage, &mut rng)?;
-        if run > 0 {
-            update_runs_s.push(t0.elapsed().as_secs_f64());
-        }
-    }
+    let (actor_macs, critic_macs) = (policy.actor().macs(), policy.critic().macs());
+    let samples = (transitions * cfg.ppo.num_learning_epochs) as f64;
+    let minibatch = transitions / cfg.ppo.num_mini_batches.max(1);
+    let mut gemm = GemmProbe::new((minibatch, 256, 512), &mut rng);
+    let update_gflop = samples * 6.0 * (actor_macs + critic_macs) as f64 / 1e9;
+    let (update_runs_s, update_ratios) =
+        timed_against_gemm(cfg.update_runs.max(1), update_gflop, &mut gemm, || {
+            ppo.update(&policy, &mut storage, &mut rng).map(|_| ())
+        })?;
 
     let b = cfg.inference_batch;
     let inputs: Vec<Tensor> = dims
@@ -139,38 +212,24 @@ pub fn learn_benchmark(cfg: &LearnBenchConfig) -> Result<LearnBench> {
             Tensor::from_vec(v, (b, d), &Device::Cpu)
         })
         .collect::<candle_core::Result<_>>()?;
-    let mut inference_runs_s = Vec::with_capacity(cfg.inference_runs);
-    for run in 0..=cfg.inference_runs {
-        let t0 = Instant::now();
-        let mean = policy.action_mean(&inputs)?;
-        std::hint::black_box(&mean);
-        if run > 0 {
-            inference_runs_s.push(t0.elapsed().as_secs_f64());
-        }
-    }
+    let inference_gflop = b as f64 * 2.0 * actor_macs as f64 / 1e9;
+    let (inference_runs_s, inference_ratios) = timed_against_gemm(
+        cfg.inference_runs.max(1),
+        inference_gflop,
+        &mut gemm,
+        || {
+            std::hint::black_box(policy.action_mean(&inputs)?);
+            Ok(())
+        },
+    )?;
 
-    let (m, n, k) = (transitions / cfg.ppo.num_mini_batches.max(1), 256, 512);
-    let lhs: Vec<f32> = (0..m * k).map(|_| rng.random_range(-1.0..1.0)).collect();
-    let rhs: Vec<f32> = (0..k * n).map(|_| rng.random_range(-1.0..1.0)).collect();
-    let mut gemm_runs_s = Vec::with_capacity(cfg.inference_runs);
-    for run in 0..=cfg.inference_runs {
-        let t0 = Instant::now();
-        let y = kernels::gemm_rows_f32((m, n, k), &lhs, &rhs);
-        std::hint::black_box(&y);
-        if run > 0 {
-            gemm_runs_s.push(t0.elapsed().as_secs_f64());
-        }
-    }
-
-    let samples = (transitions * cfg.ppo.num_learning_epochs) as f64;
-    let (actor_macs, critic_macs) = (policy.actor().macs(), policy.critic().macs());
     let update_samples_per_s = samples / median(&update_runs_s);
     let inference_samples_per_s = b as f64 / median(&inference_runs_s);
     Ok(LearnBench {
         threads: rayon::current_num_threads(),
         batch: b,
         transitions,
-        minibatch_size: transitions / cfg.ppo.num_mini_batches.max(1),
+        minibatch_size: minibatch,
         epochs: cfg.ppo.num_learning_epochs,
         parameters: policy.params().num_scalars(),
         update_samples_per_s,
@@ -181,8 +240,10 @@ pub fn learn_benchmark(cfg: &LearnBenchConfig) -> Result<LearnBench> {
         critic_macs,
         update_gflop_per_s: update_samples_per_s * 6.0 * (actor_macs + critic_macs) as f64 / 1e9,
         inference_gflop_per_s: inference_samples_per_s * 2.0 * actor_macs as f64 / 1e9,
-        gemm_gflop_per_s: 2.0 * (m * n * k) as f64 / median(&gemm_runs_s) / 1e9,
-        gemm_runs_s,
+        gemm_gflop_per_s: gemm.gflop_per_s(median(&gemm.runs_s)),
+        gemm_runs_s: gemm.runs_s,
+        update_to_gemm: median(&update_ratios),
+        inference_to_gemm: median(&inference_ratios),
     })
 }
 
