@@ -311,6 +311,10 @@ mod tests {
         assert_eq!(r.update_runs_s.len(), 2);
         assert_eq!(r.inference_runs_s.len(), 3);
         assert!(r.update_samples_per_s > 0.0 && r.inference_samples_per_s > 0.0);
+        // A burst before the first timed run and after every timed run, for both parts.
+        assert_eq!(r.gemm_runs_s.len(), GEMM_BURST * (2 + 1 + 3 + 1));
+        assert!(r.update_to_gemm > 0.0 && r.update_to_gemm.is_finite());
+        assert!(r.inference_to_gemm > 0.0 && r.inference_to_gemm.is_finite());
         assert!(
             serde_json::to_string(&r)
                 .unwrap()
