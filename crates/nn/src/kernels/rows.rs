@@ -103,10 +103,12 @@ fn each_row<T: Float>(rows: &mut [T], bias: &[T], f: impl Fn(T) -> T) {
     }
 }
 
-/// Adds a tile's column sums (`tile_sums`, a whole number of rows `cols` wide) into `colsum`,
-/// row by row in order.
-fn fold_tile_sums<T: Float>(tile_sums: &[T], colsum: &mut [T]) {
-    for row in tile_sums.chunks_exact(colsum.len()) {
+/// Adds the rows of `g` (a whole number of rows `colsum.len()` wide) into `colsum`, row by
+/// row in order, as a plain loop would: the bias gradient's rounding does not depend on how
+/// the element-wise part was vectorised.
+#[inline(always)]
+fn add_rows<T: Float>(g: &[T], colsum: &mut [T]) {
+    for row in g.chunks_exact(colsum.len()) {
         for (s, &v) in colsum.iter_mut().zip(row) {
             *s += v;
         }
@@ -126,28 +128,17 @@ fn grad_colsum_body<T: Float>(act: Activation, y: &[T], g: &mut [T], colsum: &mu
 
 #[inline(always)]
 fn grad_rows<T: Float>(y: &[T], g: &mut [T], colsum: &mut [T], cols: usize, d: impl Fn(T) -> T) {
-    let n = y.len().min(g.len());
+    // Whole rows only, as the bias gradient sees them; the derivative does not depend on the
+    // column, so one flat loop (vectorised whatever the width), then the column sums.
+    if cols == 0 {
+        return;
+    }
+    let n = y.len().min(g.len()) / cols * cols;
     let (y, g) = (&y[..n], &mut g[..n]);
-    let width = tile_len(cols);
-    let mut sums = vec![T::ZERO; width];
-    let mut tiles = y.chunks_exact(width).zip(g.chunks_exact_mut(width));
-    for (yt, gt) in &mut tiles {
-        for ((&y, g), s) in yt.iter().zip(gt.iter_mut()).zip(sums.iter_mut()) {
-            *g *= d(y);
-            *s += *g;
-        }
+    for (&y, g) in y.iter().zip(g.iter_mut()) {
+        *g *= d(y);
     }
-    let full = y.len() / width * width;
-    for (yr, gr) in y[full..]
-        .chunks_exact(cols)
-        .zip(g[full..].chunks_exact_mut(cols))
-    {
-        for ((&y, g), s) in yr.iter().zip(gr.iter_mut()).zip(sums.iter_mut()) {
-            *g *= d(y);
-            *s += *g;
-        }
-    }
-    fold_tile_sums(&sums, colsum);
+    add_rows(g, colsum);
 }
 
 #[inline(always)]
@@ -175,32 +166,15 @@ fn grad_rows_from<T: Float>(
     d: impl Fn(T) -> T,
 ) {
     let cols = colsum.len();
-    let n = y.len().min(g_in.len()).min(g.len());
+    if cols == 0 {
+        return;
+    }
+    let n = y.len().min(g_in.len()).min(g.len()) / cols * cols;
     let (y, g_in, g) = (&y[..n], &g_in[..n], &mut g[..n]);
-    let width = tile_len(cols);
-    let mut sums = vec![T::ZERO; width];
-    let mut tiles = y
-        .chunks_exact(width)
-        .zip(g_in.chunks_exact(width))
-        .zip(g.chunks_exact_mut(width));
-    for ((yt, gi), gt) in &mut tiles {
-        for (((&y, &gi), g), s) in yt.iter().zip(gi).zip(gt.iter_mut()).zip(sums.iter_mut()) {
-            *g = gi * d(y);
-            *s += *g;
-        }
+    for ((&y, &gi), g) in y.iter().zip(g_in).zip(g.iter_mut()) {
+        *g = gi * d(y);
     }
-    let full = y.len() / width * width;
-    for ((yr, gi), gr) in y[full..]
-        .chunks_exact(cols)
-        .zip(g_in[full..].chunks_exact(cols))
-        .zip(g[full..].chunks_exact_mut(cols))
-    {
-        for (((&y, &gi), g), s) in yr.iter().zip(gi).zip(gr.iter_mut()).zip(sums.iter_mut()) {
-            *g = gi * d(y);
-            *s += *g;
-        }
-    }
-    fold_tile_sums(&sums, colsum);
+    add_rows(g, colsum);
 }
 
 #[inline(always)]
