@@ -55,15 +55,16 @@ fn bias_act_body<T: Float>(act: Activation, rows: &mut [T], bias: &[T]) {
     }
 }
 
-/// The f32 lanes of the widest vector register (AVX-512), to which the row passes align.
+/// The f32 lanes of the widest vector register (AVX-512), to which `bias_act`'s tiles align.
 const LANES: usize = 16;
 
 /// `v` repeated to the shortest length that is a multiple of both its length and [`LANES`]
 /// (`v` itself when its length already is one).
 ///
-/// The passes walk the rows a tile at a time against it: a loop over rows of a width that is
+/// `bias_act` walks the rows a tile at a time against it: a loop over rows of a width that is
 /// not a multiple of the vector width (30, 20, 10 in the history encoder) ran its last few
-/// columns scalar, about two thirds of the time of `bias_act` at 30 columns.
+/// columns scalar, about two thirds of the time of `bias_act` at 30 columns. (The gradient
+/// passes need no tile: their element-wise part does not depend on the column.)
 fn tile<T: Copy>(v: &[T]) -> std::borrow::Cow<'_, [T]> {
     let n = v.len();
     if n == tile_len(n) {
