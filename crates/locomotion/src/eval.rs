@@ -315,18 +315,6 @@ fn summarise(
     // success is "got half a tile length away before the episode ended" and a fall counts
     // against the row only when it came first.
     let left_tile = |e: &EpisodeInfo| extra(e, "max_distance_m") >= success_distance;
-    let successes = eps
-        .iter()
-        .filter(|e| e.end != EpisodeEnd::Unstable && left_tile(e))
-        .count();
-    let falls = eps
-        .iter()
-        .filter(|e| e.end == EpisodeEnd::Terminated && !left_tile(e))
-        .count();
-    let falls_after = eps
-        .iter()
-        .filter(|e| e.end == EpisodeEnd::Terminated && left_tile(e))
-        .count();
     // Episodes that report no strict distance had no excused body.
     let left_tile_strictly = |e: &EpisodeInfo| {
         let d = extra(e, "max_distance_strict_m");
@@ -336,14 +324,14 @@ fn summarise(
             d
         }) >= success_distance
     };
-    let strict_successes = eps
-        .iter()
-        .filter(|e| e.end != EpisodeEnd::Unstable && left_tile_strictly(e))
-        .count();
-    let touches = eps
-        .iter()
-        .filter(|e| extra(e, "excused_touch") > 0.0 && !left_tile_strictly(e))
-        .count();
+    let count = |p: &dyn Fn(&EpisodeInfo) -> bool| eps.iter().filter(|e| p(e)).count();
+    let stable = |e: &EpisodeInfo| e.end != EpisodeEnd::Unstable;
+    let fell = |e: &EpisodeInfo| e.end == EpisodeEnd::Terminated;
+    let successes = count(&|e| stable(e) && left_tile(e));
+    let falls = count(&|e| fell(e) && !left_tile(e));
+    let falls_after = count(&|e| fell(e) && left_tile(e));
+    let strict_successes = count(&|e| stable(e) && left_tile_strictly(e));
+    let touches = count(&|e| extra(e, "excused_touch") > 0.0 && !left_tile_strictly(e));
     let [vx, vy, yaw] = TRACKING_ERROR_NAMES.map(|name| mean(&|e| extra(e, name)));
     EvalRow {
         terrain: type_name(case.terrain).to_string(),
@@ -357,7 +345,7 @@ fn summarise(
         excused_touches_on_tile: touches,
         strict_success_rate: ratio(strict_successes, n),
         strict_success_ci95: wilson_ci95(strict_successes, n),
-        unstable: eps.iter().filter(|e| e.end == EpisodeEnd::Unstable).count(),
+        unstable: count(&|e| !stable(e)),
         mean_distance_m: mean(&|e| extra(e, "distance_m")),
         mean_episode_s: mean(&|e| e.length as f64 * step_dt),
         mean_return: mean(&|e| e.return_),
