@@ -31,6 +31,7 @@ pub fn deploy_config(cfg: &Config, robot: &RobotDescription) -> Result<DeployCon
         observations: env.observations.clone(),
         cycle_time: mid(env.gait.cycle_time),
         swing_ratio: mid(env.gait.swing_ratio),
+        phase_rate_action: env.gait.phase_rate_action,
         scan: env.scan.clone(),
         map: env.perception.map.clone(),
         depth_alpha_d: env.perception.camera.alpha_d,

@@ -50,7 +50,7 @@ pub fn train(
     let mut runner = match (has_run, resume) {
         (true, true) => {
             train::check_same_run(out, cfg)?;
-            train::load_newest_intact(out, &spec, &cfg.train, |_| Ok(()))?.0
+            train::load_newest_intact(out, &spec, &cfg.train, false, |_| Ok(()))?.0
         }
         (false, true) => bail!("--resume: no checkpoint in {}", out.display()),
         (true, false) => bail!(

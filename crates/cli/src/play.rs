@@ -261,8 +261,9 @@ fn write_csv(
     threshold: f64,
     dt: f64,
 ) -> Result<()> {
-    let mut text =
-        String::from("t,x,y,z,roll,pitch,yaw,vx,vy,wz,cmd_vx,cmd_vy,cmd_wz,phase,distance");
+    let mut text = String::from(
+        "t,x,y,z,roll,pitch,yaw,vx,vy,wz,cmd_vx,cmd_vy,cmd_wz,phase,phase_rate,distance",
+    );
     for f in feet {
         text.push_str(&format!(",{f}_force_bw,{f}_contact,{f}_expected_stance"));
     }
@@ -276,7 +277,7 @@ fn write_csv(
         row.extend(p.rpy);
         row.extend(p.velocity);
         row.extend(p.command);
-        row.extend([p.phase, p.distance]);
+        row.extend([p.phase, p.phase_rate, p.distance]);
         for (force, stance) in p.foot_force.iter().zip(&p.expected_stance) {
             row.extend([*force, f64::from(u8::from(*force > threshold)), *stance]);
         }

@@ -121,7 +121,13 @@ pub fn run(args: &TrainArgs) -> Result<()> {
     let mut runner = match (has_run, resume) {
         (true, true) => {
             check_same_run(out, &cfg)?;
-            let (runner, curriculum) = load_newest_intact(out, &spec, &cfg.train, read_curriculum)?;
+            let (runner, curriculum) = load_newest_intact(
+                out,
+                &spec,
+                &cfg.train,
+                adds_phase_action(&cfg),
+                read_curriculum,
+            )?;
             env.set_curriculum(curriculum)?;
             runner
         }
@@ -133,7 +139,7 @@ pub fn run(args: &TrainArgs) -> Result<()> {
         (false, false) => match &args.init_from {
             Some(path) => {
                 let stem = crate::policy::resolve_checkpoint(path)?;
-                let runner = checkpoint::load_with_config(&stem, &spec, Some(cfg.train.clone()))
+                let runner = load_learner(&stem, &spec, &cfg.train, adds_phase_action(&cfg))
                     .with_context(|| format!("--init-from {}", path.display()))?;
                 println!(
                     "starting from {} (iteration {}, {} env steps)",
@@ -608,10 +614,13 @@ pub fn newest_checkpoint(dir: &Path) -> Result<Option<(u64, PathBuf)>> {
 
 /// The learner and curriculum of the newest checkpoint in `dir` that loads whole; each newer one
 /// that does not (a truncated or corrupt file) is named on stderr with the reason, and skipped.
+/// `adds_actions`: a checkpoint with fewer actions than the env gets the missing ones added
+/// (see [`load_learner`]).
 pub(crate) fn load_newest_intact<T>(
     dir: &Path,
     spec: &EnvSpec,
     train: &TrainConfig,
+    adds_actions: bool,
     extra: impl Fn(&Path) -> Result<T>,
 ) -> Result<(OnPolicyRunner, T)> {
     let mut skipped = Vec::new();
@@ -625,8 +634,7 @@ pub(crate) fn load_newest_intact<T>(
                 stem.display()
             );
         }
-        let loaded = checkpoint::load_with_config(&stem, spec, Some(train.clone()))
-            .map_err(anyhow::Error::from)
+        let loaded = load_learner(&stem, spec, train, adds_actions)
             .and_then(|runner| Ok((runner, extra(&stem)?)));
         match loaded {
             Ok(found) => {
@@ -651,6 +659,40 @@ pub(crate) fn load_newest_intact<T>(
         dir.display(),
         skipped.join("; ")
     )
+}
+
+/// Whether a checkpoint saved without the gait's phase-rate action gets it added: the config
+/// turns the action on (`env.gait.phase_rate_action`), e.g. a fork of a run without it.
+fn adds_phase_action(cfg: &crate::config::Config) -> bool {
+    cfg.env.gait.phase_rate_action.is_some()
+}
+
+/// The learner of checkpoint `stem`, trained with `train`. With `adds_actions`, a checkpoint
+/// saved with fewer actions than the env's gets the missing ones added at mean 0
+/// ([`checkpoint::load_adding_actions`]), and says so.
+pub(crate) fn load_learner(
+    stem: &Path,
+    spec: &EnvSpec,
+    train: &TrainConfig,
+    adds_actions: bool,
+) -> Result<OnPolicyRunner> {
+    let saved = checkpoint::read_meta(stem)?.action_dim;
+    if adds_actions && saved < spec.action_dim {
+        println!(
+            "{}: adding the gait's phase-rate action to its {saved} actions (it starts at rate 1)",
+            stem.display()
+        );
+        return Ok(checkpoint::load_adding_actions(
+            stem,
+            spec,
+            Some(train.clone()),
+        )?);
+    }
+    Ok(checkpoint::load_with_config(
+        stem,
+        spec,
+        Some(train.clone()),
+    )?)
 }
 
 /// The config of this invocation. A resumed run starts from its folder's saved `config.toml`

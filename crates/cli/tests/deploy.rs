@@ -29,6 +29,17 @@ const SETS: [&str; 10] = [
 
 #[test]
 fn the_controller_observes_what_the_env_does() {
+    controller_matches_env(None);
+}
+
+/// With the gait's phase-rate action, the controller runs its clock at the policy's rate as the
+/// env does: the cycle time it observes follows the env's at every step.
+#[test]
+fn the_controller_runs_the_clock_at_the_policys_rate() {
+    controller_matches_env(Some([0.5, 1.5]));
+}
+
+fn controller_matches_env(phase_rate_action: Option<[f64; 2]>) {
     let dir = tempfile::tempdir().unwrap();
     let run = dir.path().join("run");
     let mut cmd = dppo();
@@ -43,6 +54,9 @@ fn the_controller_observes_what_the_env_does() {
     ]);
     for s in SETS {
         cmd.args(["--set", s]);
+    }
+    if let Some([lo, hi]) = phase_rate_action {
+        cmd.args(["--set", &format!("env.gait.phase_rate_action=[{lo}, {hi}]")]);
     }
     let o = cmd.arg("--out").arg(&run).output().unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
@@ -71,6 +85,7 @@ fn the_controller_observes_what_the_env_does() {
     cfg.commands.lin_vel_y = [0.0, 0.0];
     cfg.commands.ang_vel_yaw = [0.0, 0.0];
     cfg.commands.standing_fraction = 0.0;
+    cfg.gait.phase_rate_action = phase_rate_action;
     let terrain = TerrainConfig {
         types: vec![TerrainType::Flat],
         ..Default::default()
@@ -95,7 +110,12 @@ fn the_controller_observes_what_the_env_does() {
         };
         let command = e.command();
         let out = controller.step(&state, command, None).unwrap();
-        let action: Vec<f32> = out.action.iter().map(|&v| v as f32).collect();
+        let mut action: Vec<f32> = out.action.iter().map(|&v| v as f32).collect();
+        if phase_rate_action.is_some() {
+            action.push((out.phase_rate - 1.0) as f32);
+        } else {
+            assert_eq!(out.phase_rate, 1.0);
+        }
         for ((t, a), q0) in out.targets.iter().zip(out.action).zip(&deploy.q_default) {
             assert!((t - (q0 + deploy.action_scale * a)).abs() < 1e-12);
         }

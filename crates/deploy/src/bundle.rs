@@ -41,6 +41,11 @@ pub struct DeployConfig {
     pub cycle_time: f64,
     /// Gait swing ratio ρ.
     pub swing_ratio: f64,
+    /// The gait's phase-rate action (`env.gait.phase_rate_action`): absent, the policy's
+    /// actions are the joints'; `[lo, hi]`, one more action follows them and the clock runs at
+    /// `clamp(1 + a, lo, hi)` times its nominal rate.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub phase_rate_action: Option<[f64; 2]>,
     /// Scan-dot pattern around the robot.
     pub scan: ScanGridConfig,
     /// The elevation map the dots are read from.

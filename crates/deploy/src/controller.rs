@@ -58,8 +58,10 @@ pub struct Output<'a> {
     pub kp: &'a [f64],
     /// PD damping.
     pub kd: &'a [f64],
-    /// The policy's action (after the clip).
+    /// The policy's action (after the clip), the joints'.
     pub action: &'a [f64],
+    /// The rate the gait clock runs at until the next step (1 without the phase-rate action).
+    pub phase_rate: f64,
 }
 
 /// Which observation group each actor input is.
@@ -105,10 +107,16 @@ impl Controller {
                 "joint_names, q_default, kp and kd must have one entry per joint".into(),
             ));
         }
-        if bundle.policy.action_dim() != n {
+        let actions = n + d.phase_rate_action.is_some() as usize;
+        if bundle.policy.action_dim() != actions {
             return Err(Error::Input(format!(
-                "the policy has {} actions for {n} joints",
-                bundle.policy.action_dim()
+                "the policy has {} actions for {n} joints{}",
+                bundle.policy.action_dim(),
+                if actions > n {
+                    " and the phase rate"
+                } else {
+                    ""
+                }
             )));
         }
         let grid = ScanGrid::new(&d.scan);
@@ -153,7 +161,7 @@ impl Controller {
             normalized: actor.iter().map(|_| Vec::new()).collect(),
             dq: vec![0.0; n],
             action: vec![0.0; n],
-            raw_action: vec![0.0; n],
+            raw_action: vec![0.0; actions],
             targets: d.q_default.clone(),
             first: true,
             grid,
@@ -221,6 +229,7 @@ impl Controller {
         let [x, y, z] = state.position;
         if self.first {
             self.gait.phase = 0.0;
+            self.gait.rate = 1.0;
             let len = ((d.cycle_time / d.policy_dt).round() as usize).max(1);
             self.window.reset(len);
             self.action.iter_mut().for_each(|a| *a = 0.0);
@@ -250,7 +259,7 @@ impl Controller {
                 avg_vel: self.window.mean(),
                 phase: self.gait.phase,
                 swing_ratio: d.swing_ratio,
-                cycle_time: d.cycle_time,
+                cycle_time: self.gait.effective_cycle_time(),
             },
             &mut self.frame,
         );
@@ -306,11 +315,21 @@ impl Controller {
             self.action[i] = if a.is_finite() { a } else { 0.0 };
             self.targets[i] = d.q_default[i] + d.action_scale * self.action[i];
         }
+        if let Some([lo, hi]) = d.phase_rate_action {
+            // As in training: the rate the clock runs at until the next step.
+            let a = self.raw_action[n] as f64;
+            self.gait.rate = if a.is_finite() {
+                (1.0 + a).clamp(lo, hi)
+            } else {
+                1.0
+            };
+        }
         Ok(Output {
             targets: &self.targets,
             kp: &d.kp,
             kd: &d.kd,
             action: &self.action,
+            phase_rate: self.gait.rate,
         })
     }
 }

@@ -169,6 +169,13 @@ impl EnvConfig {
         if self.gait.cycle_time[0] <= 0.0 {
             return Err("env.gait.cycle_time must be > 0".into());
         }
+        if let Some([lo, hi]) = self.gait.phase_rate_action
+            && !(lo > 0.0 && lo <= 1.0 && 1.0 <= hi && hi.is_finite())
+        {
+            return Err(format!(
+                "env.gait.phase_rate_action must be [lo, hi] with 0 < lo ≤ 1 ≤ hi (got [{lo}, {hi}])"
+            ));
+        }
         if self.domain_rand.friction[0] < 0.0 || self.domain_rand.motor_strength[0] < 0.0 {
             return Err("env.domain_rand.friction and motor_strength must be ≥ 0".into());
         }
@@ -233,6 +240,12 @@ pub struct GaitConfig {
     pub leg_offsets: Vec<f64>,
     /// Von Mises concentration of the phase boundaries.
     pub kappa: f64,
+    /// Absent (the paper's set-up): the clock runs at the drawn cycle time. `[lo, hi]`: the
+    /// policy has one action more, after the joints' — the *phase rate* `a`, and the clock runs
+    /// at `clamp(1 + a, lo, hi)` times its nominal rate, so that the step length can change at a
+    /// fixed command (a long step over a ditch at a slow command). The `cycle time`
+    /// observation then reads the cycle time at that rate.
+    pub phase_rate_action: Option<Range>,
 }
 
 impl Default for GaitConfig {
@@ -242,6 +255,7 @@ impl Default for GaitConfig {
             swing_ratio: [0.35, 0.45],
             leg_offsets: vec![0.0, 0.5],
             kappa: 50.0,
+            phase_rate_action: None,
         }
     }
 }

@@ -49,13 +49,18 @@ pub fn env_mirror(
         privileged_map(&joints, &feet),
     ];
     debug_assert_eq!(maps[group::PRIVILEGED].len(), layout.privileged());
+    let mut actions = joints;
+    if cfg.gait.phase_rate_action.is_some() {
+        // The clock's rate is the same for both legs: a mirrored robot keeps it.
+        actions.append(&SignedPermutation::identity(1));
+    }
     let mirror = Mirror {
         groups: GROUPS
             .iter()
             .zip(maps)
             .map(|(n, m)| (n.to_string(), m))
             .collect::<BTreeMap<_, _>>(),
-        actions: joints,
+        actions,
     };
     mirror.validate()?;
     Ok(mirror)

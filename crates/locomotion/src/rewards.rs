@@ -340,6 +340,7 @@ mod tests {
                         swing_ratio: 0.4,
                     },
                     phase: 0.2,
+                    rate: 1.0,
                 },
                 force: vec![0.0, 1.0],
                 speed: vec![0.0, 0.0],

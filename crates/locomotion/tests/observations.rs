@@ -150,3 +150,46 @@ fn the_default_robot_has_the_layout_the_networks_are_sized_for() {
     assert_eq!(env.spec().obs_groups, layout.groups());
     assert_eq!(env.spec().action_dim, layout.joints);
 }
+
+#[test]
+fn a_phase_rate_action_runs_the_clock_the_policy_sees_at_that_rate() {
+    let mut cfg = common::quiet_config(1);
+    cfg.gait.cycle_time = [0.8, 0.8];
+    let mut plain = common::env(cfg.clone(), &common::flat_terrain(), 4);
+    cfg.gait.phase_rate_action = Some([0.5, 1.5]);
+    let mut env = common::env(cfg, &common::flat_terrain(), 4);
+    assert_eq!(env.spec().action_dim, 19);
+    let mirror = env
+        .spec()
+        .mirror
+        .as_ref()
+        .expect("the mirror covers the added action");
+    assert_eq!((mirror.actions.src[18], mirror.actions.sign[18]), (18, 1.0));
+
+    // The last four proprio values: sin 2πφ, cos 2πφ, ρ, cycle time.
+    let clock = |o: &dppo_vecenv::Observations| {
+        let p = o.row("proprio", 0).unwrap();
+        let n = p.len();
+        let phase = f64::atan2(p[n - 4] as f64, p[n - 3] as f64) / std::f64::consts::TAU;
+        (phase, p[n - 1] as f64)
+    };
+    assert_eq!(
+        env.reset(),
+        plain.reset(),
+        "same draws with the action added"
+    );
+    let dt = env.spec().step_dt;
+    // Rate 1 at a zero phase action: the same run as without the action.
+    let mut joints = vec![0.05f32; 18];
+    let same = plain.step(&joints).obs.clone();
+    joints.push(0.0);
+    assert_eq!(env.step(&joints).obs.clone(), same);
+    for (a, rate) in [(-0.5f32, 0.5), (-5.0, 0.5), (3.0, 1.5), (0.25, 1.25)] {
+        let (before, _) = clock(env.observations());
+        joints[18] = a;
+        let (after, cycle) = clock(&env.step(&joints).obs.clone());
+        let advanced = (after - before).rem_euclid(1.0);
+        assert!((advanced - rate * dt / 0.8).abs() < 1e-5, "{a}: {advanced}");
+        assert!((cycle - 0.8 / rate).abs() < 1e-5, "{a}: cycle time {cycle}");
+    }
+}

@@ -110,17 +110,28 @@ pub struct GaitClock {
     pub params: GaitParams,
     /// Global phase φ ∈ [0, 1).
     pub phase: f64,
+    /// How fast the clock runs relative to `params.cycle_time` (1 unless a policy sets it).
+    pub rate: f64,
 }
 
 impl GaitClock {
-    /// A clock at phase 0.
+    /// A clock at phase 0, running at its nominal rate.
     pub fn new(params: GaitParams) -> Self {
-        Self { params, phase: 0.0 }
+        Self {
+            params,
+            phase: 0.0,
+            rate: 1.0,
+        }
     }
 
-    /// Advances the clock by `dt` seconds.
+    /// Advances the clock by `dt` seconds at its current rate.
     pub fn advance(&mut self, dt: f64) {
-        self.phase = (self.phase + dt / self.params.cycle_time).rem_euclid(1.0);
+        self.phase = (self.phase + self.rate * dt / self.params.cycle_time).rem_euclid(1.0);
+    }
+
+    /// Seconds per cycle at the current rate: what the `cycle time` observation reads.
+    pub fn effective_cycle_time(&self) -> f64 {
+        self.params.cycle_time / self.rate
     }
 
     /// Phase of a leg with offset `offset` (cycles).
@@ -271,6 +282,7 @@ mod tests {
                 swing_ratio: 0.7,
             },
             phase: 0.35,
+            rate: 1.0,
         };
         let (sw, _) = clock.expected_indicators(&vm, 0.0);
         assert!(sw > 0.99, "{sw}");
@@ -295,5 +307,19 @@ mod tests {
             "{}",
             clock.phase
         );
+    }
+
+    #[test]
+    fn a_slower_clock_stretches_the_cycle() {
+        let mut clock = GaitClock::new(GaitParams {
+            cycle_time: 0.8,
+            swing_ratio: 0.4,
+        });
+        clock.rate = 0.5;
+        assert!((clock.effective_cycle_time() - 1.6).abs() < 1e-12);
+        for _ in 0..40 {
+            clock.advance(0.02);
+        }
+        assert!((clock.phase - 0.5).abs() < 1e-9, "{}", clock.phase);
     }
 }

@@ -309,6 +309,107 @@ pub fn load_with_config(
     Ok(runner)
 }
 
+/// As [`load_with_config`], for envs with more actions than the checkpoint `stem` was saved
+/// with: the actions added after the saved ones (e.g. the gait's phase rate,
+/// `env.gait.phase_rate_action`) start at mean 0 (zero output weights and bias) with the config's
+/// `init_noise_std` and no optimiser history, and every saved value — weights, moments,
+/// normaliser, RNGs, counters — is kept, so the saved actions stay what they were.
+pub fn load_adding_actions(
+    stem: impl AsRef<Path>,
+    spec: &EnvSpec,
+    config: Option<TrainConfig>,
+) -> Result<OnPolicyRunner> {
+    let stem = stem.as_ref();
+    let paths = CheckpointPaths::new(stem);
+    let meta = read_meta(&paths.sidecar)?;
+    if meta.action_dim >= spec.action_dim {
+        return Err(dppo_nn::Error::CheckpointMismatch {
+            path: paths.sidecar,
+            reason: format!(
+                "saved with {} actions, the env gives {}: there is no action to add",
+                meta.action_dim, spec.action_dim
+            ),
+        }
+        .into());
+    }
+    let mut narrow = spec.clone();
+    narrow.action_dim = meta.action_dim;
+    if let Some(m) = &mut narrow.mirror {
+        // The added actions come last and map onto themselves; the saved ones keep their map.
+        m.actions.src.truncate(meta.action_dim);
+        m.actions.sign.truncate(meta.action_dim);
+    }
+    let saved = load_with_config(stem, &narrow, config.clone())?;
+    let mut runner = OnPolicyRunner::new(spec, config.unwrap_or_else(|| meta.config.clone()))?;
+    let widened = |name: &str, dims: &[usize], from: &[usize]| {
+        Error::from(dppo_nn::Error::CheckpointMismatch {
+            path: paths.sidecar.clone(),
+            reason: format!(
+                "`{name}` is {from:?} in the checkpoint and {dims:?} with the added actions; only \
+                 the actor's output rows may grow"
+            ),
+        })
+    };
+    let adam = saved.ppo.optimizer();
+    let (mut m, mut v) = (Vec::new(), Vec::new());
+    for (i, ((name, new), (_, old))) in runner
+        .policy
+        .params()
+        .iter()
+        .zip(saved.policy.params().iter())
+        .enumerate()
+    {
+        let (dims, from) = (new.dims().to_vec(), old.dims().to_vec());
+        let old_values = with_f32_slice(&old.as_tensor().flatten_all()?, |s| s.to_vec())?;
+        let (mut mi, mut vi) = (
+            adam.first_moments()[i].clone(),
+            adam.second_moments()[i].clone(),
+        );
+        if dims != from {
+            if dims.len() != from.len() || dims[1..] != from[1..] || dims[0] < from[0] {
+                return Err(widened(name, &dims, &from));
+            }
+            let fresh = with_f32_slice(&new.as_tensor().flatten_all()?, |s| s.to_vec())?;
+            let mut values = old_values;
+            // σ of an added action is the fresh network's (init_noise_std); its mean starts at 0.
+            let added = if name.ends_with("log_std") {
+                fresh[values.len()..].to_vec()
+            } else {
+                vec![0.0; fresh.len() - values.len()]
+            };
+            values.extend_from_slice(&added);
+            mi.resize(values.len(), 0.0);
+            vi.resize(values.len(), 0.0);
+            new.set(&Tensor::from_vec(values, dims.as_slice(), &Device::Cpu)?)?;
+        } else {
+            new.set(old.as_tensor())?;
+        }
+        m.push(mi);
+        v.push(vi);
+    }
+    runner
+        .ppo
+        .optimizer_mut()
+        .set_state(m, v, adam.steps().to_vec())?;
+    runner.ppo.set_learning_rate(saved.ppo.learning_rate());
+    runner
+        .normalizer
+        .set_state(saved.normalizer.state())
+        .map_err(|r| {
+            Error::from(dppo_nn::Error::CheckpointMismatch {
+                path: paths.sidecar.clone(),
+                reason: r,
+            })
+        })?;
+    runner.sample_rng = saved.sample_rng.clone();
+    runner.shuffle_rng = saved.shuffle_rng.clone();
+    runner.iteration = saved.iteration;
+    runner.total_env_steps = saved.total_env_steps;
+    runner.episode_returns = saved.episode_returns.clone();
+    runner.episode_lengths = saved.episode_lengths.clone();
+    Ok(runner)
+}
+
 impl OnPolicyRunner {
     /// Writes a checkpoint (see [`save`]).
     pub fn save_checkpoint(&self, stem: impl AsRef<Path>) -> Result<CheckpointPaths> {

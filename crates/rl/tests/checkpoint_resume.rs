@@ -275,3 +275,45 @@ fn a_nan_loss_skips_its_minibatches_and_is_counted() {
             .all(|x| x.is_finite())
     }));
 }
+
+#[test]
+fn an_added_action_starts_at_zero_and_keeps_everything_saved() {
+    let dir = tmpdir("widen");
+    let mut env = Pendulum::new(16, 3);
+    let mut a = OnPolicyRunner::new(env.spec(), small_config(2)).unwrap();
+    a.learn(&mut env, 3, |_| {}).unwrap();
+    a.save_checkpoint(dir.join("model_3")).unwrap();
+
+    let mut wide = env.spec().clone();
+    wide.action_dim += 1;
+    let b = dppo_rl::checkpoint::load_adding_actions(dir.join("model_3"), &wide, None).unwrap();
+    assert_eq!(b.policy().action_dim(), 2);
+    assert_eq!(b.iteration(), a.iteration());
+    assert_eq!(b.total_env_steps(), a.total_env_steps());
+    let (old, new) = (weights(&a), weights(&b));
+    let init_log_std = (f64::from(small_config(2).policy.init_noise_std).ln()) as f32;
+    for ((name, o), (_, n)) in old.iter().zip(&new) {
+        if o.len() == n.len() {
+            assert_eq!(o, n, "{name} changed");
+            continue;
+        }
+        // Output rows: the saved ones first, unchanged; the added one at mean 0, σ fresh.
+        assert_eq!(&n[..o.len()], &o[..], "{name}");
+        let added = &n[o.len()..];
+        if name == "actor.log_std" {
+            assert_eq!(added, [init_log_std.to_bits()]);
+        } else {
+            assert!(added.iter().all(|&x| f32::from_bits(x) == 0.0), "{name}");
+        }
+    }
+    assert!(
+        old.iter().zip(&new).any(|(o, n)| o.1.len() != n.1.len()),
+        "some parameter must have grown"
+    );
+
+    let Err(err) = dppo_rl::checkpoint::load_adding_actions(dir.join("model_3"), env.spec(), None)
+    else {
+        panic!("nothing to add is refused");
+    };
+    assert!(err.to_string().contains("no action to add"), "{err}");
+}

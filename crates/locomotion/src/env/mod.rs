@@ -146,7 +146,8 @@ impl LocomotionEnv {
         let mirror = env_mirror(&world.variants[0].model, &world.index, &world.cfg);
         let spec = EnvSpec {
             num_envs: n,
-            action_dim: world.index.joints.len(),
+            action_dim: world.index.joints.len()
+                + world.cfg.gait.phase_rate_action.is_some() as usize,
             obs_groups: layout.groups(),
             step_dt: dt,
             max_episode_steps: world.max_steps,

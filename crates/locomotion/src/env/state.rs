@@ -87,6 +87,8 @@ pub struct Probe {
     pub expected_stance: Vec<f64>,
     /// Gait phase φ ∈ [0, 1).
     pub phase: f64,
+    /// Rate the gait clock runs at (1 unless the policy sets it, `env.gait.phase_rate_action`).
+    pub phase_rate: f64,
     /// Planar distance from the spawn point (m).
     pub distance: f64,
     /// Joint positions, policy order (rad).
@@ -293,6 +295,7 @@ impl EnvState {
             foot_force: self.foot_force_bw.clone(),
             expected_stance,
             phase: self.gait.phase,
+            phase_rate: self.gait.rate,
             distance: self.tally.distance_walked,
             q: world
                 .index
@@ -430,12 +433,21 @@ impl EnvState {
     /// Applies `action` (one row, policy order) for one env step.
     pub fn step(&mut self, world: &World, action: &[f32], rows: Rows<'_>) -> StepFlags {
         let cfg = &world.cfg;
+        let (joint_action, phase_action) = action.split_at(world.index.joints.len());
         self.drives.set_action(
-            action,
+            joint_action,
             cfg.action_clip,
             &world.q_default,
             world.action_scale,
         );
+        if let (Some([lo, hi]), Some(&a)) = (cfg.gait.phase_rate_action, phase_action.first()) {
+            let a = a as f64;
+            self.gait.rate = if a.is_finite() {
+                (1.0 + a).clamp(lo, hi)
+            } else {
+                1.0
+            };
+        }
         self.maybe_push(world);
         for sub in 0..cfg.decimation {
             self.drives.apply(
@@ -654,7 +666,7 @@ impl EnvState {
                 avg_vel: avg,
                 phase: self.gait.phase,
                 swing_ratio: self.gait.params.swing_ratio,
-                cycle_time: self.gait.params.cycle_time,
+                cycle_time: self.gait.effective_cycle_time(),
             },
             &mut self.frame,
         );
