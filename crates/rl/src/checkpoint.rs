@@ -360,7 +360,6 @@ pub fn load_adding_actions(
         .enumerate()
     {
         let (dims, from) = (new.dims().to_vec(), old.dims().to_vec());
-        let old_values = with_f32_slice(&old.as_tensor().flatten_all()?, |s| s.to_vec())?;
         let (mut mi, mut vi) = (
             adam.first_moments()[i].clone(),
             adam.second_moments()[i].clone(),
@@ -370,7 +369,7 @@ pub fn load_adding_actions(
                 return Err(widened(name, &dims, &from));
             }
             let fresh = with_f32_slice(&new.as_tensor().flatten_all()?, |s| s.to_vec())?;
-            let mut values = old_values;
+            let mut values = with_f32_slice(&old.as_tensor().flatten_all()?, |s| s.to_vec())?;
             // σ of an added action is the fresh network's (init_noise_std); its mean starts at 0.
             let added = if name.ends_with("log_std") {
                 fresh[values.len()..].to_vec()
