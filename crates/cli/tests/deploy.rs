@@ -29,17 +29,23 @@ const SETS: [&str; 10] = [
 
 #[test]
 fn the_controller_observes_what_the_env_does() {
-    controller_matches_env(None);
+    controller_matches_env(None, false);
 }
 
 /// With the gait's phase-rate action, the controller runs its clock at the policy's rate as the
 /// env does: the cycle time it observes follows the env's at every step.
 #[test]
 fn the_controller_runs_the_clock_at_the_policys_rate() {
-    controller_matches_env(Some([0.5, 1.5]));
+    controller_matches_env(Some([0.5, 1.5]), false);
 }
 
-fn controller_matches_env(phase_rate_action: Option<[f64; 2]>) {
+/// With `phase_rate_per_swing` the controller's rate changes only where a leg's swing begins.
+#[test]
+fn the_controller_holds_a_per_swing_rate_through_the_step() {
+    controller_matches_env(Some([0.5, 1.5]), true);
+}
+
+fn controller_matches_env(phase_rate_action: Option<[f64; 2]>, per_swing: bool) {
     let dir = tempfile::tempdir().unwrap();
     let run = dir.path().join("run");
     let mut cmd = dppo();
@@ -57,6 +63,9 @@ fn controller_matches_env(phase_rate_action: Option<[f64; 2]>) {
     }
     if let Some([lo, hi]) = phase_rate_action {
         cmd.args(["--set", &format!("env.gait.phase_rate_action=[{lo}, {hi}]")]);
+    }
+    if per_swing {
+        cmd.args(["--set", "env.gait.phase_rate_per_swing=true"]);
     }
     let o = cmd.arg("--out").arg(&run).output().unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
@@ -86,6 +95,7 @@ fn controller_matches_env(phase_rate_action: Option<[f64; 2]>) {
     cfg.commands.ang_vel_yaw = [0.0, 0.0];
     cfg.commands.standing_fraction = 0.0;
     cfg.gait.phase_rate_action = phase_rate_action;
+    cfg.gait.phase_rate_per_swing = per_swing;
     let terrain = TerrainConfig {
         types: vec![TerrainType::Flat],
         ..Default::default()
@@ -96,8 +106,16 @@ fn controller_matches_env(phase_rate_action: Option<[f64; 2]>) {
     env.reset();
     let index = env.world().index.clone();
     let proprio = 16 + 3 * index.joints.len();
-    let phase = [proprio - 4, proprio - 3];
-    for step in 0..30 {
+    // The env starts at a random phase, the controller at 0: under a per-swing rate their swings
+    // begin at other steps, so the cycle time is compared only for a per-step rate.
+    let phase: &[usize] = if per_swing {
+        &[proprio - 4, proprio - 3, proprio - 1]
+    } else {
+        &[proprio - 4, proprio - 3]
+    };
+    let mut last: Option<(f64, f64)> = None;
+    let mut rate_changes = 0;
+    for step in 0..60 {
         let e = &env.envs()[0];
         let m = dppo_locomotion::env::measured_state(e.data(), &index);
         let state = RobotState {
@@ -110,6 +128,7 @@ fn controller_matches_env(phase_rate_action: Option<[f64; 2]>) {
         };
         let command = e.command();
         let out = controller.step(&state, command, None).unwrap();
+        let rate = out.phase_rate;
         let mut action: Vec<f32> = out.action.iter().map(|&v| v as f32).collect();
         if phase_rate_action.is_some() {
             action.push((out.phase_rate - 1.0) as f32);
@@ -120,6 +139,24 @@ fn controller_matches_env(phase_rate_action: Option<[f64; 2]>) {
             assert!((t - (q0 + deploy.action_scale * a)).abs() < 1e-12);
         }
         let (frame, history, _) = controller.observations();
+        if per_swing {
+            let n = frame.len();
+            let observed = f64::atan2(frame[n - 4] as f64, frame[n - 3] as f64);
+            let observed = (observed / std::f64::consts::TAU).rem_euclid(1.0);
+            if let Some((phase_before, rate_before)) = last
+                && rate != rate_before
+            {
+                // A swing began (leg offsets 0 and 0.5) between the two observations.
+                let crossed =
+                    |o: f64| (observed + o).rem_euclid(1.0) < (phase_before + o).rem_euclid(1.0);
+                assert!(
+                    crossed(0.0) || crossed(0.5),
+                    "step {step}: the rate changed at phase {observed} (from {phase_before})"
+                );
+                rate_changes += 1;
+            }
+            last = Some((observed, rate));
+        }
         let env_frame = env.observations().row("proprio", 0).unwrap();
         let env_history = env.observations().row("history", 0).unwrap();
         for (k, (c, s)) in frame.iter().zip(env_frame).enumerate() {
@@ -139,6 +176,9 @@ fn controller_matches_env(phase_rate_action: Option<[f64; 2]>) {
             }
         }
         let _ = env.step(&action);
+    }
+    if per_swing {
+        assert!(rate_changes >= 2, "the rate changed {rate_changes} times");
     }
 }
 

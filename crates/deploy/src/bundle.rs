@@ -46,6 +46,13 @@ pub struct DeployConfig {
     /// `clamp(1 + a, lo, hi)` times its nominal rate.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub phase_rate_action: Option<[f64; 2]>,
+    /// The rate is set when a leg begins its swing and held until the next one does
+    /// (`env.gait.phase_rate_per_swing`), instead of at every step.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub phase_rate_per_swing: bool,
+    /// Phase offset of each leg (cycles), in foot order: where the legs' swings begin.
+    #[serde(default)]
+    pub leg_offsets: Vec<f64>,
     /// Scan-dot pattern around the robot.
     pub scan: ScanGridConfig,
     /// The elevation map the dots are read from.

@@ -119,6 +119,11 @@ impl Controller {
                 }
             )));
         }
+        if d.phase_rate_per_swing && d.leg_offsets.is_empty() {
+            return Err(Error::Input(
+                "phase_rate_per_swing needs leg_offsets (where the legs' swings begin)".into(),
+            ));
+        }
         let grid = ScanGrid::new(&d.scan);
         let proprio = 16 + 3 * n;
         let mut actor = Vec::new();
@@ -228,8 +233,7 @@ impl Controller {
         let yaw_vel = [planar[0], planar[1], to_world(&rot, state.ang_vel)[2]];
         let [x, y, z] = state.position;
         if self.first {
-            self.gait.phase = 0.0;
-            self.gait.rate = 1.0;
+            self.gait = GaitClock::new(self.gait.params);
             let len = ((d.cycle_time / d.policy_dt).round() as usize).max(1);
             self.window.reset(len);
             self.action.iter_mut().for_each(|a| *a = 0.0);
@@ -241,7 +245,7 @@ impl Controller {
                     })?,
                 );
         } else {
-            self.gait.advance(d.policy_dt);
+            self.gait.advance(d.policy_dt, &d.leg_offsets);
             self.window.push(yaw_vel);
         }
         for ((o, q), q0) in self.dq.iter_mut().zip(state.q).zip(&d.q_default) {
@@ -315,14 +319,10 @@ impl Controller {
             self.action[i] = if a.is_finite() { a } else { 0.0 };
             self.targets[i] = d.q_default[i] + d.action_scale * self.action[i];
         }
-        if let Some([lo, hi]) = d.phase_rate_action {
-            // As in training: the rate the clock runs at until the next step.
-            let a = self.raw_action[n] as f64;
-            self.gait.rate = if a.is_finite() {
-                (1.0 + a).clamp(lo, hi)
-            } else {
-                1.0
-            };
+        if let Some(range) = d.phase_rate_action {
+            // As in training: the rate the clock runs at from the next step on.
+            self.gait
+                .set_rate(self.raw_action[n] as f64, range, d.phase_rate_per_swing);
         }
         Ok(Output {
             targets: &self.targets,

@@ -176,6 +176,9 @@ impl EnvConfig {
                 "env.gait.phase_rate_action must be [lo, hi] with 0 < lo ≤ 1 ≤ hi (got [{lo}, {hi}])"
             ));
         }
+        if self.gait.phase_rate_per_swing && self.gait.phase_rate_action.is_none() {
+            return Err("env.gait.phase_rate_per_swing needs env.gait.phase_rate_action".into());
+        }
         if self.domain_rand.friction[0] < 0.0 || self.domain_rand.motor_strength[0] < 0.0 {
             return Err("env.domain_rand.friction and motor_strength must be ≥ 0".into());
         }
@@ -246,6 +249,12 @@ pub struct GaitConfig {
     /// fixed command (a long step over a ditch at a slow command). The `cycle time`
     /// observation then reads the cycle time at that rate.
     pub phase_rate_action: Option<Range>,
+    /// With `phase_rate_action`: false, the rate follows the action at every env step; true,
+    /// it is set when a leg begins its swing and held until the next one does, so that one
+    /// action sets one step's length. Exploration noise on a per-step rate averages out over
+    /// a swing (σ = 0.3 moves a 0.4 s swing's end by ~1 % of a cycle); held, it stretches or
+    /// shortens the whole step.
+    pub phase_rate_per_swing: bool,
 }
 
 impl Default for GaitConfig {
@@ -256,6 +265,7 @@ impl Default for GaitConfig {
             leg_offsets: vec![0.0, 0.5],
             kappa: 50.0,
             phase_rate_action: None,
+            phase_rate_per_swing: false,
         }
     }
 }
@@ -489,6 +499,19 @@ mod tests {
                 .unwrap_err()
                 .contains("env.commands.lin_vel_x")
         );
+    }
+
+    #[test]
+    fn a_phase_rate_out_of_range_or_held_without_the_action_is_named() {
+        let mut cfg = EnvConfig::default();
+        cfg.gait.phase_rate_per_swing = true;
+        let err = cfg.validate().unwrap_err();
+        assert!(err.contains("env.gait.phase_rate_per_swing"), "{err}");
+        cfg.gait.phase_rate_action = Some([1.2, 1.5]);
+        let err = cfg.validate().unwrap_err();
+        assert!(err.contains("env.gait.phase_rate_action"), "{err}");
+        cfg.gait.phase_rate_action = Some([0.5, 1.5]);
+        cfg.validate().unwrap();
     }
 
     #[test]

@@ -341,6 +341,7 @@ mod tests {
                     },
                     phase: 0.2,
                     rate: 1.0,
+                    swing_began: false,
                 },
                 force: vec![0.0, 1.0],
                 speed: vec![0.0, 0.0],

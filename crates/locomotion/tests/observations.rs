@@ -193,3 +193,49 @@ fn a_phase_rate_action_runs_the_clock_the_policy_sees_at_that_rate() {
         assert!((cycle - 0.8 / rate).abs() < 1e-5, "{a}: cycle time {cycle}");
     }
 }
+
+#[test]
+fn a_per_swing_phase_rate_changes_only_where_a_swing_begins() {
+    let mut cfg = common::quiet_config(1);
+    cfg.gait.cycle_time = [0.8, 0.8];
+    cfg.gait.phase_rate_action = Some([0.5, 1.5]);
+    cfg.gait.phase_rate_per_swing = true;
+    let offsets = cfg.gait.leg_offsets.clone();
+    let mut env = common::env(cfg, &common::flat_terrain(), 4);
+    let clock = |o: &dppo_vecenv::Observations| {
+        let p = o.row("proprio", 0).unwrap();
+        let n = p.len();
+        let phase = f64::atan2(p[n - 4] as f64, p[n - 3] as f64) / std::f64::consts::TAU;
+        (phase.rem_euclid(1.0), p[n - 1] as f64)
+    };
+    let began = |before: f64, after: f64| {
+        offsets
+            .iter()
+            .any(|o| (after + o).rem_euclid(1.0) < (before + o).rem_euclid(1.0))
+    };
+    env.reset();
+    let (start, _) = clock(env.observations());
+    // A new episode's clock takes the first action at once.
+    let mut joints = vec![0.05f32; 19];
+    joints[18] = -0.25;
+    let (mut phase, mut cycle) = clock(&env.step(&joints).obs.clone());
+    assert!((cycle - 0.8 / 0.75).abs() < 1e-5, "{cycle}");
+    let mut open = began(start, phase);
+    let mut taken = 0;
+    for step in 0..80 {
+        // A new rate asked for at every step; only a step after a swing began takes it.
+        let a = if step % 2 == 0 { 0.3 } else { -0.3 };
+        joints[18] = a;
+        let (after, now) = clock(&env.step(&joints).obs.clone());
+        let expected = if open { 0.8 / (1.0 + a as f64) } else { cycle };
+        assert!(
+            (now - expected).abs() < 1e-5,
+            "step {step}: cycle time {now}, expected {expected}"
+        );
+        taken += open as usize;
+        open = began(phase, after);
+        (phase, cycle) = (after, now);
+    }
+    // Two swings begin per cycle (0.7–1.3 × 0.8 s) over 80 steps of 0.02 s.
+    assert!((3..=6).contains(&taken), "{taken} rates taken in 80 steps");
+}

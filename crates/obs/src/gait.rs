@@ -112,6 +112,9 @@ pub struct GaitClock {
     pub phase: f64,
     /// How fast the clock runs relative to `params.cycle_time` (1 unless a policy sets it).
     pub rate: f64,
+    /// A leg began its swing since the rate was last set: under a per-swing phase rate the
+    /// next [`GaitClock::set_rate`] takes effect (true on a new clock, so the first one does).
+    pub swing_began: bool,
 }
 
 impl GaitClock {
@@ -121,12 +124,34 @@ impl GaitClock {
             params,
             phase: 0.0,
             rate: 1.0,
+            swing_began: true,
         }
     }
 
-    /// Advances the clock by `dt` seconds at its current rate.
-    pub fn advance(&mut self, dt: f64) {
-        self.phase = (self.phase + self.rate * dt / self.params.cycle_time).rem_euclid(1.0);
+    /// Advances the clock by `dt` seconds (less than a cycle) at its current rate, noting
+    /// whether a leg with one of `leg_offsets` began its swing (its phase passed 0).
+    pub fn advance(&mut self, dt: f64, leg_offsets: &[f64]) {
+        let before = self.phase;
+        self.phase = (before + self.rate * dt / self.params.cycle_time).rem_euclid(1.0);
+        let leg = |phase: f64, offset: f64| (phase + offset).rem_euclid(1.0);
+        self.swing_began |= leg_offsets
+            .iter()
+            .any(|&o| leg(self.phase, o) < leg(before, o));
+    }
+
+    /// Sets the rate from the policy's phase-rate action `a`: `clamp(1 + a, lo, hi)`, 1 if `a`
+    /// is not finite. `per_swing`: only when a leg began its swing since the last rate was
+    /// set — the rate then holds for the whole step, so one action sets one step's length.
+    pub fn set_rate(&mut self, a: f64, [lo, hi]: [f64; 2], per_swing: bool) {
+        if per_swing && !self.swing_began {
+            return;
+        }
+        self.rate = if a.is_finite() {
+            (1.0 + a).clamp(lo, hi)
+        } else {
+            1.0
+        };
+        self.swing_began = false;
     }
 
     /// Seconds per cycle at the current rate: what the `cycle time` observation reads.
@@ -283,6 +308,7 @@ mod tests {
             },
             phase: 0.35,
             rate: 1.0,
+            swing_began: false,
         };
         let (sw, _) = clock.expected_indicators(&vm, 0.0);
         assert!(sw > 0.99, "{sw}");
@@ -300,7 +326,7 @@ mod tests {
             swing_ratio: 0.4,
         });
         for _ in 0..40 {
-            clock.advance(0.02);
+            clock.advance(0.02, &[0.0, 0.5]);
         }
         assert!(
             clock.phase.abs() < 1e-9 || (1.0 - clock.phase) < 1e-9,
@@ -318,8 +344,37 @@ mod tests {
         clock.rate = 0.5;
         assert!((clock.effective_cycle_time() - 1.6).abs() < 1e-12);
         for _ in 0..40 {
-            clock.advance(0.02);
+            clock.advance(0.02, &[0.0, 0.5]);
         }
         assert!((clock.phase - 0.5).abs() < 1e-9, "{}", clock.phase);
+    }
+
+    #[test]
+    fn a_per_swing_rate_holds_until_the_next_swing_begins() {
+        let offsets = [0.0, 0.5];
+        let mut clock = GaitClock::new(GaitParams {
+            cycle_time: 1.0,
+            swing_ratio: 0.4,
+        });
+        clock.phase = 0.125;
+        // A new clock takes the first rate.
+        clock.set_rate(-0.5, [0.5, 1.5], true);
+        assert_eq!(clock.rate, 0.5);
+        // Held while no leg's swing begins: phase 0.125 → 0.4375 at half speed.
+        for _ in 0..5 {
+            clock.advance(0.125, &offsets);
+            clock.set_rate(0.4, [0.5, 1.5], true);
+            assert_eq!(clock.rate, 0.5, "phase {}", clock.phase);
+        }
+        // The right leg (offset 0.5) begins its swing as the phase passes 0.5.
+        clock.advance(0.125, &offsets);
+        assert!(clock.swing_began && clock.phase == 0.5);
+        clock.set_rate(0.4, [0.5, 1.5], true);
+        assert_eq!(clock.rate, 1.4);
+        // Every step without `per_swing`; a non-finite action runs the clock at 1.
+        clock.set_rate(2.0, [0.5, 1.5], false);
+        assert_eq!(clock.rate, 1.5);
+        clock.set_rate(f64::NAN, [0.5, 1.5], false);
+        assert_eq!(clock.rate, 1.0);
     }
 }

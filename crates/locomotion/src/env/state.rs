@@ -440,13 +440,9 @@ impl EnvState {
             &world.q_default,
             world.action_scale,
         );
-        if let (Some([lo, hi]), Some(&a)) = (cfg.gait.phase_rate_action, phase_action.first()) {
-            let a = a as f64;
-            self.gait.rate = if a.is_finite() {
-                (1.0 + a).clamp(lo, hi)
-            } else {
-                1.0
-            };
+        if let (Some(range), Some(&a)) = (cfg.gait.phase_rate_action, phase_action.first()) {
+            self.gait
+                .set_rate(a as f64, range, cfg.gait.phase_rate_per_swing);
         }
         self.maybe_push(world);
         for sub in 0..cfg.decimation {
@@ -485,7 +481,7 @@ impl EnvState {
                 sensing::foot_terrain_range(&self.data, &f.geoms, field, rewards::EDGE_REACH)
             }));
         }
-        self.gait.advance(world.dt);
+        self.gait.advance(world.dt, &cfg.gait.leg_offsets);
         self.tally.step += 1;
         self.since_push += world.dt;
         self.velocity_window.push(base.yaw_frame_vel);
