@@ -137,6 +137,13 @@ pub struct TerrainConfig {
     pub gap_width: [f64; 2],
     /// Gap: ditch depth (m).
     pub gap_depth: f64,
+    /// Gap: concentric ditches per tile, the first at `ring_offset`. One (legged_gym's gap)
+    /// meets a robot walking out of the tile once per episode; more give it more ditches to
+    /// learn from on the same tiles.
+    pub gap_count: usize,
+    /// Gap: distance between the inner edges of neighbouring ditches (m); more than the widest
+    /// gap.
+    pub gap_spacing: f64,
     /// Obstacles: box height (up or down, random sign) per level, `[min, max]` (m).
     pub obstacle_height: [f64; 2],
     /// Obstacles: range of each box side, drawn uniformly (m); the same on every level.
@@ -167,6 +174,8 @@ impl Default for TerrainConfig {
             platform_width: 1.5,
             gap_width: [0.05, 0.30],
             gap_depth: 0.6,
+            gap_count: 1,
+            gap_spacing: 1.0,
             obstacle_height: [0.03, 0.15],
             obstacle_size: [0.3, 1.0],
             obstacle_count: 20,
@@ -277,6 +286,18 @@ impl TerrainConfig {
         positive("obstacle_size", self.obstacle_size[0])?;
         positive("platform_width", self.platform_width)?;
         non_negative("gap_depth", self.gap_depth)?;
+        if self.gap_count == 0 {
+            return Err(invalid("gap_count", "must be at least 1"));
+        }
+        if self.gap_count > 1 && self.gap_spacing <= self.gap_width[1] {
+            return Err(invalid(
+                "gap_spacing",
+                format!(
+                    "= {} must exceed the widest gap ({} m)",
+                    self.gap_spacing, self.gap_width[1]
+                ),
+            ));
+        }
         self.validate_fit()
     }
 
@@ -318,8 +339,8 @@ impl TerrainConfig {
         )?;
         fits(
             "gap_width",
-            self.ring_offset + self.gap_width[1],
-            "ring_offset + the widest gap",
+            self.ring_offset + (self.gap_count - 1) as f64 * self.gap_spacing + self.gap_width[1],
+            "ring_offset + the ditches' spacing + the widest gap",
         )?;
         if self.obstacle_size[1] + self.spawn_platform > tile {
             return Err(invalid(

@@ -84,7 +84,12 @@ pub(crate) fn generate(
         TileParams::Platform { height } => {
             ring(tile, config.ring_offset, config.platform_width, height)
         }
-        TileParams::Gap { width, depth } => ring(tile, config.ring_offset, width, -depth),
+        TileParams::Gap { width, depth } => {
+            let offsets: Vec<f64> = (0..config.gap_count)
+                .map(|k| config.ring_offset + k as f64 * config.gap_spacing)
+                .collect();
+            rings(tile, &offsets, width, -depth)
+        }
         TileParams::Obstacles { height } => {
             obstacles(
                 tile,
@@ -141,9 +146,15 @@ fn stairs(tile: &mut Tile, rise: f64, width: f64, spawn: f64) {
 /// A square ring at height `h` whose inner edge is `offset` from the centre, `width` wide;
 /// 0 elsewhere. A raised ring is the platform, a sunk one the gap.
 fn ring(tile: &mut Tile, offset: f64, width: f64, h: f64) {
+    rings(tile, &[offset], width, h)
+}
+
+/// Concentric [`ring`]s, one per inner-edge offset.
+fn rings(tile: &mut Tile, offsets: &[f64], width: f64, h: f64) {
     tile.fill(|p| {
         let d = ring_distance(p);
-        if d > offset + EPS && d <= offset + width + EPS {
+        let inside = |offset: f64| d > offset + EPS && d <= offset + width + EPS;
+        if offsets.iter().any(|&o| inside(o)) {
             h
         } else {
             0.0

@@ -304,6 +304,55 @@ fn gap_has_the_configured_width_and_depth() {
 }
 
 #[test]
+fn gap_count_lays_concentric_ditches_at_the_spacing() {
+    let config = TerrainConfig {
+        types: vec![TerrainType::Gap],
+        gap_count: 3,
+        gap_spacing: 0.9,
+        ..TerrainConfig::default()
+    };
+    let terrain = Terrain::generate(&config, 42).unwrap();
+    let level = 9;
+    let width = config.level_value(config.gap_width, level);
+    let [cx, cy] = terrain.tile_center(level, 0);
+    let cells = (terrain.tile_size()[0] / 2.0 / SCALE) as usize;
+    for dir in AXES {
+        let sunk: Vec<f64> = (0..cells)
+            .map(|k| k as f64 * SCALE)
+            .filter(|r| {
+                terrain.field().height_at(cx + dir[0] * r, cy + dir[1] * r)
+                    < -config.gap_depth / 2.0
+            })
+            .collect();
+        // Three runs of ⌈width / cell⌉ cells starting 1.0, 1.9 and 2.8 m out.
+        let starts: Vec<f64> = sunk
+            .iter()
+            .enumerate()
+            .filter(|&(i, r)| i == 0 || r - sunk[i - 1] > SCALE * 1.5)
+            .map(|(_, &r)| r)
+            .collect();
+        assert_eq!(starts.len(), 3, "{starts:?}");
+        for (k, start) in starts.iter().enumerate() {
+            assert!(
+                (start - (1.0 + 0.9 * k as f64)).abs() <= SCALE + 1e-9,
+                "{starts:?}"
+            );
+        }
+        assert!((sunk.len() as f64 * SCALE - 3.0 * width).abs() <= 3.0 * SCALE + 1e-9);
+    }
+    // Ditches closer than the widest gap, or past the tile's edge, are refused by name.
+    for (count, spacing, field) in [(3, 0.25, "gap_spacing"), (4, 1.0, "gap_width")] {
+        let bad = TerrainConfig {
+            gap_count: count,
+            gap_spacing: spacing,
+            ..config.clone()
+        };
+        let err = Terrain::generate(&bad, 42).unwrap_err().to_string();
+        assert!(err.contains(field), "{err}");
+    }
+}
+
+#[test]
 fn obstacles_stay_within_their_height_and_off_the_platform() {
     let config = TerrainConfig::default();
     let obstacles = column(TerrainType::Obstacles);
