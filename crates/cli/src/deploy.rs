@@ -33,7 +33,11 @@ pub fn deploy_config(cfg: &Config, robot: &RobotDescription) -> Result<DeployCon
         swing_ratio: mid(env.gait.swing_ratio),
         phase_rate_action: env.gait.phase_rate_action,
         phase_rate_per_swing: env.gait.phase_rate_per_swing,
-        leg_offsets: env.gait.leg_offsets.clone(),
+        leg_offsets: if env.gait.phase_rate_per_swing {
+            env.gait.leg_offsets.clone()
+        } else {
+            Vec::new()
+        },
         scan: env.scan.clone(),
         map: env.perception.map.clone(),
         depth_alpha_d: env.perception.camera.alpha_d,

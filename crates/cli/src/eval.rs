@@ -67,6 +67,8 @@ struct Report<'a> {
     /// Bodies of the robot's termination list whose touch this config does not end the
     /// episode on (`env.termination.penalise_only`); the strict columns judge without them.
     excused_contacts: &'a [String],
+    /// Ditches per gap tile (`terrain.gap_count`): a gap row's success crosses all of them.
+    gap_count: usize,
     rows: &'a [EvalRow],
 }
 
@@ -204,6 +206,7 @@ pub fn run(args: &EvalArgs) -> Result<()> {
         seed: cfg.seed,
         scan_error: errors.summary(),
         excused_contacts: &cfg.env.termination.penalise_only,
+        gap_count: cfg.terrain.gap_count,
         rows: &rows,
     };
     if let Some(path) = &args.save_json {
@@ -271,6 +274,13 @@ fn markdown(r: &Report<'_>) -> String {
         100.0 * e.over_5cm,
         100.0 * e.over_10cm
     );
+    if r.gap_count > 1 && r.rows.iter().any(|row| row.terrain == "gap") {
+        s += &format!(
+            "gap tiles have {} ditches (terrain.gap_count); `--set terrain.gap_count=1` reads \
+             the one-ditch tile\n\n",
+            r.gap_count
+        );
+    }
     // The strict columns only mean something when the config excuses a body.
     let excused = !r.excused_contacts.is_empty();
     if excused {

@@ -115,7 +115,7 @@ fn controller_matches_env(phase_rate_action: Option<[f64; 2]>, per_swing: bool) 
     };
     let mut last: Option<(f64, f64)> = None;
     let mut rate_changes = 0;
-    for step in 0..60 {
+    for step in 0..80 {
         let e = &env.envs()[0];
         let m = dppo_locomotion::env::measured_state(e.data(), &index);
         let state = RobotState {
@@ -175,7 +175,11 @@ fn controller_matches_env(phase_rate_action: Option<[f64; 2]>, per_swing: bool) 
                 );
             }
         }
-        let _ = env.step(&action);
+        let s = env.step(&action);
+        assert!(
+            !s.terminated[0] && !s.truncated[0],
+            "step {step}: the episode ended"
+        );
     }
     if per_swing {
         assert!(rate_changes >= 2, "the rate changed {rate_changes} times");

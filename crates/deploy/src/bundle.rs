@@ -50,8 +50,9 @@ pub struct DeployConfig {
     /// (`env.gait.phase_rate_per_swing`), instead of at every step.
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub phase_rate_per_swing: bool,
-    /// Phase offset of each leg (cycles), in foot order: where the legs' swings begin.
-    #[serde(default)]
+    /// Phase offset of each leg (cycles), in foot order: where the legs' swings begin (written
+    /// only for a per-swing rate, the one thing that reads it).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub leg_offsets: Vec<f64>,
     /// Scan-dot pattern around the robot.
     pub scan: ScanGridConfig,

@@ -119,9 +119,15 @@ impl Controller {
                 }
             )));
         }
-        if d.phase_rate_per_swing && d.leg_offsets.is_empty() {
+        if d.phase_rate_per_swing
+            && (d.phase_rate_action.is_none()
+                || d.leg_offsets.is_empty()
+                || !d.leg_offsets.iter().all(|o| o.is_finite()))
+        {
             return Err(Error::Input(
-                "phase_rate_per_swing needs leg_offsets (where the legs' swings begin)".into(),
+                "phase_rate_per_swing needs phase_rate_action and finite leg_offsets (where the \
+                 legs' swings begin)"
+                    .into(),
             ));
         }
         let grid = ScanGrid::new(&d.scan);

@@ -250,10 +250,10 @@ pub struct GaitConfig {
     /// observation then reads the cycle time at that rate.
     pub phase_rate_action: Option<Range>,
     /// With `phase_rate_action`: false, the rate follows the action at every env step; true,
-    /// it is set when a leg begins its swing and held until the next one does, so that one
-    /// action sets one step's length. Exploration noise on a per-step rate averages out over
-    /// a swing (σ = 0.3 moves a 0.4 s swing's end by ~1 % of a cycle); held, it stretches or
-    /// shortens the whole step.
+    /// it is taken at the first env step after a leg begins its swing and held until the next
+    /// one does, so that one action sets one step's length. Exploration noise on a per-step
+    /// rate averages out over a step (σ = 0.3 moves the end of a 0.4 s half-cycle by ~3 % of
+    /// a cycle); held, it moves it by ~15 %.
     pub phase_rate_per_swing: bool,
 }
 

@@ -226,7 +226,12 @@ fn a_per_swing_phase_rate_changes_only_where_a_swing_begins() {
         // A new rate asked for at every step; only a step after a swing began takes it.
         let a = if step % 2 == 0 { 0.3 } else { -0.3 };
         joints[18] = a;
-        let (after, now) = clock(&env.step(&joints).obs.clone());
+        let s = env.step(&joints);
+        assert!(
+            !s.terminated[0] && !s.truncated[0],
+            "step {step}: the episode ended"
+        );
+        let (after, now) = clock(&s.obs.clone());
         let expected = if open { 0.8 / (1.0 + a as f64) } else { cycle };
         assert!(
             (now - expected).abs() < 1e-5,

@@ -141,7 +141,8 @@ impl GaitClock {
 
     /// Sets the rate from the policy's phase-rate action `a`: `clamp(1 + a, lo, hi)`, 1 if `a`
     /// is not finite. `per_swing`: only when a leg began its swing since the last rate was
-    /// set — the rate then holds for the whole step, so one action sets one step's length.
+    /// set (so at the first policy step after it began) — the rate then holds for the whole
+    /// step, so one action sets one step's length.
     pub fn set_rate(&mut self, a: f64, [lo, hi]: [f64; 2], per_swing: bool) {
         if per_swing && !self.swing_began {
             return;

@@ -289,12 +289,15 @@ impl TerrainConfig {
         if self.gap_count == 0 {
             return Err(invalid("gap_count", "must be at least 1"));
         }
-        if self.gap_count > 1 && self.gap_spacing <= self.gap_width[1] {
+        // Ground between two ditches at least two cells wide, so the grid can hold it.
+        let strip = self.gap_width[1] + 2.0 * self.horizontal_scale;
+        let spaced = self.gap_spacing.is_finite() && self.gap_spacing >= strip - MULTIPLE_TOLERANCE;
+        if self.gap_count > 1 && !spaced {
             return Err(invalid(
                 "gap_spacing",
                 format!(
-                    "= {} must exceed the widest gap ({} m)",
-                    self.gap_spacing, self.gap_width[1]
+                    "= {} must be at least the widest gap plus two cells ({strip} m)",
+                    self.gap_spacing
                 ),
             ));
         }
@@ -337,11 +340,21 @@ impl TerrainConfig {
             self.ring_offset + self.platform_width,
             "ring_offset + platform_width",
         )?;
-        fits(
-            "gap_width",
-            self.ring_offset + (self.gap_count - 1) as f64 * self.gap_spacing + self.gap_width[1],
-            "ring_offset + the ditches' spacing + the widest gap",
-        )?;
+        if self.gap_count == 1 {
+            fits(
+                "gap_width",
+                self.ring_offset + self.gap_width[1],
+                "ring_offset + the widest gap",
+            )?;
+        } else {
+            fits(
+                "gap_count",
+                self.ring_offset
+                    + (self.gap_count - 1) as f64 * self.gap_spacing
+                    + self.gap_width[1],
+                "ring_offset + (gap_count − 1) · gap_spacing + the widest gap",
+            )?;
+        }
         if self.obstacle_size[1] + self.spawn_platform > tile {
             return Err(invalid(
                 "obstacle_size",

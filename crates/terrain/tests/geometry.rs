@@ -340,8 +340,14 @@ fn gap_count_lays_concentric_ditches_at_the_spacing() {
         }
         assert!((sunk.len() as f64 * SCALE - 3.0 * width).abs() <= 3.0 * SCALE + 1e-9);
     }
-    // Ditches closer than the widest gap, or past the tile's edge, are refused by name.
-    for (count, spacing, field) in [(3, 0.25, "gap_spacing"), (4, 1.0, "gap_width")] {
+    // Ditches with less than two cells of ground between them, past the tile's edge, or none,
+    // are refused by name.
+    for (count, spacing, field) in [
+        (3, 0.35, "gap_spacing"),
+        (3, f64::NAN, "gap_spacing"),
+        (4, 1.0, "gap_count"),
+        (0, 1.0, "gap_count"),
+    ] {
         let bad = TerrainConfig {
             gap_count: count,
             gap_spacing: spacing,
