@@ -342,9 +342,15 @@ fn columns() -> Vec<String> {
     );
     c.push("Episode/distance_m".into());
     c.extend(
-        ["fall_tilt", "fall_height", "fall_contact", "out_of_bounds"]
-            .iter()
-            .map(|n| format!("Episode/{n}")),
+        [
+            "fall_tilt",
+            "fall_height",
+            "fall_contact",
+            "fall_stall",
+            "out_of_bounds",
+        ]
+        .iter()
+        .map(|n| format!("Episode/{n}")),
     );
     c.extend(
         dppo_locomotion::TRACKING_ERROR_NAMES

@@ -176,6 +176,19 @@ impl EnvConfig {
                 "env.gait.phase_rate_action must be [lo, hi] with 0 < lo ≤ 1 ≤ hi (got [{lo}, {hi}])"
             ));
         }
+        let t = &self.termination;
+        if !(t.stall_seconds >= 0.0 && t.stall_seconds.is_finite()) {
+            return Err(format!(
+                "env.termination.stall_seconds must be ≥ 0 (0 turns it off; got {})",
+                t.stall_seconds
+            ));
+        }
+        if !(0.0..=1.0).contains(&t.stall_fraction) {
+            return Err(format!(
+                "env.termination.stall_fraction must lie in [0, 1] (got {})",
+                t.stall_fraction
+            ));
+        }
         if self.gait.phase_rate_per_swing && self.gait.phase_rate_action.is_none() {
             return Err("env.gait.phase_rate_per_swing needs env.gait.phase_rate_action".into());
         }
@@ -419,6 +432,15 @@ pub struct TerminationConfig {
     /// which brush a stair's nosing on the way up (legged_gym-style set-ups end episodes on
     /// base contact only).
     pub penalise_only: Vec<String>,
+    /// Length of the stall windows (s; 0, the default, turns the rule off): the episode fails
+    /// when, over one window (windows run back to back from the episode's start), the base
+    /// moved less than `stall_fraction` of the distance the commands asked for in it. A robot
+    /// that stands before an obstacle at a walking command then costs what a fall costs,
+    /// instead of keeping most of its reward (standing at 0.4 m/s keeps e^−4·0.16 ≈ 0.53 of
+    /// the vx tracking term at sharpness 4). Standing commands never stall.
+    pub stall_seconds: f64,
+    /// Fraction of the commanded distance a window must cover.
+    pub stall_fraction: f64,
 }
 
 impl Default for TerminationConfig {
@@ -428,6 +450,8 @@ impl Default for TerminationConfig {
             min_base_height: 0.45,
             contact_force: 1.0,
             penalise_only: Vec::new(),
+            stall_seconds: 0.0,
+            stall_fraction: 0.25,
         }
     }
 }

@@ -160,12 +160,14 @@ pub fn wilson_ci95(successes: usize, n: usize) -> [f64; 2] {
     [lo, hi]
 }
 
-/// The env config an evaluation runs with: no domain randomisation or pushes, commands pinned,
+/// The env config an evaluation runs with: no domain randomisation or pushes, no stall rule
+/// (a training device: a robot that waits before crossing still crosses), commands pinned,
 /// noise scaled.
 pub fn eval_env_config(cfg: &EnvConfig, num_envs: usize, noise_scale: f64) -> EnvConfig {
     let mut cfg = cfg.clone();
     cfg.num_envs = num_envs;
     cfg.domain_rand.enabled = false;
+    cfg.termination.stall_seconds = 0.0;
     cfg.observations.noise_level *= noise_scale;
     cfg.scan_noise.scale *= noise_scale;
     cfg

@@ -106,6 +106,40 @@ fn fall_causes(ep: &dppo_vecenv::EpisodeInfo) -> [f64; 3] {
     })
 }
 
+/// `env.termination.stall_seconds`: a robot standing at a walking command fails when the
+/// first window closes, as a fall does; one standing at a standing command does not.
+#[test]
+fn standing_at_a_walking_command_stalls_and_fails() {
+    let mut cfg = common::quiet_config(2);
+    cfg.episode_length_s = 5.0;
+    cfg.termination.stall_seconds = 1.0;
+    let mut env = common::env(cfg, &common::flat_terrain(), 4);
+    env.envs_mut()[0].pin_command(Some([0.5, 0.0, 0.0]));
+    env.envs_mut()[1].pin_command(Some([0.0, 0.0, 0.0]));
+    env.reset();
+    // Zero actions: PD to the default pose, the robot stands.
+    let zeros = vec![0.0f32; 2 * 18];
+    for step in 1..=50 {
+        let out = env.step(&zeros);
+        let stall = |ep: &dppo_vecenv::EpisodeInfo| {
+            ep.extras.iter().find(|(k, _)| k == "fall_stall").unwrap().1
+        };
+        if step < 50 {
+            assert!(out.terminated.iter().all(|t| !t), "step {step}");
+        } else {
+            assert_eq!(
+                out.terminated,
+                &[true, false],
+                "the 1 s window closes at step 50"
+            );
+            assert_eq!(out.episodes.len(), 1);
+            assert_eq!(out.episodes[0].end, EpisodeEnd::Terminated);
+            assert_eq!(stall(&out.episodes[0]), 1.0);
+            assert_eq!(fall_causes(&out.episodes[0]), [0.0; 3]);
+        }
+    }
+}
+
 #[test]
 fn time_outs_and_falls_are_reported_apart() {
     let mut cfg = common::quiet_config(4);

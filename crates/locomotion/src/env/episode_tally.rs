@@ -36,6 +36,13 @@ pub struct EpisodeTally {
     /// the strict rule (every body of the robot's termination list ends the episode) would
     /// have ended it. The run is the same up to that step under either rule.
     pub max_distance_at_excused_touch: Option<f64>,
+    /// The current stall window (`env.termination.stall_seconds`): where the base was when
+    /// it began, the distance commanded since and its steps.
+    pub stall_origin: [f64; 2],
+    /// Distance the commands asked for in the current stall window.
+    pub stall_commanded: f64,
+    /// Steps of the current stall window.
+    pub stall_steps: usize,
 }
 
 impl EpisodeTally {
@@ -53,7 +60,25 @@ impl EpisodeTally {
             max_distance: 0.0,
             commanded_distance: 0.0,
             max_distance_at_excused_touch: None,
+            stall_origin: [0.0; 2],
+            stall_commanded: 0.0,
+            stall_steps: 0,
         }
+    }
+
+    /// Closes a step of the stall window `window` steps long with the base at `pos` and
+    /// `commanded` metres asked for in it: true when the window ends having covered less than
+    /// `fraction` of what its commands asked for.
+    pub fn stalled(&mut self, pos: [f64; 2], commanded: f64, window: usize, fraction: f64) -> bool {
+        self.stall_commanded += commanded;
+        self.stall_steps += 1;
+        if self.stall_steps < window {
+            return false;
+        }
+        let moved = (pos[0] - self.stall_origin[0]).hypot(pos[1] - self.stall_origin[1]);
+        let asked = self.stall_commanded;
+        (self.stall_origin, self.stall_commanded, self.stall_steps) = (pos, 0.0, 0);
+        asked > 0.0 && moved < fraction * asked
     }
 
     /// Adds one step's reward, weighted reward terms and absolute tracking errors.
@@ -97,6 +122,7 @@ impl EpisodeTally {
             ("fall_tilt", Some(FallCause::Tilt)),
             ("fall_height", Some(FallCause::Height)),
             ("fall_contact", None),
+            ("fall_stall", Some(FallCause::Stall)),
         ] {
             let hit = match (self.fall, cause) {
                 (Some(FallCause::Contact(_)), None) => true,

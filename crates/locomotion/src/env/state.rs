@@ -68,6 +68,9 @@ pub enum FallCause {
     Height,
     /// A termination body (its MuJoCo id) touched the terrain.
     Contact(usize),
+    /// The base stayed short of its commands over a stall window
+    /// (`termination.stall_seconds`).
+    Stall,
 }
 
 /// One env's state as a trajectory log sees it.
@@ -392,6 +395,7 @@ impl EnvState {
             m.reset(self.spawn[0], self.spawn[1]);
         }
         self.tally = EpisodeTally::new(world.max_steps);
+        self.tally.stall_origin = self.spawn;
 
         let base = self.sense(world);
         self.write_observations(world, &base, rows, true);
@@ -485,7 +489,16 @@ impl EnvState {
         self.tally.step += 1;
         self.since_push += world.dt;
         self.velocity_window.push(base.yaw_frame_vel);
-        self.tally.commanded_distance += self.command[0].hypot(self.command[1]) * world.dt;
+        let commanded = self.command[0].hypot(self.command[1]) * world.dt;
+        self.tally.commanded_distance += commanded;
+        let stall = &cfg.termination;
+        let stalled = stall.stall_seconds > 0.0
+            && self.tally.stalled(
+                [base.pos[0], base.pos[1]],
+                commanded,
+                ((stall.stall_seconds / world.dt).round() as usize).max(1),
+                stall.stall_fraction,
+            );
         self.tally.distance_walked =
             (base.pos[0] - self.spawn[0]).hypot(base.pos[1] - self.spawn[1]);
         self.tally.max_distance = self.tally.max_distance.max(self.tally.distance_walked);
@@ -536,6 +549,8 @@ impl EnvState {
             Some(FallCause::Tilt)
         } else if base_height < t.min_base_height {
             Some(FallCause::Height)
+        } else if stalled {
+            Some(FallCause::Stall)
         } else {
             None
         };
