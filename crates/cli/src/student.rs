@@ -2,7 +2,8 @@
 //!
 //! The student has the teacher's networks (read from the teacher checkpoint's sidecar) with the
 //! actor's `scan_clean` switched to the noisy `scan`; the critic keeps its privileged view. The method, the teacher's checkpoint and α, β go into the run's
-//! `config.toml` (`[train.student]`), so `--resume` reattaches the same teacher.
+//! `config.toml` (`[train.student]`), so `--resume` reattaches the same teacher; the gait clock's
+//! action settings come from the teacher's run config, as its networks do.
 
 use std::path::Path;
 
@@ -88,11 +89,34 @@ pub fn configure(
         );
     }
     cfg.train.policy = policy;
+    adopt_teacher_gait(cfg, &stem)?;
     let mut student = cfg.train.student.clone().unwrap_or_default();
     student.method = method;
     student.teacher = stem.to_string_lossy().into_owned();
     student.validate()?;
     cfg.train.student = Some(student);
+    Ok(())
+}
+
+/// Gives the student the teacher's gait clock as an action: whether the policy sets the phase
+/// rate and whether that rate is held per swing change what an action means, so a student that
+/// differs from its teacher there would learn from labels it cannot act out. Read from the
+/// `config.toml` of the teacher's run folder; a teacher without one keeps the student's config.
+fn adopt_teacher_gait(cfg: &mut crate::config::Config, stem: &Path) -> Result<()> {
+    let Some(file) = stem
+        .parent()
+        .map(|d| d.join(crate::train::CONFIG_FILE))
+        .filter(|p| p.is_file())
+    else {
+        return Ok(());
+    };
+    let text = std::fs::read_to_string(&file)
+        .with_context(|| format!("--teacher: cannot read {}", file.display()))?;
+    let teacher = crate::config::Config::from_toml_str(&text)
+        .with_context(|| format!("--teacher: {}", file.display()))?;
+    let (from, to) = (&teacher.env.gait, &mut cfg.env.gait);
+    to.phase_rate_action = from.phase_rate_action;
+    to.phase_rate_per_swing = from.phase_rate_per_swing;
     Ok(())
 }
 
@@ -126,5 +150,45 @@ pub fn describe(s: &StudentConfig) -> String {
         ),
         StudentMethod::Rl => format!("{} (PPO from scratch, no teacher)", s.method.name()),
         m => format!("{} from teacher {}", m.name(), s.teacher),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A teacher run folder: the built-in teacher's sidecar beside a `config.toml` whose gait
+    /// sets the phase rate per swing.
+    fn teacher_with_rate(dir: &Path) -> std::path::PathBuf {
+        let shipped = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../checkpoints/teacher");
+        let sidecar = std::fs::read_dir(&shipped)
+            .unwrap()
+            .map(|e| e.unwrap().path())
+            .find(|p| {
+                p.extension().is_some_and(|x| x == "json")
+                    && !p.to_string_lossy().contains("curriculum")
+            })
+            .expect("the built-in teacher's sidecar");
+        std::fs::copy(&sidecar, dir.join(sidecar.file_name().unwrap())).unwrap();
+        let mut cfg = crate::config::Config::default();
+        cfg.env.gait.phase_rate_action = Some([0.6, 1.4]);
+        cfg.env.gait.phase_rate_per_swing = true;
+        std::fs::write(dir.join(crate::train::CONFIG_FILE), cfg.to_toml()).unwrap();
+        dir.join(sidecar.file_stem().unwrap())
+    }
+
+    #[test]
+    fn a_student_acts_with_its_teachers_gait_clock() {
+        let dir = tempfile::tempdir().unwrap();
+        let stem = teacher_with_rate(dir.path());
+        let mut cfg = crate::config::Config::default();
+        assert_eq!(cfg.env.gait.phase_rate_action, None);
+        configure(&mut cfg, StudentMethod::Dppo, Some(&stem)).unwrap();
+        assert_eq!(cfg.env.gait.phase_rate_action, Some([0.6, 1.4]));
+        assert!(cfg.env.gait.phase_rate_per_swing);
+        assert_eq!(
+            cfg.train.student.unwrap().teacher,
+            std::path::absolute(&stem).unwrap().to_string_lossy()
+        );
     }
 }
