@@ -183,7 +183,10 @@ fn a_phase_rate_action_runs_the_clock_the_policy_sees_at_that_rate() {
     let mut joints = vec![0.05f32; 18];
     let same = plain.step(&joints).obs.clone();
     joints.push(0.0);
-    assert_eq!(env.step(&joints).obs.clone(), same);
+    let first = env.step(&joints);
+    assert_eq!(first.obs.clone(), same);
+    // A rate taken at every step: every entry acts, so none is reported ignored.
+    assert!(first.action_used.is_none());
     for (a, rate) in [(-0.5f32, 0.5), (-5.0, 0.5), (3.0, 1.5), (0.25, 1.25)] {
         let (before, _) = clock(env.observations());
         joints[18] = a;
@@ -230,6 +233,17 @@ fn a_per_swing_phase_rate_changes_only_where_a_swing_begins() {
         assert!(
             !s.terminated[0] && !s.truncated[0],
             "step {step}: the episode ended"
+        );
+        // The step reports the rate entry as used exactly where it was taken (joints always).
+        let used = s
+            .action_used
+            .expect("a per-swing rate reports its use")
+            .to_vec();
+        assert_eq!(used[..18], [true; 18]);
+        assert_eq!(
+            used[18], open,
+            "step {step}: rate entry reported used = {}",
+            used[18]
         );
         let (after, now) = clock(&s.obs.clone());
         let expected = if open { 0.8 / (1.0 + a as f64) } else { cycle };

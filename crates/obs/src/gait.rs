@@ -142,10 +142,11 @@ impl GaitClock {
     /// Sets the rate from the policy's phase-rate action `a`: `clamp(1 + a, lo, hi)`, 1 if `a`
     /// is not finite. `per_swing`: only when a leg began its swing since the last rate was
     /// set (so at the first policy step after it began) — the rate then holds for the whole
-    /// step, so one action sets one step's length.
-    pub fn set_rate(&mut self, a: f64, [lo, hi]: [f64; 2], per_swing: bool) {
+    /// step, so one action sets one step's length. Returns whether `a` was taken (always,
+    /// unless `per_swing` and no swing began).
+    pub fn set_rate(&mut self, a: f64, [lo, hi]: [f64; 2], per_swing: bool) -> bool {
         if per_swing && !self.swing_began {
-            return;
+            return false;
         }
         self.rate = if a.is_finite() {
             (1.0 + a).clamp(lo, hi)
@@ -153,6 +154,7 @@ impl GaitClock {
             1.0
         };
         self.swing_began = false;
+        true
     }
 
     /// Seconds per cycle at the current rate: what the `cycle time` observation reads.
@@ -359,21 +361,21 @@ mod tests {
         });
         clock.phase = 0.125;
         // A new clock takes the first rate.
-        clock.set_rate(-0.5, [0.5, 1.5], true);
+        assert!(clock.set_rate(-0.5, [0.5, 1.5], true));
         assert_eq!(clock.rate, 0.5);
         // Held while no leg's swing begins: phase 0.125 → 0.4375 at half speed.
         for _ in 0..5 {
             clock.advance(0.125, &offsets);
-            clock.set_rate(0.4, [0.5, 1.5], true);
+            assert!(!clock.set_rate(0.4, [0.5, 1.5], true));
             assert_eq!(clock.rate, 0.5, "phase {}", clock.phase);
         }
         // The right leg (offset 0.5) begins its swing as the phase passes 0.5.
         clock.advance(0.125, &offsets);
         assert!(clock.swing_began && clock.phase == 0.5);
-        clock.set_rate(0.4, [0.5, 1.5], true);
+        assert!(clock.set_rate(0.4, [0.5, 1.5], true));
         assert_eq!(clock.rate, 1.4);
         // Every step without `per_swing`; a non-finite action runs the clock at 1.
-        clock.set_rate(2.0, [0.5, 1.5], false);
+        assert!(clock.set_rate(2.0, [0.5, 1.5], false));
         assert_eq!(clock.rate, 1.5);
         clock.set_rate(f64::NAN, [0.5, 1.5], false);
         assert_eq!(clock.rate, 1.0);

@@ -457,6 +457,14 @@ impl OnPolicyRunner {
                 "step returned buffers of the wrong length for {e_n} envs"
             )));
         }
+        if let (Some(used), true) = (out.action_used, self.cfg.ppo.mask_unused_actions) {
+            if used.len() != e_n * self.spec.action_dim {
+                return Err(Error::Env(format!(
+                    "step returned an action_used buffer of the wrong length for {e_n} envs"
+                )));
+            }
+            self.storage.record_action_use(t, used);
+        }
         let sslot = self.storage.slot(t, 1);
         self.scratch.rows.clear();
         for e in 0..e_n {

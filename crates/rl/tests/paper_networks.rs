@@ -119,6 +119,7 @@ impl VecEnv for StandIn {
             invalid: &self.invalid,
             final_obs: &self.final_obs,
             episodes: &self.episodes,
+            action_used: None,
         }
     }
 }

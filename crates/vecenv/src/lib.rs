@@ -139,6 +139,10 @@ pub struct StepOut<'a> {
     pub final_obs: &'a Observations,
     /// Episodes that ended on this step.
     pub episodes: &'a [EpisodeInfo],
+    /// Which entries of the step's actions took effect, `[num_envs × action_dim]`; `None`
+    /// when all did. An entry the env ignored (e.g. a gait-clock rate held until the next
+    /// swing) did not shape the transition, so a learner may leave it out of the likelihood.
+    pub action_used: Option<&'a [bool]>,
 }
 
 /// A batched environment stepped in lock-step; envs that end are reset automatically.

@@ -57,6 +57,10 @@ pub struct LocomotionEnv {
     invalid: Vec<bool>,
     done: Vec<bool>,
     episodes: Vec<EpisodeInfo>,
+    /// Which action entries took effect, `[env × action]`: kept only with a phase rate held
+    /// per swing (`env.gait.phase_rate_per_swing`), where the rate entry is ignored between
+    /// swings; empty otherwise (every entry acts).
+    action_used: Vec<bool>,
     counters: EnvCounters,
     mirror_unavailable: Option<String>,
     stagger_first_episodes: bool,
@@ -159,6 +163,11 @@ impl LocomotionEnv {
         }
         let envs = (0..n).map(|i| EnvState::new(&world, i, seed)).collect();
         let obs = Observations::zeros(&spec);
+        let action_used = if world.cfg.gait.phase_rate_per_swing {
+            vec![true; n * spec.action_dim]
+        } else {
+            Vec::new()
+        };
         Ok(Self {
             final_obs: obs.clone(),
             obs,
@@ -172,6 +181,7 @@ impl LocomotionEnv {
             invalid: vec![false; n],
             done: vec![false; n],
             episodes: Vec::new(),
+            action_used,
             counters: EnvCounters::default(),
             mirror_unavailable: mirror.err(),
             stagger_first_episodes: false,
@@ -323,6 +333,10 @@ impl VecEnv for LocomotionEnv {
             self.truncated[i] = f.truncated;
             self.invalid[i] = f.invalid;
             self.done[i] = f.done();
+            if !self.action_used.is_empty() {
+                // The rate is the last entry of a row.
+                self.action_used[(i + 1) * a - 1] = self.envs[i].rate_taken;
+            }
             if !f.done() {
                 continue;
             }
@@ -366,6 +380,7 @@ impl VecEnv for LocomotionEnv {
             invalid: &self.invalid,
             final_obs: &self.final_obs,
             episodes: &self.episodes,
+            action_used: (!self.action_used.is_empty()).then_some(self.action_used.as_slice()),
         }
     }
 }

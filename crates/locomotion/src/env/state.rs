@@ -160,6 +160,9 @@ pub struct EnvState {
     pub finished: Option<EpisodeInfo>,
     /// What the last step produced.
     pub flags: StepFlags,
+    /// The last step's phase-rate action set the clock's rate (false where the rate was held,
+    /// `env.gait.phase_rate_per_swing`); unused without the action.
+    pub rate_taken: bool,
     /// Index of this env in the batch.
     pub env_id: usize,
 }
@@ -228,6 +231,7 @@ impl EnvState {
             warnings: [0; mjtWarning::mjNWARNING as usize],
             finished: None,
             flags: StepFlags::default(),
+            rate_taken: true,
             env_id,
         }
     }
@@ -445,7 +449,8 @@ impl EnvState {
             world.action_scale,
         );
         if let (Some(range), Some(&a)) = (cfg.gait.phase_rate_action, phase_action.first()) {
-            self.gait
+            self.rate_taken = self
+                .gait
                 .set_rate(a as f64, range, cfg.gait.phase_rate_per_swing);
         }
         self.maybe_push(world);

@@ -441,6 +441,31 @@ pub fn gaussian_log_prob(actions: &Tensor, mean: &Tensor, log_std: &Tensor) -> R
     Ok(quad.broadcast_sub(&norm)?)
 }
 
+/// As [`gaussian_log_prob`], over the entries where `used` `[n, A]` is 1 only (0 elsewhere):
+/// the density of the part of each action that took effect.
+pub fn gaussian_log_prob_masked(
+    actions: &Tensor,
+    mean: &Tensor,
+    log_std: &Tensor,
+    used: &Tensor,
+) -> Result<Tensor> {
+    let z = actions.sub(mean)?.broadcast_mul(&log_std.neg()?.exp()?)?;
+    let per_entry = (z.sqr()? * -0.5)?.broadcast_sub(&(log_std + HALF_LN_2PI)?)?;
+    Ok(per_entry.mul(used)?.sum(1)?)
+}
+
+/// One action's log-density over its `used` entries (the value [`gaussian_log_prob_masked`]
+/// gives for the row), summed in f64 as [`sample_gaussian`] does.
+pub fn gaussian_log_prob_row(action: &[f32], mean: &[f32], log_std: &[f32], used: &[bool]) -> f32 {
+    let mut lp = 0.0f64;
+    for j in (0..log_std.len()).filter(|&j| used[j]) {
+        let l = log_std[j] as f64;
+        let z = (action[j] as f64 - mean[j] as f64) * (-l).exp();
+        lp += -0.5 * z * z - l - HALF_LN_2PI;
+    }
+    lp as f32
+}
+
 /// Samples the diagonal Gaussian policy for a batch: `actions = mean + σ ⊙ z` with `z` drawn
 /// from `rng` row by row, value by value, and each row's log-density `log_probs` (the value
 /// [`gaussian_log_prob`] gives, computed from `z` directly). `mean` and `actions` are
@@ -675,6 +700,48 @@ mod tests {
         let w = random_tensor(&[5], DType::F64, &mut rng);
         assert_grads_match_fd(&[a, m, ls], |t| {
             Ok((gaussian_log_prob(&t[0], &t[1], &t[2])? * &w)?.sum_all()?)
+        });
+    }
+
+    #[test]
+    fn a_masked_log_prob_counts_the_used_entries_only() {
+        let dev = candle_core::Device::Cpu;
+        let a = Tensor::new(&[[1.0f64, -1.0], [1.0, 7.0]], &dev).unwrap();
+        let m = Tensor::new(&[[0.5f64, 0.0], [0.5, 0.0]], &dev).unwrap();
+        let ls = Tensor::new(&[0.0f64, 2f64.ln()], &dev).unwrap();
+        let used = Tensor::new(&[[1.0f64, 1.0], [1.0, 0.0]], &dev).unwrap();
+        let lp = gaussian_log_prob_masked(&a, &m, &ls, &used)
+            .unwrap()
+            .to_vec1::<f64>()
+            .unwrap();
+        // All used: the plain density; the second row's unused entry (however far) adds nothing.
+        let full = gaussian_log_prob(&a, &m, &ls)
+            .unwrap()
+            .to_vec1::<f64>()
+            .unwrap();
+        assert!((lp[0] - full[0]).abs() < 1e-12, "{lp:?} vs {full:?}");
+        let first_only = -0.5 * 0.25 - HALF_LN_2PI;
+        assert!((lp[1] - first_only).abs() < 1e-12, "{lp:?}");
+        // The row form agrees (in f32).
+        let row =
+            gaussian_log_prob_row(&[1.0, 7.0], &[0.5, 0.0], &[0.0, 2f32.ln()], &[true, false]);
+        assert!((row as f64 - first_only).abs() < 1e-6, "{row}");
+        let row =
+            gaussian_log_prob_row(&[1.0, -1.0], &[0.5, 0.0], &[0.0, 2f32.ln()], &[true, true]);
+        assert!((row as f64 - full[0]).abs() < 1e-6, "{row}");
+    }
+
+    #[test]
+    fn masked_log_prob_gradients_match_finite_differences() {
+        let mut rng = ChaCha8Rng::seed_from_u64(2);
+        let a = random_tensor(&[5, 3], DType::F64, &mut rng);
+        let m = random_tensor(&[5, 3], DType::F64, &mut rng);
+        let ls = random_tensor(&[3], DType::F64, &mut rng);
+        let w = random_tensor(&[5], DType::F64, &mut rng);
+        let used: Vec<f64> = (0..15).map(|i| (i % 4 != 1) as u8 as f64).collect();
+        let used = Tensor::from_vec(used, (5, 3), &candle_core::Device::Cpu).unwrap();
+        assert_grads_match_fd(&[a, m, ls], |t| {
+            Ok((gaussian_log_prob_masked(&t[0], &t[1], &t[2], &used)? * &w)?.sum_all()?)
         });
     }
 }

@@ -13,6 +13,7 @@ pub mod testing;
 
 pub use actor_critic::{
     ActorCritic, ActorCriticConfig, Network, NetworkConfig, gaussian_entropy, gaussian_log_prob,
+    gaussian_log_prob_masked, gaussian_log_prob_row,
 };
 pub use encoders::{
     ConvLayerConfig, HistoryEncoder, HistoryEncoderConfig, ScanEncoder, ScanEncoderConfig,

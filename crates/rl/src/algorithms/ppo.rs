@@ -40,7 +40,9 @@ use serde::{Deserialize, Serialize};
 use super::distillation::{LossWeights, distillation_loss};
 use crate::storage::RolloutStorage;
 use crate::{Error, Result};
-use dppo_nn::modules::actor_critic::{ActorCritic, gaussian_entropy, gaussian_log_prob};
+use dppo_nn::modules::actor_critic::{
+    ActorCritic, gaussian_entropy, gaussian_log_prob, gaussian_log_prob_masked,
+};
 use dppo_nn::optim::{Adam, AdamConfig, clip_coefficient, global_grad_norm};
 use dppo_nn::util::{gather_rows_into, gather_rows_mirrored_into, with_f32_slice};
 use dppo_vecenv::SignedPermutation;
@@ -107,6 +109,11 @@ pub struct PpoConfig {
     /// Learn from every minibatch and its left–right mirror image (rsl_rl's symmetry
     /// augmentation): needs an env that gives mirror maps.
     pub mirror_augmentation: bool,
+    /// Leave the action entries an env reports as ignored (`StepOut::action_used`) out of the
+    /// likelihood ratio. A gait-clock rate held between swings (`env.gait.phase_rate_per_swing`)
+    /// acts at one step in ~20; its other samples would add only noise to every ratio and to
+    /// the rate's gradient. No effect for envs that report none.
+    pub mask_unused_actions: bool,
 }
 
 impl Default for PpoConfig {
@@ -130,6 +137,7 @@ impl Default for PpoConfig {
             normalize_advantage: true,
             adam: AdamConfig::default(),
             mirror_augmentation: false,
+            mask_unused_actions: true,
         }
     }
 }
@@ -280,6 +288,7 @@ struct Minibatch {
     advantages: Vec<f32>,
     mean: Vec<f32>,
     teacher_actions: Vec<f32>,
+    action_mask: Vec<f32>,
 }
 
 /// The PPO learner: optimiser, learning rate and update loop.
@@ -468,6 +477,10 @@ impl Ppo {
             }
         };
         rows(&mut m.actions, &storage.actions, a, 1);
+        let masked = !storage.action_mask.is_empty();
+        if masked {
+            rows(&mut m.action_mask, &storage.action_mask, a, 1);
+        }
         rows(&mut m.old_mean, &storage.action_mean, a, 1);
         rows(&mut m.old_log_prob, &storage.log_probs, 1, copies);
         rows(&mut m.old_values, &storage.values, 1, copies);
@@ -490,6 +503,16 @@ impl Ppo {
                     buf.resize(2 * n, 0.0);
                     let (orig, mirrored) = buf.split_at_mut(n);
                     mi.actions.apply_rows(orig, mirrored);
+                }
+            }
+            if masked {
+                // A mirrored entry was used where its source was (no sign: it is a flag).
+                m.action_mask.resize(2 * n, 0.0);
+                let (orig, mirrored) = m.action_mask.split_at_mut(n);
+                for (o, src) in mirrored.chunks_exact_mut(a).zip(orig.chunks_exact(a)) {
+                    for (x, &j) in o.iter_mut().zip(&mi.actions.src) {
+                        *x = src[j];
+                    }
                 }
             }
         }
@@ -537,7 +560,12 @@ impl Ppo {
         let ret = Tensor::from_slice(&m.returns, n, &dev)?;
         let adv = Tensor::from_slice(&m.advantages, n, &dev)?;
 
-        let lp = gaussian_log_prob(&actions, &mean, log_std)?;
+        let lp = if storage.action_mask.is_empty() {
+            gaussian_log_prob(&actions, &mean, log_std)?
+        } else {
+            let used = Tensor::from_slice(&m.action_mask[..n * a], (n, a), &dev)?;
+            gaussian_log_prob_masked(&actions, &mean, log_std, &used)?
+        };
         let surrogate = surrogate_loss(&lp, &old_lp, &adv, self.cfg.clip_param)?;
         let vclip = self
             .cfg
@@ -737,6 +765,30 @@ mod tests {
 
     #[test]
     fn mirror_augmentation_learns_as_if_the_mirror_images_were_in_the_batch() {
+        mirror_augmentation_matches_the_doubled_batch(
+            SignedPermutation {
+                src: vec![0, 1],
+                sign: vec![1.0, -1.0],
+            },
+            false,
+        );
+    }
+
+    #[test]
+    fn a_mirrored_action_mask_follows_its_entries() {
+        // The two action entries swap under the mirror, and one in three is ignored.
+        mirror_augmentation_matches_the_doubled_batch(
+            SignedPermutation {
+                src: vec![1, 0],
+                sign: vec![1.0, -1.0],
+            },
+            true,
+        );
+    }
+
+    /// One update with mirror augmentation equals one on the batch with its mirror images
+    /// written in as more envs (with `masked`, under an action mask).
+    fn mirror_augmentation_matches_the_doubled_batch(actions: SignedPermutation, masked: bool) {
         use dppo_nn::modules::{ActorCriticConfig, NetworkConfig, layers::Activation};
         use dppo_vecenv::{EnvSpec, ObsGroupSpec};
         let spec = EnvSpec {
@@ -761,10 +813,7 @@ mod tests {
                 src: vec![1, 0, 2],
                 sign: vec![1.0, 1.0, -1.0],
             }],
-            actions: SignedPermutation {
-                src: vec![0, 1],
-                sign: vec![1.0, -1.0],
-            },
+            actions,
         };
         let cfg = PpoConfig {
             num_learning_epochs: 1,
@@ -775,8 +824,16 @@ mod tests {
         };
         let mut rng = ChaCha8Rng::seed_from_u64(3);
         let mut batch = random_storage(4, &mut rng);
+        if masked {
+            batch.action_mask = (0..batch.actions.len())
+                .map(|i| if i % 3 == 0 { 0.0 } else { 1.0 })
+                .collect();
+        }
         // The same batch with the mirror images written in as four more envs.
         let mut doubled = RolloutStorage::new(2, 8, 2, &[3]);
+        if masked {
+            doubled.action_mask = vec![1.0; doubled.actions.len()];
+        }
         for t in 0..2 {
             for e in 0..8 {
                 let (src, dst) = ((t * 4 + e % 4) as usize, (t * 8 + e) as usize);
@@ -794,6 +851,13 @@ mod tests {
                 }
                 doubled.action_mean[dst * 2..dst * 2 + 2]
                     .copy_from_slice(&batch.action_mean[src * 2..src * 2 + 2]);
+                if masked {
+                    let used = &batch.action_mask[src * 2..src * 2 + 2];
+                    for j in 0..2 {
+                        let from = if m { mirror.actions.src[j] } else { j };
+                        doubled.action_mask[dst * 2 + j] = used[from];
+                    }
+                }
                 doubled.log_probs[dst] = batch.log_probs[src];
                 doubled.values[dst] = batch.values[src];
                 doubled.returns[dst] = batch.returns[src];

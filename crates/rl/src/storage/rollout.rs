@@ -62,6 +62,10 @@ pub struct RolloutStorage {
     /// The teacher's actions on the same states, `[step × env × action]`, for a student whose
     /// loss has a distillation term; empty otherwise (see [`with_teacher_actions`](Self::with_teacher_actions)).
     pub teacher_actions: Vec<f32>,
+    /// 1 where an action entry took effect, 0 where the env ignored it (`StepOut::action_used`),
+    /// `[step × env × action]`; empty while no step has reported ignored entries, and then
+    /// [`log_probs`](Self::log_probs) are over the used entries only.
+    pub action_mask: Vec<f32>,
 }
 
 impl RolloutStorage {
@@ -86,6 +90,7 @@ impl RolloutStorage {
             returns: vec![0.0; n],
             log_std: vec![0.0; action_dim],
             teacher_actions: Vec::new(),
+            action_mask: Vec::new(),
         }
     }
 
@@ -145,6 +150,31 @@ impl RolloutStorage {
     /// Forgets the rollout (buffers are reused as they are).
     pub fn clear(&mut self) {
         self.step = 0;
+        self.action_mask.fill(1.0);
+    }
+
+    /// Records which entries of step `t`'s actions took effect (`used`, `[env × action]`) and
+    /// makes the step's log-probabilities those of the used entries.
+    pub fn record_action_use(&mut self, t: usize, used: &[bool]) {
+        let a = self.action_dim;
+        if self.action_mask.is_empty() {
+            self.action_mask = vec![1.0; self.actions.len()];
+        }
+        let (aslot, sslot) = (self.slot(t, a), self.slot(t, 1));
+        for (e, u) in used.chunks_exact(a).enumerate() {
+            let row = aslot.start + e * a..aslot.start + (e + 1) * a;
+            for (m, &x) in self.action_mask[row.clone()].iter_mut().zip(u) {
+                *m = if x { 1.0 } else { 0.0 };
+            }
+            if u.contains(&false) {
+                self.log_probs[sslot.start + e] = dppo_nn::modules::gaussian_log_prob_row(
+                    &self.actions[row.clone()],
+                    &self.action_mean[row],
+                    &self.log_std,
+                    u,
+                );
+            }
+        }
     }
 
     /// Range of step `t` in a `[step × env × width]` buffer.

@@ -183,6 +183,7 @@ impl VecEnv for Pendulum {
             invalid: &self.invalid,
             final_obs: &self.final_obs,
             episodes: &self.episodes,
+            action_used: None,
         }
     }
 }

@@ -295,6 +295,7 @@ impl VecEnv for PitJumper {
             invalid: &self.invalid,
             final_obs: &self.final_obs,
             episodes: &self.episodes,
+            action_used: None,
         }
     }
 }
