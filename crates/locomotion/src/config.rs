@@ -299,6 +299,21 @@ pub(crate) const fn term(weight: f64, k: f64) -> Term {
     Term { weight, k }
 }
 
+/// What the `base_height` reward measures the base's height above.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum BaseHeightReference {
+    /// The soles of the feet on the ground (their mean lowest point; the lowest foot when none
+    /// is): what the robot stands on, whatever lies under its base. humanoid-gym measures from
+    /// the stance feet alike.
+    #[default]
+    Feet,
+    /// The terrain straight under the base. Over a ditch this reads the ditch's depth as
+    /// height (0.6 m more: −3.6 per second at the default weight, more than every positive
+    /// term together), over a platform's rim the rim: crossing pays nothing.
+    Terrain,
+}
+
 /// Reward weights and shapes. Each term's docs say what its `x` is.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -338,10 +353,13 @@ pub struct RewardConfig {
     pub lin_vel_z: Term,
     /// x = ω_x² + ω_y² of the base.
     pub ang_vel_xy: Term,
-    /// x = (base height above the terrain under it − `base_height_target`)².
+    /// x = (base height − `base_height_target`)², the height measured as
+    /// `base_height_reference` says.
     pub base_height: Term,
     /// Target for `base_height` (m).
     pub base_height_target: f64,
+    /// What the `base_height` term measures the base's height above.
+    pub base_height_reference: BaseHeightReference,
     /// x = number of penalised bodies touching the terrain.
     pub collision: Term,
     /// Weight of the contact-schedule term (in `[−1, 1]`: feet on the ground when the gait
@@ -401,6 +419,7 @@ impl Default for RewardConfig {
             ang_vel_xy: term(-0.05, 0.0),
             base_height: term(-10.0, 0.0),
             base_height_target: 0.89,
+            base_height_reference: BaseHeightReference::Feet,
             collision: term(-1.0, 0.0),
             contact_schedule: 0.0,
             contact_threshold: 0.05,

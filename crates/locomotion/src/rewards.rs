@@ -58,7 +58,7 @@ pub struct RewardState<'a> {
     pub roll_pitch: [f64; 2],
     /// Torso yaw relative to the legs (rad).
     pub torso_yaw: f64,
-    /// Base height above the terrain under it (m).
+    /// Base height (m) above what `base_height_reference` names.
     pub base_height: f64,
     /// The action of this step (policy order, clipped).
     pub action: &'a [f64],

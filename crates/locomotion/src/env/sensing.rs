@@ -12,7 +12,7 @@ use mujoco_rs::prelude::*;
 pub type Data = MjData<std::sync::Arc<MjModel>>;
 
 use crate::math::{planar_to_yaw_frame, quat_to_mat, roll_pitch_yaw, to_body, to_world};
-use crate::robot::{Drive, RobotIndex};
+use crate::robot::{Drive, FootIndex, RobotIndex};
 
 /// What a body touching the terrain means to the env.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
@@ -229,6 +229,28 @@ pub fn geom_lowest_z(data: &Data, g: usize) -> f64 {
         }
     };
     c[2] - depth
+}
+
+/// World height (m) of the ground the robot stands on, read from its feet: the mean lowest
+/// point of the feet carrying more than `threshold` (body weights), or the lowest foot when none
+/// does. Unlike the terrain under the base, a ditch or a rim the base passes over does not move it.
+pub fn sole_level(data: &Data, feet: &[FootIndex], force_bw: &[f64], threshold: f64) -> f64 {
+    let lowest = |f: &FootIndex| {
+        f.geoms
+            .iter()
+            .map(|&g| geom_lowest_z(data, g))
+            .fold(f64::INFINITY, f64::min)
+    };
+    let (mut sum, mut n, mut min) = (0.0, 0usize, f64::INFINITY);
+    for (f, &force) in feet.iter().zip(force_bw) {
+        let z = lowest(f);
+        min = min.min(z);
+        if force > threshold {
+            sum += z;
+            n += 1;
+        }
+    }
+    if n > 0 { sum / n as f64 } else { min }
 }
 
 /// Height of a foot's lowest point above the terrain: the least, over its contact geoms, of

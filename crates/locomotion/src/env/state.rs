@@ -16,7 +16,7 @@ use super::map_scan::MapScan;
 use super::sensing::{self, BaseState, ContactSummary, Data};
 use super::world::World;
 use crate::commands::{self, uniform};
-use crate::config::ScanSource;
+use crate::config::{BaseHeightReference, ScanSource};
 use crate::domain_rand::{self, EpisodeDraw};
 use crate::gait::{GaitClock, GaitParams};
 use crate::math::{wrap_angle, yaw_quat};
@@ -512,6 +512,18 @@ impl EnvState {
         }
 
         let base_height = self.base_height;
+        let reward_base_height = match cfg.rewards.base_height_reference {
+            BaseHeightReference::Terrain => base_height,
+            BaseHeightReference::Feet => {
+                base.pos[2]
+                    - sensing::sole_level(
+                        &self.data,
+                        &idx.feet,
+                        &self.foot_force_bw,
+                        cfg.rewards.contact_threshold,
+                    )
+            }
+        };
         let torso_yaw = match idx.torso_yaw {
             Some(j) => self.q[j],
             None => wrap_angle(base.rpy[2] - mean_angle(&self.foot_yaw)),
@@ -526,7 +538,7 @@ impl EnvState {
                 ang_vel_xy: [base.ang_vel_body[0], base.ang_vel_body[1]],
                 roll_pitch: [base.rpy[0], base.rpy[1]],
                 torso_yaw,
-                base_height,
+                base_height: reward_base_height,
                 action: &self.drives.action,
                 last_action: &self.drives.last_action,
                 q: &self.q,
