@@ -303,15 +303,17 @@ pub(crate) const fn term(weight: f64, k: f64) -> Term {
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum BaseHeightReference {
-    /// The soles of the feet on the ground (their mean lowest point; the lowest foot when none
-    /// is): what the robot stands on, whatever lies under its base. humanoid-gym measures from
-    /// the stance feet alike.
+    /// The terrain straight under the base (legged_gym reads the terrain under the robot too).
+    /// Over a 0.6 m deep ditch this reads the depth as height: −3.6 per second at the default
+    /// weight, more than every positive term together, so a robot is paid nothing while its
+    /// base is over a ditch — which teaches it to hurry across (docs/TRAINING.md, stage 1q).
     #[default]
-    Feet,
-    /// The terrain straight under the base. Over a ditch this reads the ditch's depth as
-    /// height (0.6 m more: −3.6 per second at the default weight, more than every positive
-    /// term together), over a platform's rim the rim: crossing pays nothing.
     Terrain,
+    /// The soles of the feet on the ground (their mean lowest point; the lowest foot when none
+    /// is loaded), as humanoid-gym measures from the stance feet: a ditch or a rim under the
+    /// base does not move it. Measured against `Terrain` from the same checkpoint, the gap
+    /// row fell (docs/TRAINING.md, stage 1q).
+    Feet,
 }
 
 /// Reward weights and shapes. Each term's docs say what its `x` is.
@@ -419,7 +421,7 @@ impl Default for RewardConfig {
             ang_vel_xy: term(-0.05, 0.0),
             base_height: term(-10.0, 0.0),
             base_height_target: 0.89,
-            base_height_reference: BaseHeightReference::Feet,
+            base_height_reference: BaseHeightReference::Terrain,
             collision: term(-1.0, 0.0),
             contact_schedule: 0.0,
             contact_threshold: 0.05,

@@ -1,5 +1,5 @@
-//! What the `base_height` reward measures the base's height above: with the default (the feet),
-//! a base passing over a ditch is not read as 0.6 m too high, as the terrain under it would be.
+//! What the `base_height` reward measures the base's height above: from the feet, a base passing
+//! over a ditch is not read as 0.6 m too high, as it is from the terrain under it (the default).
 
 mod common;
 
