@@ -32,15 +32,18 @@ pub fn init_threads(threads: Option<usize>) -> Result<usize> {
         if t == 0 {
             bail!("--threads must be ≥ 1");
         }
-        // candle sizes its own pool of spinning workers (element-wise ops) from these
-        // variables, not from rayon's pool: without them a `--threads 1` run kept a second
-        // core busy.
         // SAFETY: set before any thread of this process is started.
-        unsafe {
-            std::env::set_var("RAYON_NUM_THREADS", t.to_string());
-            std::env::set_var("CANDLE_NUM_THREADS", t.to_string());
-        }
+        unsafe { std::env::set_var("RAYON_NUM_THREADS", t.to_string()) };
         b = b.num_threads(t);
+    }
+    // candle runs its element-wise ops on a pool of its own, whose workers spin at a barrier.
+    // The PPO update runs one shard of each minibatch per thread (dppo_rl::algorithms::shards)
+    // and candle's spare worker would compete with them for the cores: with none, each shard
+    // runs its element-wise ops inline (the update 1.22-1.27x faster at two threads,
+    // docs/BENCHMARKS.md). Without this a `--threads 1` run also kept a second core busy.
+    if std::env::var_os("CANDLE_NUM_THREADS").is_none() {
+        // SAFETY: as above.
+        unsafe { std::env::set_var("CANDLE_NUM_THREADS", "1") };
     }
     b.build_global().context("cannot start the thread pool")?;
     Ok(rayon::current_num_threads())

@@ -32,12 +32,16 @@
 //! A minibatch whose loss or gradient is NaN / inf is skipped (no parameter changes), counted in
 //! [`UpdateStats::skipped_minibatches`], and reported once on stderr.
 
+use std::ops::Range;
+
+use candle_core::backprop::GradStore;
 use candle_core::{Device, Tensor};
 use rand::seq::SliceRandom;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use super::distillation::{LossWeights, distillation_loss};
+use super::shards::{ShardPools, combine_grads, shard_ranges};
 use crate::storage::RolloutStorage;
 use crate::{Error, Result};
 use dppo_nn::modules::actor_critic::{
@@ -302,6 +306,7 @@ pub struct Ppo {
     mirror: Option<PolicyMirror>,
     weights: LossWeights,
     warned_non_finite: bool,
+    shard_pools: ShardPools,
 }
 
 impl Ppo {
@@ -319,6 +324,7 @@ impl Ppo {
             mirror: None,
             weights: LossWeights::PPO_ONLY,
             warned_non_finite: false,
+            shard_pools: ShardPools::default(),
         })
     }
 
@@ -527,20 +533,33 @@ impl Ppo {
         stats: &mut UpdateStats,
     ) -> Result<()> {
         let inputs = self.gather(storage, mb)?;
-        let dev = Device::Cpu;
         // Rows learned from: the minibatch, and its mirror image when augmenting.
         let n = inputs[0].dims()[0];
         let originals = mb.len();
         let a = storage.action_dim();
-        let mean = policy.action_mean(&inputs)?;
-        let values = policy.value(&inputs)?;
-        let log_std = policy.log_std();
+        let ranges = shard_ranges(n, ShardPools::shards_for(n));
+        let masked = !storage.action_mask.is_empty();
+        let mut pools = std::mem::take(&mut self.shard_pools);
+        let outs = {
+            let this = &*self;
+            pools.run(&ranges, |rows| {
+                this.shard_loss(policy, &inputs, a, masked, rows)
+            })
+        };
+        self.shard_pools = pools;
+        let outs = outs?;
+        let weights: Vec<f64> = ranges.iter().map(|r| r.len() as f64 / n as f64).collect();
+        let weighted = |f: &dyn Fn(&ShardOut) -> f64| -> f64 {
+            outs.iter().zip(&weights).map(|(o, w)| w * f(o)).sum()
+        };
 
         // KL of the policy before this step (on the original rows), and the learning rate for it.
         let mut mean_buf = std::mem::take(&mut self.mb.mean);
-        mean_buf.resize(n * a, 0.0);
-        dppo_nn::util::copy_to_slice(&mean, &mut mean_buf)?;
-        let kl = with_f32_slice(log_std, |ls| {
+        mean_buf.clear();
+        for o in &outs {
+            mean_buf.extend_from_slice(&o.mean);
+        }
+        let kl = with_f32_slice(policy.log_std(), |ls| {
             kl_diag_gaussian(
                 &self.mb.old_mean,
                 &storage.log_std,
@@ -553,43 +572,24 @@ impl Ppo {
             self.learning_rate = adapt_learning_rate(self.learning_rate, kl, &self.cfg);
         }
 
-        let m = &self.mb;
-        let actions = Tensor::from_slice(&m.actions, (n, a), &dev)?;
-        let old_lp = Tensor::from_slice(&m.old_log_prob, n, &dev)?;
-        let old_v = Tensor::from_slice(&m.old_values, n, &dev)?;
-        let ret = Tensor::from_slice(&m.returns, n, &dev)?;
-        let adv = Tensor::from_slice(&m.advantages, n, &dev)?;
-
-        let lp = if storage.action_mask.is_empty() {
-            gaussian_log_prob(&actions, &mean, log_std)?
-        } else {
-            let used = Tensor::from_slice(&m.action_mask[..n * a], (n, a), &dev)?;
-            gaussian_log_prob_masked(&actions, &mean, log_std, &used)?
-        };
-        let surrogate = surrogate_loss(&lp, &old_lp, &adv, self.cfg.clip_param)?;
-        let vclip = self
-            .cfg
-            .use_clipped_value_loss
-            .then_some(self.cfg.clip_param);
-        let vloss = value_loss(&values, &old_v, &ret, vclip)?;
-        let entropy = gaussian_entropy(log_std)?;
-        let ppo_loss = ((&surrogate + (&vloss * self.cfg.value_loss_coef)?)?
-            - (&entropy * self.cfg.entropy_coef)?)?;
-        let w = self.weights;
-        let (loss, distill) = if w.distill > 0.0 {
-            let teacher = Tensor::from_slice(&m.teacher_actions, (n, a), &dev)?;
-            let d = distillation_loss(&mean, &teacher)?;
-            (((&d * w.distill)? + (&ppo_loss * w.ppo)?)?, Some(d))
-        } else if w.ppo != 1.0 {
-            ((&ppo_loss * w.ppo)?, None)
-        } else {
-            (ppo_loss, None)
-        };
-
-        let loss_v = loss.to_scalar::<f32>()?;
-        let mut skip = !loss_v.is_finite();
+        let loss_v = weighted(&|o| o.loss);
+        let (surrogate, vloss, entropy) = (
+            weighted(&|o| o.surrogate),
+            weighted(&|o| o.value_loss),
+            weighted(&|o| o.entropy),
+        );
+        let distill = outs[0]
+            .distillation
+            .is_some()
+            .then(|| weighted(&|o| o.distillation.unwrap_or(0.0)));
+        let mut skip = !loss_v.is_finite() || outs.iter().any(|o| o.grads.is_none());
         let mut norm = 0.0;
-        let grads = if skip { None } else { Some(loss.backward()?) };
+        let grads = if skip {
+            None
+        } else {
+            let stores = outs.into_iter().filter_map(|o| o.grads).collect();
+            Some(combine_grads(stores, &weights, self.optimizer.vars())?)
+        };
         if let Some(g) = &grads {
             norm = global_grad_norm(self.optimizer.vars(), g)?;
             skip = !norm.is_finite();
@@ -616,16 +616,112 @@ impl Ppo {
             coef,
         )?;
         stats.minibatches += 1;
-        stats.surrogate_loss += surrogate.to_scalar::<f32>()? as f64;
-        stats.value_loss += vloss.to_scalar::<f32>()? as f64;
-        stats.entropy += entropy.to_scalar::<f32>()? as f64;
+        stats.surrogate_loss += surrogate;
+        stats.value_loss += vloss;
+        stats.entropy += entropy;
         stats.kl += kl;
         stats.grad_norm += norm;
         if let Some(d) = distill {
-            stats.distillation_loss += d.to_scalar::<f32>()? as f64;
+            stats.distillation_loss += d;
         }
         Ok(())
     }
+
+    /// Forward, loss and backward over rows `rows` of the gathered minibatch: each loss is the
+    /// mean over those rows (see [`shards`](super::shards)).
+    fn shard_loss(
+        &self,
+        policy: &ActorCritic,
+        inputs: &[Tensor],
+        a: usize,
+        masked: bool,
+        rows: Range<usize>,
+    ) -> Result<ShardOut> {
+        let dev = Device::Cpu;
+        let len = rows.len();
+        let whole = rows.start == 0 && len == inputs[0].dims()[0];
+        let x: Vec<Tensor> = if whole {
+            inputs.to_vec()
+        } else {
+            inputs
+                .iter()
+                .map(|t| t.narrow(0, rows.start, len))
+                .collect::<std::result::Result<_, _>>()?
+        };
+        let mean = policy.action_mean(&x)?;
+        let values = policy.value(&x)?;
+        let log_std = policy.log_std();
+        let m = &self.mb;
+        let actions = Tensor::from_slice(per_row(&m.actions, a, &rows), (len, a), &dev)?;
+        let old_lp = Tensor::from_slice(per_row(&m.old_log_prob, 1, &rows), len, &dev)?;
+        let old_v = Tensor::from_slice(per_row(&m.old_values, 1, &rows), len, &dev)?;
+        let ret = Tensor::from_slice(per_row(&m.returns, 1, &rows), len, &dev)?;
+        let adv = Tensor::from_slice(per_row(&m.advantages, 1, &rows), len, &dev)?;
+
+        let lp = if masked {
+            let used = Tensor::from_slice(per_row(&m.action_mask, a, &rows), (len, a), &dev)?;
+            gaussian_log_prob_masked(&actions, &mean, log_std, &used)?
+        } else {
+            gaussian_log_prob(&actions, &mean, log_std)?
+        };
+        let surrogate = surrogate_loss(&lp, &old_lp, &adv, self.cfg.clip_param)?;
+        let vclip = self
+            .cfg
+            .use_clipped_value_loss
+            .then_some(self.cfg.clip_param);
+        let vloss = value_loss(&values, &old_v, &ret, vclip)?;
+        let entropy = gaussian_entropy(log_std)?;
+        let ppo_loss = ((&surrogate + (&vloss * self.cfg.value_loss_coef)?)?
+            - (&entropy * self.cfg.entropy_coef)?)?;
+        let w = self.weights;
+        let (loss, distill) = if w.distill > 0.0 {
+            let teacher =
+                Tensor::from_slice(per_row(&m.teacher_actions, a, &rows), (len, a), &dev)?;
+            let d = distillation_loss(&mean, &teacher)?;
+            (((&d * w.distill)? + (&ppo_loss * w.ppo)?)?, Some(d))
+        } else if w.ppo != 1.0 {
+            ((&ppo_loss * w.ppo)?, None)
+        } else {
+            (ppo_loss, None)
+        };
+
+        let loss_v = loss.to_scalar::<f32>()?;
+        let grads = if loss_v.is_finite() {
+            Some(loss.backward()?)
+        } else {
+            None
+        };
+        let mut mean_rows = vec![0.0; len * a];
+        dppo_nn::util::copy_to_slice(&mean, &mut mean_rows)?;
+        Ok(ShardOut {
+            loss: loss_v as f64,
+            surrogate: surrogate.to_scalar::<f32>()? as f64,
+            value_loss: vloss.to_scalar::<f32>()? as f64,
+            entropy: entropy.to_scalar::<f32>()? as f64,
+            distillation: distill
+                .map(|d| d.to_scalar::<f32>().map(f64::from))
+                .transpose()?,
+            grads,
+            mean: mean_rows,
+        })
+    }
+}
+
+/// Rows `rows` of a buffer laid out `w` values per row.
+fn per_row<'a>(v: &'a [f32], w: usize, rows: &Range<usize>) -> &'a [f32] {
+    &v[rows.start * w..rows.end * w]
+}
+
+/// What one shard of a minibatch gives back: its losses (means over its rows), its gradients
+/// (none when its loss is not finite) and the policy's action means on its rows.
+struct ShardOut {
+    loss: f64,
+    surrogate: f64,
+    value_loss: f64,
+    entropy: f64,
+    distillation: Option<f64>,
+    grads: Option<GradStore>,
+    mean: Vec<f32>,
 }
 
 #[cfg(test)]
