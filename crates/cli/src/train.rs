@@ -121,13 +121,17 @@ pub fn run(args: &TrainArgs) -> Result<()> {
     let mut runner = match (has_run, resume) {
         (true, true) => {
             check_same_run(out, &cfg)?;
-            let (runner, curriculum) = load_newest_intact(
+            let (runner, mut curriculum) = load_newest_intact(
                 out,
                 &spec,
                 &cfg.train,
                 adds_phase_action(&cfg),
                 read_curriculum,
             )?;
+            // The rule is the config's: a fork that edits it in the run's config.toml gets it.
+            curriculum
+                .set_rule(&cfg.curriculum, &cfg.terrain)
+                .context("the run's curriculum")?;
             env.set_curriculum(curriculum)?;
             runner
         }

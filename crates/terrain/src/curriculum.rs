@@ -10,11 +10,14 @@
 //! the outcome does not depend on the order envs are updated in, and the whole state (levels,
 //! columns, draw counters) serialises to resume a run exactly.
 
+use std::collections::BTreeMap;
+
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
+use serde::de::IntoDeserializer;
 use serde::{Deserialize, Serialize};
 
-use crate::config::TerrainConfig;
+use crate::config::{TerrainConfig, TerrainType};
 use crate::error::{Result, invalid};
 
 /// Each draw starts 2^this words into the env's stream after the last: far more than one uses.
@@ -34,6 +37,11 @@ pub struct CurriculumConfig {
     /// Demote when the distance walked is below `demote_fraction` times the commanded distance
     /// (command speed × episode length) and the robot was not promoted.
     pub demote_fraction: f64,
+    /// Promotion distance (m) of some terrain types, in place of `promote_fraction ·
+    /// tile_length`: e.g. `{ gap = 1.8 }` promotes a robot on a gap tile once it has crossed
+    /// the first ditch (at `terrain.ring_offset`), so that with several ditches per tile
+    /// (`terrain.gap_count`) the level follows the crossing of one ditch, not of all of them.
+    pub promote_distance: BTreeMap<String, f64>,
 }
 
 impl Default for CurriculumConfig {
@@ -43,6 +51,7 @@ impl Default for CurriculumConfig {
             max_init_level: 4,
             promote_fraction: 0.5,
             demote_fraction: 0.5,
+            promote_distance: BTreeMap::new(),
         }
     }
 }
@@ -70,8 +79,44 @@ impl CurriculumConfig {
                 ));
             }
         }
+        for (name, &d) in &self.promote_distance {
+            let known = parse_type(name).is_some_and(|t| terrain.types.contains(&t));
+            if !known {
+                return Err(invalid(
+                    "promote_distance",
+                    format!("`{name}` is not one of this terrain's types"),
+                ));
+            }
+            if !(d >= 0.0 && d.is_finite()) {
+                return Err(invalid(
+                    "promote_distance",
+                    format!("{name} = {d} must be a non-negative number"),
+                ));
+            }
+        }
         Ok(())
     }
+
+    /// Promotion distance (m) of each column of `terrain`.
+    fn promote_by_column(&self, terrain: &TerrainConfig) -> Vec<f64> {
+        let default = self.promote_fraction * terrain.tile_length;
+        (0..terrain.num_columns())
+            .map(|c| {
+                let t = terrain.column_type(c);
+                self.promote_distance
+                    .iter()
+                    .find(|(name, _)| parse_type(name) == Some(t))
+                    .map_or(default, |(_, &d)| d)
+            })
+            .collect()
+    }
+}
+
+/// The terrain type a config names (`"gap"`, `"stairs_up"`, …).
+fn parse_type(name: &str) -> Option<TerrainType> {
+    let de: serde::de::value::StrDeserializer<'_, serde::de::value::Error> =
+        name.into_deserializer();
+    TerrainType::deserialize(de).ok()
 }
 
 /// Per-env tile assignment and its update rule.
@@ -82,6 +127,9 @@ pub struct Curriculum {
     promote_distance: f64,
     demote_fraction: f64,
     seed: u64,
+    /// Promotion distance per column (`promote_distance` when empty: a state saved before it).
+    #[serde(default)]
+    promote_by_column: Vec<f64>,
     levels: Vec<usize>,
     columns: Vec<usize>,
     /// Random draws made so far, per env: the position of the next one in the env's stream.
@@ -106,6 +154,7 @@ impl Curriculum {
             promote_distance: config.promote_fraction * terrain.tile_length,
             demote_fraction: config.demote_fraction,
             seed,
+            promote_by_column: config.promote_by_column(terrain),
             levels: vec![0; num_envs],
             columns: (0..num_envs)
                 .map(|env| env * num_columns / num_envs)
@@ -141,10 +190,44 @@ impl Curriculum {
             promote_distance: 0.0,
             demote_fraction: 0.0,
             seed: 0,
+            promote_by_column: Vec::new(),
             levels: tiles.iter().map(|t| t.0).collect(),
             columns: tiles.iter().map(|t| t.1).collect(),
             draws: vec![0; tiles.len()],
         })
+    }
+
+    /// Takes the promotion and demotion rule (and `enabled`) from `config`, keeping every env's
+    /// tile and random stream: what a resumed run does, so that a rule changed in the run's
+    /// config applies from the resume on (an unchanged one changes nothing).
+    pub fn set_rule(&mut self, config: &CurriculumConfig, terrain: &TerrainConfig) -> Result<()> {
+        terrain.validate()?;
+        config.validate(terrain)?;
+        if terrain.num_levels != self.num_levels {
+            return Err(invalid(
+                "num_levels",
+                format!(
+                    "= {} but the saved curriculum has {} levels",
+                    terrain.num_levels, self.num_levels
+                ),
+            ));
+        }
+        if let Some(&c) = self.columns.iter().max()
+            && c >= terrain.num_columns()
+        {
+            return Err(invalid(
+                "types",
+                format!(
+                    "{} columns, but the saved curriculum uses column {c}",
+                    terrain.num_columns()
+                ),
+            ));
+        }
+        self.enabled = config.enabled;
+        self.promote_distance = config.promote_fraction * terrain.tile_length;
+        self.demote_fraction = config.demote_fraction;
+        self.promote_by_column = config.promote_by_column(terrain);
+        Ok(())
     }
 
     /// Updates env `env`'s level at the end of its episode and returns the new level.
@@ -159,7 +242,12 @@ impl Curriculum {
     pub fn update(&mut self, env: usize, distance_walked: f64, commanded_distance: f64) -> usize {
         if self.enabled {
             let level = self.levels[env];
-            self.levels[env] = if distance_walked > self.promote_distance {
+            let promote = self
+                .promote_by_column
+                .get(self.columns[env])
+                .copied()
+                .unwrap_or(self.promote_distance);
+            self.levels[env] = if distance_walked > promote {
                 if level + 1 < self.num_levels {
                     level + 1
                 } else {
@@ -282,6 +370,93 @@ mod tests {
         // Promotion distance: half the 8 m tile.
         assert_eq!(curriculum.update(0, 4.1, 5.0), 4);
         assert_eq!(curriculum.update(0, 3.9, 5.0), 4);
+    }
+
+    fn gap_at(distance: f64) -> CurriculumConfig {
+        CurriculumConfig {
+            promote_distance: BTreeMap::from([("gap".to_string(), distance)]),
+            ..Default::default()
+        }
+    }
+
+    #[test]
+    fn a_type_with_its_own_promotion_distance_promotes_there() {
+        // 90 envs over the nine default columns: env 70 is on the gap column (7), env 0 on flat.
+        let mut c = new(gap_at(1.8), 90, 2);
+        assert_eq!(c.columns()[70], 7);
+        assert_eq!(c.columns()[0], 0);
+        c.levels.fill(3);
+        assert_eq!(c.update(70, 1.9, 5.0), 4, "past the gap's 1.8 m");
+        assert_eq!(
+            c.update(0, 1.9, 3.0),
+            3,
+            "flat keeps the 4 m of half a tile"
+        );
+        assert_eq!(c.update(0, 4.1, 3.0), 4);
+    }
+
+    #[test]
+    fn promotion_distances_must_name_a_type_of_the_terrain() {
+        let terrain = TerrainConfig {
+            types: vec![TerrainType::Flat, TerrainType::StairsUp],
+            ..Default::default()
+        };
+        for (config, what) in [
+            (gap_at(1.8), "`gap` is not one of"),
+            (
+                CurriculumConfig {
+                    promote_distance: BTreeMap::from([("ditch".to_string(), 1.0)]),
+                    ..Default::default()
+                },
+                "`ditch` is not one of",
+            ),
+            (
+                CurriculumConfig {
+                    promote_distance: BTreeMap::from([("flat".to_string(), -1.0)]),
+                    ..Default::default()
+                },
+                "must be a non-negative number",
+            ),
+        ] {
+            let err = config.validate(&terrain).unwrap_err().to_string();
+            assert!(
+                err.contains("promote_distance") && err.contains(what),
+                "{err}"
+            );
+        }
+        let parsed: CurriculumConfig = toml::from_str("promote_distance = { gap = 1.8 }").unwrap();
+        assert_eq!(parsed, gap_at(1.8));
+    }
+
+    #[test]
+    fn a_resumed_curriculum_takes_the_rule_of_the_config() {
+        let mut c = new(CurriculumConfig::default(), 90, 2);
+        c.levels.fill(3);
+        let before = (c.levels().to_vec(), c.columns().to_vec());
+        c.set_rule(&gap_at(1.8), &terrain()).unwrap();
+        assert_eq!((c.levels().to_vec(), c.columns().to_vec()), before);
+        assert_eq!(c.update(70, 1.9, 5.0), 4);
+        // A state saved before per-type distances reads as the uniform rule.
+        let mut old: Curriculum = serde_json::from_str(
+            &serde_json::to_string(&new(CurriculumConfig::default(), 90, 2))
+                .unwrap()
+                .replace(
+                    "\"promote_by_column\":[4.0,4.0,4.0,4.0,4.0,4.0,4.0,4.0,4.0],",
+                    "",
+                ),
+        )
+        .unwrap();
+        assert!(old.promote_by_column.is_empty());
+        old.levels.fill(3);
+        assert_eq!(old.update(70, 1.9, 3.0), 3);
+        let fewer = TerrainConfig {
+            types: vec![TerrainType::Flat],
+            ..Default::default()
+        };
+        let err = c
+            .set_rule(&CurriculumConfig::default(), &fewer)
+            .unwrap_err();
+        assert!(err.to_string().contains("column"), "{err}");
     }
 
     #[test]
