@@ -16,8 +16,9 @@ fn gap_tile() -> TerrainConfig {
     }
 }
 
-/// The `rew_base_height` of one step (per second: the episode lasts that step) after the robot
-/// the robot, standing, is moved (or not) so that its base is over the middle of the ditch.
+/// The `rew_base_height` of one step (per second: the episode lasts that step) of a robot
+/// standing at its spawn point or, with `over_the_ditch`, moved so that its base is over the
+/// middle of the ditch.
 fn base_height_term(reference: BaseHeightReference, over_the_ditch: bool) -> f64 {
     let mut cfg = common::quiet_config(1);
     cfg.rewards.base_height_reference = reference;

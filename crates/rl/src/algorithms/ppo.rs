@@ -539,15 +539,10 @@ impl Ppo {
         let a = storage.action_dim();
         let ranges = shard_ranges(n, ShardPools::shards_for(n));
         let masked = !storage.action_mask.is_empty();
-        let mut pools = std::mem::take(&mut self.shard_pools);
-        let outs = {
-            let this = &*self;
-            pools.run(&ranges, |rows| {
-                this.shard_loss(policy, &inputs, a, masked, rows)
-            })
-        };
-        self.shard_pools = pools;
-        let outs = outs?;
+        self.shard_pools.ensure(ranges.len())?;
+        let outs = self.shard_pools.run(&ranges, |rows| {
+            self.shard_loss(policy, &inputs, a, masked, rows)
+        })?;
         let weights: Vec<f64> = ranges.iter().map(|r| r.len() as f64 / n as f64).collect();
         let weighted = |f: &dyn Fn(&ShardOut) -> f64| -> f64 {
             outs.iter().zip(&weights).map(|(o, w)| w * f(o)).sum()
@@ -555,9 +550,9 @@ impl Ppo {
 
         // KL of the policy before this step (on the original rows), and the learning rate for it.
         let mut mean_buf = std::mem::take(&mut self.mb.mean);
-        mean_buf.clear();
-        for o in &outs {
-            mean_buf.extend_from_slice(&o.mean);
+        mean_buf.resize(n * a, 0.0);
+        for (o, r) in outs.iter().zip(&ranges) {
+            dppo_nn::util::copy_to_slice(&o.mean, &mut mean_buf[r.start * a..r.end * a])?;
         }
         let kl = with_f32_slice(policy.log_std(), |ls| {
             kl_diag_gaussian(
@@ -639,15 +634,10 @@ impl Ppo {
     ) -> Result<ShardOut> {
         let dev = Device::Cpu;
         let len = rows.len();
-        let whole = rows.start == 0 && len == inputs[0].dims()[0];
-        let x: Vec<Tensor> = if whole {
-            inputs.to_vec()
-        } else {
-            inputs
-                .iter()
-                .map(|t| t.narrow(0, rows.start, len))
-                .collect::<std::result::Result<_, _>>()?
-        };
+        let x = inputs
+            .iter()
+            .map(|t| t.narrow(0, rows.start, len))
+            .collect::<std::result::Result<Vec<_>, _>>()?;
         let mean = policy.action_mean(&x)?;
         let values = policy.value(&x)?;
         let log_std = policy.log_std();
@@ -691,8 +681,6 @@ impl Ppo {
         } else {
             None
         };
-        let mut mean_rows = vec![0.0; len * a];
-        dppo_nn::util::copy_to_slice(&mean, &mut mean_rows)?;
         Ok(ShardOut {
             loss: loss_v as f64,
             surrogate: surrogate.to_scalar::<f32>()? as f64,
@@ -702,7 +690,7 @@ impl Ppo {
                 .map(|d| d.to_scalar::<f32>().map(f64::from))
                 .transpose()?,
             grads,
-            mean: mean_rows,
+            mean,
         })
     }
 }
@@ -721,7 +709,7 @@ struct ShardOut {
     entropy: f64,
     distillation: Option<f64>,
     grads: Option<GradStore>,
-    mean: Vec<f32>,
+    mean: Tensor,
 }
 
 #[cfg(test)]

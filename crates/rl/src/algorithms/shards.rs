@@ -24,7 +24,7 @@ use crate::{Error, Result};
 /// Fewest rows per shard: below this the per-shard overhead outweighs the parallelism.
 pub const MIN_SHARD_ROWS: usize = 512;
 
-/// One single-threaded rayon pool per shard, built on first use.
+/// One single-threaded rayon pool per shard, built by [`ShardPools::ensure`].
 #[derive(Debug, Default)]
 pub struct ShardPools {
     pools: Vec<rayon::ThreadPool>,
@@ -39,18 +39,9 @@ impl ShardPools {
             .max(1)
     }
 
-    /// Runs `f` on every range of `ranges` at once, each on its own single-threaded pool (so the
-    /// kernels inside see one thread), and returns the results in range order. One range runs on
-    /// the calling thread's pool, as an unsharded call would.
-    pub fn run<T, F>(&mut self, ranges: &[Range<usize>], f: F) -> Result<Vec<T>>
-    where
-        T: Send,
-        F: Fn(Range<usize>) -> Result<T> + Sync,
-    {
-        if ranges.len() <= 1 {
-            return ranges.iter().map(|r| f(r.clone())).collect();
-        }
-        while self.pools.len() < ranges.len() {
+    /// Makes sure there are pools for `shards` shards (built once, kept for later calls).
+    pub fn ensure(&mut self, shards: usize) -> Result<()> {
+        while self.pools.len() < shards {
             let shard = self.pools.len();
             let pool = rayon::ThreadPoolBuilder::new()
                 .num_threads(1)
@@ -59,8 +50,25 @@ impl ShardPools {
                 .map_err(|e| Error::Config(format!("cannot start a shard thread: {e}")))?;
             self.pools.push(pool);
         }
+        Ok(())
+    }
+
+    /// Runs `f` on every range of `ranges` at once, each on its own single-threaded pool (so the
+    /// kernels inside see one thread), and returns the results in range order. One range runs on
+    /// the calling thread's pool, as an unsharded call would.
+    ///
+    /// # Panics
+    /// If there are more ranges than pools ([`ShardPools::ensure`]).
+    pub fn run<T, F>(&self, ranges: &[Range<usize>], f: F) -> Result<Vec<T>>
+    where
+        T: Send,
+        F: Fn(Range<usize>) -> Result<T> + Sync,
+    {
+        if ranges.len() <= 1 {
+            return ranges.iter().map(|r| f(r.clone())).collect();
+        }
+        let pools = &self.pools[..ranges.len()];
         let f = &f;
-        let pools = &self.pools;
         std::thread::scope(|s| {
             let rest: Vec<_> = ranges[1..]
                 .iter()
@@ -133,6 +141,7 @@ mod tests {
     fn each_shard_runs_on_one_thread_and_results_keep_their_order() {
         let mut pools = ShardPools::default();
         let ranges = shard_ranges(9, 3);
+        pools.ensure(3).unwrap();
         let out = pools
             .run(&ranges, |r| Ok((r.start, rayon::current_num_threads())))
             .unwrap();
@@ -143,6 +152,7 @@ mod tests {
     fn an_error_in_any_shard_is_returned() {
         let mut pools = ShardPools::default();
         let ranges = shard_ranges(4, 2);
+        pools.ensure(2).unwrap();
         let out: Result<Vec<()>> = pools.run(&ranges, |r| {
             if r.start == 2 {
                 Err(Error::Config("shard 1 failed".into()))
