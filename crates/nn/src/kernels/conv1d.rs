@@ -5,7 +5,8 @@
 //! sample's row. Forward: every window is copied into one row of an unfold buffer
 //! `[batch · l_out, kernel · c_in]` (no copy at all when the windows tile the input, as in the
 //! scan encoder's first layer), one `gemm` multiplies it by the weight rearranged to
-//! `[kernel · c_in, c_out]`, and one pass adds the bias and applies the activation. Backward:
+//! `[kernel · c_in, c_out]`, and one pass adds the bias and applies the activation (block by
+//! block of rows, while each block's product is in cache). Backward:
 //! the activation / bias-gradient pass, `dW = gᵀ · unfold(x)` as one `gemm` (the unfold is
 //! rebuilt rather than kept alive in the graph), and `dx` as `g · W` into window rows that are
 //! added back onto their input positions, sample by sample in parallel.
@@ -19,9 +20,10 @@ use candle_core::{CpuStorage, CustomOp3, DType, Layout, Shape, Tensor};
 use rayon::prelude::*;
 
 use super::Activation;
-use super::rows::{BLOCK_ROWS, bias_act, grad_colsum_from};
+use super::rows::{BLOCK_ROWS, grad_colsum_from};
 use super::{
-    Float, MatRef, cpu_slice, float_dtype, matmul_new, tensor_from, with_grad, with_tensor,
+    Float, MatRef, cpu_slice, float_dtype, matmul_bias_act_new, matmul_new, tensor_from, with_grad,
+    with_tensor,
 };
 
 /// `act(conv(x, weight) + bias)`: `x` `[batch, len, c_in]` (channels-last), `weight`
@@ -170,13 +172,13 @@ impl Conv {
             self.unfold(x, batch, &mut unfolded);
             &unfolded
         };
-        let mut y = matmul_new(
+        matmul_bias_act_new(
             (rows, self.c_out, kc),
             MatRef::rows(cols, kc),
             MatRef::transposed(&w2, kc),
-        );
-        bias_act(self.act, &mut y, b);
-        y
+            self.act,
+            b,
+        )
     }
 
     fn backward<T: Float>(

@@ -1,7 +1,7 @@
 //! A dense layer with its activation, `act(x Wᵀ + b)`, as one op.
 //!
-//! Forward: one `gemm` into the output, then one pass adding the bias and applying the
-//! activation. Backward: one pass turning the incoming gradient into the pre-activation
+//! Forward: blocks of rows, each one `gemm` followed, while its product is still in cache, by
+//! one pass adding the bias and applying the activation. Backward: one pass turning the incoming gradient into the pre-activation
 //! gradient (the activation's derivative is read off its output) while summing the bias
 //! gradient, then `dx = g W` and `dW = gᵀ x` as two `gemm`s, each only when that argument
 //! needs a gradient (the first layer of an encoder reads observations, which do not).
@@ -14,9 +14,10 @@ use candle_core::backend::BackendStorage;
 use candle_core::{CpuStorage, CustomOp3, DType, Layout, Shape, Tensor};
 
 use super::Activation;
-use super::rows::{bias_act, grad_colsum_from};
+use super::rows::grad_colsum_from;
 use super::{
-    Float, MatRef, cpu_slice, float_dtype, matmul_new, tensor_from, with_grad, with_tensor,
+    Float, MatRef, cpu_slice, float_dtype, matmul_bias_act_new, matmul_new, tensor_from, with_grad,
+    with_tensor,
 };
 
 /// `act(x Wᵀ + b)` for `x` `[n, in]`, `weight` `[out, in]` (PyTorch's layout), `bias` `[out]`;
@@ -76,9 +77,13 @@ fn forward<T: Float>(
         rs: wc,
         cs: wr,
     };
-    let mut y = matmul_new((n, o, i), lhs, rhs);
-    bias_act(act, &mut y, &bias_vec(&b[bl.start_offset()..], bl));
-    y
+    matmul_bias_act_new(
+        (n, o, i),
+        lhs,
+        rhs,
+        act,
+        &bias_vec(&b[bl.start_offset()..], bl),
+    )
 }
 
 type Grads = (Option<Tensor>, Option<Tensor>, Option<Tensor>);

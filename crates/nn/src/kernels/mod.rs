@@ -35,6 +35,7 @@ pub use embed_conv1d::embed_conv1d;
 pub use linear::linear;
 
 use candle_core::{CpuStorage, DType, Layout, Storage, Tensor, WithDType};
+use rayon::prelude::*;
 
 /// The element types the kernels run on (f32 for training, f64 for gradient checks).
 pub(crate) trait Float:
@@ -239,6 +240,58 @@ pub(crate) fn matmul_new<T: Float>(
     v
 }
 
+/// Rows per block of [`matmul_bias_act_new`]. One block's product stays in the core's L2 cache
+/// for the bias / activation pass that follows it; measured on the actor MLP's layers at batch
+/// 4096 on one thread (blocks of 64–512 rows against one product then one pass), 256 was
+/// fastest: 8 % less time for the MLP's forward.
+pub(crate) const GEMM_BLOCK_ROWS: usize = 256;
+
+/// `act(lhs · rhs + bias)` as a new row-major `[m × n]` vector (`bias.len() == n`): blocks of
+/// [`GEMM_BLOCK_ROWS`] rows in parallel, each a single-threaded product followed at once by its
+/// bias / activation pass. Each output row is computed the same way whatever the thread count.
+pub(crate) fn matmul_bias_act_new<T: Float>(
+    shape: (usize, usize, usize),
+    lhs: MatRef<'_, T>,
+    rhs: MatRef<'_, T>,
+    act: Activation,
+    bias: &[T],
+) -> Vec<T> {
+    let (m, n, k) = shape;
+    assert_eq!(bias.len(), n, "matmul_bias_act: bias width");
+    if m <= GEMM_BLOCK_ROWS || n == 0 {
+        let mut y = matmul_new(shape, lhs, rhs);
+        rows::bias_act(act, &mut y, bias);
+        return y;
+    }
+    assert!(lhs.fits(m, k), "matmul: out of bounds");
+    let len = m * n;
+    let mut v: Vec<T> = Vec::with_capacity(len);
+    v.spare_capacity_mut()[..len]
+        .par_chunks_mut(GEMM_BLOCK_ROWS * n)
+        .enumerate()
+        .for_each(|(b, chunk)| {
+            let r0 = b * GEMM_BLOCK_ROWS;
+            let rows = chunk.len() / n;
+            let block = MatRef {
+                data: &lhs.data[r0 * lhs.rs..],
+                rs: lhs.rs,
+                cs: lhs.cs,
+            };
+            let dst = chunk.as_mut_ptr().cast::<T>();
+            // SAFETY: `dst` is this block's `rows × n` slots of the vector's capacity, which no
+            // other block touches; gemm writes every one of them (see `matmul_new`), after
+            // which they are initialised and may be viewed as a slice.
+            let y = unsafe {
+                gemm_raw(1, (rows, n, k), dst, false, block, rhs);
+                std::slice::from_raw_parts_mut(dst, chunk.len())
+            };
+            rows::bias_act_block(act, y, bias);
+        });
+    // SAFETY: every block wrote all of its values, and the blocks cover the first `len`.
+    unsafe { v.set_len(len) };
+    v
+}
+
 /// `dst[m × n] (+)= lhs · rhs` through a raw destination.
 ///
 /// # Safety
@@ -387,5 +440,40 @@ mod tests {
         assert_eq!(c, [15.0, 33.0, 33.0, 78.0]);
         let c = matmul_new((2, 2, 3), MatRef::rows(&a, 3), MatRef::transposed(&a, 3));
         assert_eq!(c, [14.0, 32.0, 32.0, 77.0]);
+    }
+
+    #[test]
+    fn blocked_product_with_bias_and_activation_matches_one_product_then_one_pass() {
+        // 2.5 blocks of rows (the last one partial), a strided lhs (every other column of a
+        // wider buffer), the activation's negative branch and positive values both present.
+        let (m, n, k) = (GEMM_BLOCK_ROWS * 5 / 2, 7, 5);
+        let wide: Vec<f64> = (0..m * 2 * k)
+            .map(|v| ((v * 37) % 23) as f64 / 11.0 - 1.0)
+            .collect();
+        let lhs = MatRef {
+            data: &wide,
+            rs: 2 * k,
+            cs: 2,
+        };
+        let w: Vec<f64> = (0..n * k)
+            .map(|v| ((v * 13) % 17) as f64 / 8.0 - 1.0)
+            .collect();
+        let rhs = MatRef::transposed(&w, k);
+        let bias: Vec<f64> = (0..n).map(|j| 0.1 * j as f64 - 0.3).collect();
+        let mut want = matmul_new((m, n, k), lhs, rhs);
+        rows::bias_act(Activation::Elu, &mut want, &bias);
+        assert!(want.iter().any(|&v| v < 0.0) && want.iter().any(|&v| v > 0.5));
+        let run = |threads: usize| {
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap()
+                .install(|| matmul_bias_act_new((m, n, k), lhs, rhs, Activation::Elu, &bias))
+        };
+        let one = run(1);
+        for (a, b) in one.iter().zip(&want) {
+            assert!((a - b).abs() <= 1e-12 * (1.0 + b.abs()), "{a} vs {b}");
+        }
+        assert_eq!(run(3), one, "the result depends on the thread count");
     }
 }

@@ -25,7 +25,7 @@ use candle_core::Tensor;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
-use super::layers::{Activation, Conv1d, Linear, flatten_channels_first};
+use super::layers::{Activation, Conv1d, Linear};
 use super::params::ParamStore;
 use crate::{Error, Result, kernels};
 
@@ -212,8 +212,8 @@ impl ScanEncoder {
     pub fn forward(&self, scan: &Tensor) -> Result<Tensor> {
         let n = scan.dims2()?.0;
         let x = scan.reshape((n, self.dots, 1))?;
-        let h = flatten_channels_first(&self.conv.forward(&x, self.activation)?)?;
-        self.out.forward_act(&h, self.activation)
+        let h = self.conv.forward(&x, self.activation)?;
+        self.out.forward_act_channels_first(&h, self.activation)
     }
 }
 
@@ -343,7 +343,7 @@ impl HistoryEncoder {
                 .forward_act(&frames.reshape((n * self.frames, self.frame_dim))?, act)?
                 .reshape((n, self.frames, self.embed.out_dim()))?,
         };
-        self.out.forward_act(&flatten_channels_first(&h)?, act)
+        self.out.forward_act_channels_first(&h, act)
     }
 }
 
