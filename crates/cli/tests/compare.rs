@@ -92,9 +92,26 @@ fn teacher_students_and_their_comparison() {
             .as_f64()
             .unwrap()
     };
-    // Measured with these seeds: dppo 0.82, distill 0.45, rl 0.50.
+    let steps_to_reach = |m: &str| {
+        table["rows"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|r| r["method"] == m)
+            .unwrap()["steps_to_reach"]["mean"]
+            .as_f64()
+    };
+    // Without RL the student stays behind (measured with these seeds: dppo 0.94, distill 0.51).
     assert!(success("dppo") >= success("distill") + 0.1, "{md}");
-    assert!(success("dppo") >= success("rl") + 0.1, "{md}");
+    // From scratch, RL alone needs far more env steps to reach the teacher's return (the
+    // paper's training difficulty; measured: dppo 40,960, rl 286,720). Its final success at
+    // this budget is not compared: at one seed it swings with the float rounding of the
+    // kernels (0.50 and 0.90 have been measured against dppo's 0.82 and 0.94).
+    let dppo_steps = steps_to_reach("dppo").expect("dppo reaches the teacher's return");
+    assert!(
+        steps_to_reach("rl").is_none_or(|rl| rl >= 2.0 * dppo_steps),
+        "{md}"
+    );
     // The robustness evaluations are cached beside each run.
     assert!(d.join("dppo/robustness.json").is_file());
 
