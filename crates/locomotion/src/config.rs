@@ -25,6 +25,11 @@ pub struct EnvConfig {
     /// model for its worst case, every geom that collides with the terrain at MuJoCo's limit of
     /// contacts per geom pair (a few MB; pages never written stay virtual).
     pub mujoco_memory_bytes: Option<usize>,
+    /// When every terrain height is the same (`terrain.types = ["flat"]`), collide with a MuJoCo
+    /// plane at that height instead of the heightfield: the same ground, about 1.5× cheaper
+    /// physics per step for a standing or walking robot (docs/BENCHMARKS.md). Terrains with any
+    /// relief always use the heightfield.
+    pub plane_when_flat: bool,
     /// Actions are clipped to ±this before scaling (legged_gym's `clip_actions`).
     pub action_clip: f64,
     /// Velocity commands.
@@ -81,6 +86,7 @@ impl Default for EnvConfig {
             decimation: 4,
             episode_length_s: 20.0,
             mujoco_memory_bytes: None,
+            plane_when_flat: false,
             action_clip: 100.0,
             commands: CommandConfig::default(),
             gait: GaitConfig::default(),

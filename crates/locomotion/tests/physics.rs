@@ -467,3 +467,36 @@ fn penalise_only_contacts_no_longer_end_the_episode() {
         "{err}"
     );
 }
+
+/// Base height of env 0 after `steps` env steps of zero actions.
+fn standing_height(plane: bool, terrain: &TerrainConfig, steps: usize) -> (f64, bool) {
+    let mut cfg = common::quiet_config(1);
+    cfg.plane_when_flat = plane;
+    let mut env = common::env(cfg, terrain, 2);
+    env.reset();
+    for _ in 0..steps {
+        env.step(&[0.0; 18]);
+    }
+    let g = env.world().index.terrain_geom;
+    let is_plane = env.envs()[0].data().model().geom_type()[g]
+        == mujoco_rs::prelude::MjtGeomBase::mjGEOM_PLANE;
+    let adr = env.world().index.base_qpos;
+    (env.envs()[0].data().qpos()[adr + 2], is_plane)
+}
+
+#[test]
+fn a_flat_terrain_can_be_a_plane_at_the_same_height() {
+    let flat = common::flat_terrain();
+    let (on_field, field_is_plane) = standing_height(false, &flat, 50);
+    let (on_plane, plane_is_plane) = standing_height(true, &flat, 50);
+    assert!(!field_is_plane && plane_is_plane);
+    // The robot stands on the plane where it stands on the heightfield (no sinking, no drop).
+    assert!(on_plane > 0.8, "base at {on_plane} m on the plane");
+    assert!(
+        (on_plane - on_field).abs() < 0.01,
+        "base {on_plane} m on the plane, {on_field} m on the heightfield"
+    );
+    // Terrain with relief keeps its heightfield whatever the setting.
+    let (_, relief_is_plane) = standing_height(true, &TerrainConfig::default(), 1);
+    assert!(!relief_is_plane);
+}

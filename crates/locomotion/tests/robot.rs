@@ -49,6 +49,7 @@ fn joint_ranges_torque_limits_and_mass_match_the_facts() {
         SimSettings {
             dt: 0.005,
             memory_bytes: Some(1 << 20),
+            plane_when_flat: false,
         },
     )
     .unwrap();

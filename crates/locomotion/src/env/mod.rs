@@ -97,6 +97,7 @@ impl LocomotionEnv {
         let sim = SimSettings {
             dt: cfg.sim_dt,
             memory_bytes: cfg.mujoco_memory_bytes,
+            plane_when_flat: cfg.plane_when_flat,
         };
         let (model, index) = build_model(robot, &hf, sim)?;
         let mut roles = sensing::body_roles(&model, &index);

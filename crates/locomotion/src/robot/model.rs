@@ -112,6 +112,8 @@ pub struct SimSettings {
     pub dt: f64,
     /// Bytes of arena memory per `MjData` (MuJoCo's `<size memory>`); `None`: [`arena_bytes`].
     pub memory_bytes: Option<usize>,
+    /// A terrain of one height becomes a plane geom instead of a heightfield.
+    pub plane_when_flat: bool,
 }
 
 /// Compiles `robot` with the terrain into one model and resolves the robot's names.
@@ -126,7 +128,12 @@ pub fn build_model(
     }
     .map_err(|e| Error::Mujoco(format!("{}: {}", mjcf_name(robot), edit_error(&e))))?;
 
-    add_terrain(&mut spec, terrain);
+    let plane = sim.plane_when_flat && is_flat(terrain.heights);
+    if plane {
+        add_plane(&mut spec, terrain);
+    } else {
+        add_terrain(&mut spec, terrain);
+    }
     spec.option_mut().timestep = sim.dt;
     if let Some(bytes) = sim.memory_bytes {
         spec.set_memory(bytes as _);
@@ -135,7 +142,9 @@ pub fn build_model(
     let mut model = spec
         .compile()
         .map_err(|e| Error::Mujoco(format!("{}: {}", mjcf_name(robot), edit_error(&e))))?;
-    upload_heights(&mut model, terrain);
+    if !plane {
+        upload_heights(&mut model, terrain);
+    }
     let index = resolve(&mut model, &robot.config)
         .map_err(|e| Error::Robot(format!("{}: {e}", mjcf_name(robot))))?;
     if sim.memory_bytes.is_none() {
@@ -206,6 +215,29 @@ fn add_terrain(spec: &mut MjSpec, t: &HeightfieldInput<'_>) {
     geom.set_type(MjtGeomBase::mjGEOM_HFIELD);
     geom.set_hfieldname(TERRAIN_NAME);
     geom.with_pos([rx, ry, lo]);
+    geom.set_contype(1);
+    geom.set_conaffinity(1);
+    geom.with_friction([1.0, 0.005, 0.0001]);
+}
+
+/// True when every height is the same (and there is at least one).
+fn is_flat(h: &[f32]) -> bool {
+    h.first().is_some_and(|&z| h.iter().all(|&v| v == z))
+}
+
+/// Adds the terrain of a flat grid as a plane geom at its height, over the grid's extent (a
+/// plane collides as if infinite; the extent is what a render shows). Same name, contact bits
+/// and friction as the heightfield geom.
+fn add_plane(spec: &mut MjSpec, t: &HeightfieldInput<'_>) {
+    let z = t.heights.first().map_or(0.0, |&v| v as f64);
+    let rx = 0.5 * (t.nx - 1) as f64 * t.scale;
+    let ry = 0.5 * (t.ny - 1) as f64 * t.scale;
+    let geom = spec.world_body_mut().add_geom();
+    geom.set_name(TERRAIN_NAME)
+        .expect("a fresh geom takes a name");
+    geom.set_type(MjtGeomBase::mjGEOM_PLANE);
+    geom.with_size([rx, ry, 1.0]);
+    geom.with_pos([rx, ry, z]);
     geom.set_contype(1);
     geom.set_conaffinity(1);
     geom.with_friction([1.0, 0.005, 0.0001]);
