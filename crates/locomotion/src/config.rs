@@ -322,6 +322,20 @@ pub enum BaseHeightReference {
     Feet,
 }
 
+/// Which base velocity the command-tracking terms compare with the command.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum TrackingVelocity {
+    /// The velocity at this step (the paper's `v_t`). With `exp(−ω |e|)` the term is sharp at
+    /// zero error, so the velocity's swing within a stride costs reward at every step: a long,
+    /// slow step swings it more than short quick ones (docs/TRAINING.md, stage 1x).
+    #[default]
+    Instant,
+    /// The mean over the last gait cycle (the `proprio` observation's average velocity): the
+    /// command is tracked cycle by cycle, and how the velocity swings inside a cycle is free.
+    CycleMean,
+}
+
 /// Reward weights and shapes. Each term's docs say what its `x` is.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -330,6 +344,8 @@ pub struct RewardConfig {
     pub tracking_weights: [f64; 3],
     /// Command tracking sharpness ω for x, y, yaw.
     pub tracking_sharpness: [f64; 3],
+    /// Which base velocity the tracking terms read.
+    pub tracking_velocity: TrackingVelocity,
     /// Periodic reward weight of the swing term `E[I_swing] · exp(−λ₁ F²)`.
     pub swing_force_weight: f64,
     /// λ₁; F is the foot's contact force in units of body weight.
@@ -410,6 +426,7 @@ impl Default for RewardConfig {
         Self {
             tracking_weights: [1.0, 0.5, 0.5],
             tracking_sharpness: [4.0, 4.0, 4.0],
+            tracking_velocity: TrackingVelocity::Instant,
             swing_force_weight: 0.5,
             swing_force_lambda: 5.0,
             stance_speed_weight: 0.5,

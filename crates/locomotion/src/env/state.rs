@@ -16,7 +16,7 @@ use super::map_scan::MapScan;
 use super::sensing::{self, BaseState, ContactSummary, Data};
 use super::world::World;
 use crate::commands::{self, uniform};
-use crate::config::{BaseHeightReference, ScanSource};
+use crate::config::{BaseHeightReference, ScanSource, TrackingVelocity};
 use crate::domain_rand::{self, EpisodeDraw};
 use crate::gait::{GaitClock, GaitParams};
 use crate::math::{wrap_angle, yaw_quat};
@@ -533,7 +533,10 @@ impl EnvState {
             &world.vm,
             &RewardState {
                 command: self.command,
-                velocity: base.yaw_frame_vel,
+                velocity: match cfg.rewards.tracking_velocity {
+                    TrackingVelocity::Instant => base.yaw_frame_vel,
+                    TrackingVelocity::CycleMean => self.velocity_window.mean(),
+                },
                 lin_vel_z: base.lin_vel_world[2],
                 ang_vel_xy: [base.ang_vel_body[0], base.ang_vel_body[1]],
                 roll_pitch: [base.rpy[0], base.rpy[1]],
