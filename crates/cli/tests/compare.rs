@@ -82,25 +82,18 @@ fn teacher_students_and_their_comparison() {
     }
     let table: serde_json::Value =
         serde_json::from_slice(&std::fs::read(out.join("comparison.json")).unwrap()).unwrap();
-    let success = |m: &str| {
+    // The mean of `field` in method `m`'s row (None where the table has null).
+    let mean = |m: &str, field: &str| {
         table["rows"]
             .as_array()
             .unwrap()
             .iter()
             .find(|r| r["method"] == m)
-            .unwrap()["success"]["mean"]
-            .as_f64()
-            .unwrap()
-    };
-    let steps_to_reach = |m: &str| {
-        table["rows"]
-            .as_array()
-            .unwrap()
-            .iter()
-            .find(|r| r["method"] == m)
-            .unwrap()["steps_to_reach"]["mean"]
+            .unwrap()[field]["mean"]
             .as_f64()
     };
+    let success = |m: &str| mean(m, "success").unwrap();
+    let steps_to_reach = |m: &str| mean(m, "steps_to_reach");
     // Without RL the student stays behind (measured with these seeds: dppo 0.94, distill 0.51).
     assert!(success("dppo") >= success("distill") + 0.1, "{md}");
     // From scratch, RL alone needs far more env steps to reach the teacher's return (the

@@ -33,14 +33,7 @@ fn base_height_term(reference: BaseHeightReference, over_the_ditch: bool) -> f64
         let adr = env.world().index.base_qpos;
         env.envs_mut()[0].data_mut().qpos_mut()[adr] = x;
     }
-    env.envs_mut()[0].shorten_episode(1);
-    let out = env.step(&[0.0; 18]);
-    let ep = out.episodes.first().expect("the one-step episode ends");
-    ep.extras
-        .iter()
-        .find(|(k, _)| k == "rew_base_height")
-        .expect("rew_base_height")
-        .1
+    common::one_step_reward(&mut env, "base_height")
 }
 
 /// World x of the middle of the first ditch in front of the base.

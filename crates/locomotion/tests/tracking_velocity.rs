@@ -19,14 +19,7 @@ fn tracking_x(source: TrackingVelocity) -> f64 {
     env.envs_mut()[0].pin_command(Some([1.0, 0.0, 0.0]));
     let adr = env.world().index.base_dof;
     env.envs_mut()[0].data_mut().qvel_mut()[adr] = 1.0;
-    env.envs_mut()[0].shorten_episode(1);
-    let out = env.step(&[0.0; 18]);
-    let ep = out.episodes.first().expect("the one-step episode ends");
-    ep.extras
-        .iter()
-        .find(|(k, _)| k == "rew_tracking_x")
-        .expect("rew_tracking_x")
-        .1
+    common::one_step_reward(&mut env, "tracking_x")
 }
 
 #[test]

@@ -129,11 +129,7 @@ pub fn build_model(
     .map_err(|e| Error::Mujoco(format!("{}: {}", mjcf_name(robot), edit_error(&e))))?;
 
     let plane = sim.plane_when_flat && is_flat(terrain.heights);
-    if plane {
-        add_plane(&mut spec, terrain);
-    } else {
-        add_terrain(&mut spec, terrain);
-    }
+    add_terrain(&mut spec, terrain, plane);
     spec.option_mut().timestep = sim.dt;
     if let Some(bytes) = sim.memory_bytes {
         spec.set_memory(bytes as _);
@@ -195,25 +191,34 @@ fn edit_error(e: &MjEditError) -> String {
         .join("; ")
 }
 
-/// Adds the heightfield asset and its geom. MuJoCo stores elevations normalised to [0, 1] times
+/// Adds the terrain geom over the grid's extent: with `plane`, a plane at the grid's (single)
+/// height — it collides as if infinite; the extent is what a render shows —, otherwise the
+/// heightfield asset and its geom. MuJoCo stores elevations normalised to [0, 1] times
 /// `size[2]`; the geom sits at the lowest height so the surface is `z_min + data · range`.
-fn add_terrain(spec: &mut MjSpec, t: &HeightfieldInput<'_>) {
+fn add_terrain(spec: &mut MjSpec, t: &HeightfieldInput<'_>, plane: bool) {
     let (lo, hi) = min_max(t.heights);
     let range = (hi - lo).max(1e-3);
     let rx = 0.5 * (t.nx - 1) as f64 * t.scale;
     let ry = 0.5 * (t.ny - 1) as f64 * t.scale;
-    let hf = spec.add_hfield();
-    hf.set_name(TERRAIN_NAME)
-        .expect("a fresh hfield takes a name");
-    hf.set_nrow(t.ny as i32);
-    hf.set_ncol(t.nx as i32);
-    hf.with_size([rx, ry, range, 1.0]);
-    hf.set_userdata(normalised(t.heights, lo, range));
+    if !plane {
+        let hf = spec.add_hfield();
+        hf.set_name(TERRAIN_NAME)
+            .expect("a fresh hfield takes a name");
+        hf.set_nrow(t.ny as i32);
+        hf.set_ncol(t.nx as i32);
+        hf.with_size([rx, ry, range, 1.0]);
+        hf.set_userdata(normalised(t.heights, lo, range));
+    }
     let geom = spec.world_body_mut().add_geom();
     geom.set_name(TERRAIN_NAME)
         .expect("a fresh geom takes a name");
-    geom.set_type(MjtGeomBase::mjGEOM_HFIELD);
-    geom.set_hfieldname(TERRAIN_NAME);
+    if plane {
+        geom.set_type(MjtGeomBase::mjGEOM_PLANE);
+        geom.with_size([rx, ry, 1.0]);
+    } else {
+        geom.set_type(MjtGeomBase::mjGEOM_HFIELD);
+        geom.set_hfieldname(TERRAIN_NAME);
+    }
     geom.with_pos([rx, ry, lo]);
     geom.set_contype(1);
     geom.set_conaffinity(1);
@@ -223,24 +228,6 @@ fn add_terrain(spec: &mut MjSpec, t: &HeightfieldInput<'_>) {
 /// True when every height is the same (and there is at least one).
 fn is_flat(h: &[f32]) -> bool {
     h.first().is_some_and(|&z| h.iter().all(|&v| v == z))
-}
-
-/// Adds the terrain of a flat grid as a plane geom at its height, over the grid's extent (a
-/// plane collides as if infinite; the extent is what a render shows). Same name, contact bits
-/// and friction as the heightfield geom.
-fn add_plane(spec: &mut MjSpec, t: &HeightfieldInput<'_>) {
-    let z = t.heights.first().map_or(0.0, |&v| v as f64);
-    let rx = 0.5 * (t.nx - 1) as f64 * t.scale;
-    let ry = 0.5 * (t.ny - 1) as f64 * t.scale;
-    let geom = spec.world_body_mut().add_geom();
-    geom.set_name(TERRAIN_NAME)
-        .expect("a fresh geom takes a name");
-    geom.set_type(MjtGeomBase::mjGEOM_PLANE);
-    geom.with_size([rx, ry, 1.0]);
-    geom.with_pos([rx, ry, z]);
-    geom.set_contype(1);
-    geom.set_conaffinity(1);
-    geom.with_friction([1.0, 0.005, 0.0001]);
 }
 
 /// Writes the exact elevations into the compiled model (the compiler may rescale user data).

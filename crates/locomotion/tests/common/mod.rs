@@ -39,3 +39,19 @@ pub fn env(cfg: EnvConfig, terrain: &TerrainConfig, seed: u64) -> LocomotionEnv 
     )
     .expect("env builds")
 }
+
+/// Ends env 0's episode after one more step of zero actions and returns its logged
+/// `rew_{term}` (a per-second value: the episode lasts that one step).
+pub fn one_step_reward(env: &mut LocomotionEnv, term: &str) -> f64 {
+    use dppo_vecenv::VecEnv;
+    env.envs_mut()[0].shorten_episode(1);
+    let actions = vec![0.0; env.spec().action_dim * env.envs().len()];
+    let out = env.step(&actions);
+    let ep = out.episodes.first().expect("the one-step episode ends");
+    let key = format!("rew_{term}");
+    ep.extras
+        .iter()
+        .find(|(k, _)| *k == key)
+        .unwrap_or_else(|| panic!("{key}"))
+        .1
+}
