@@ -64,6 +64,9 @@ struct Report<'a> {
     perception: &'static str,
     seed: u64,
     scan_error: ScanError,
+    /// Whether the policy's actor reads the perceived `scan` (a student) or only the clean
+    /// view (a teacher, for which `scan_error` describes a scan it never sees).
+    policy_reads_scan: bool,
     /// Bodies of the robot's termination list whose touch this config does not end the
     /// episode on (`env.termination.penalise_only`); the strict columns judge without them.
     excused_contacts: &'a [String],
@@ -205,6 +208,13 @@ pub fn run(args: &EvalArgs) -> Result<()> {
         },
         seed: cfg.seed,
         scan_error: errors.summary(),
+        policy_reads_scan: cfg
+            .train
+            .policy
+            .actor
+            .all_groups()
+            .iter()
+            .any(|g| g == "scan"),
         excused_contacts: &cfg.env.termination.penalise_only,
         gap_count: cfg.terrain.gap_count,
         rows: &rows,
@@ -260,13 +270,18 @@ fn markdown(r: &Report<'_>) -> String {
     let e = &r.scan_error;
     let mut s = format!(
         "checkpoint {} (iteration {}), perception {}, noise scale {}, seed {}\n\n\
-         scan error (perceived − true height over {} dots): mean {:+.3} m, rms {:.3} m, \
+         scan error{} (perceived − true height over {} dots): mean {:+.3} m, rms {:.3} m, \
          p95 |error| {:.3} m, {:.1} % over 5 cm, {:.1} % over 10 cm\n\n",
         r.checkpoint,
         r.iteration,
         r.perception,
         r.noise_scale,
         r.seed,
+        if r.policy_reads_scan {
+            ""
+        } else {
+            " of the `scan` group, which this policy does not read (it acts on `scan_clean`)"
+        },
         e.dots,
         e.mean_m,
         e.rms_m,

@@ -109,10 +109,13 @@ fn the_pipeline_evaluates_plays_and_continues_the_built_in_teacher() {
     assert_eq!(rows.len(), 1);
     assert_eq!(rows[0]["terrain"], "flat");
     assert_eq!(rows[0]["success_rate"], 1.0, "{report}");
+    let eval_md = std::fs::read_to_string(out.join("eval.md")).unwrap();
+    assert!(eval_md.contains("| flat | 0 |"));
+    // A teacher acts on the clean scan: the perceived scan's error is labelled as not its own.
+    assert_eq!(report["policy_reads_scan"], false);
     assert!(
-        std::fs::read_to_string(out.join("eval.md"))
-            .unwrap()
-            .contains("| flat | 0 |")
+        eval_md.contains("which this policy does not read"),
+        "{eval_md}"
     );
 
     // The episode, with its charts and a video of 25 frames.
@@ -150,6 +153,12 @@ fn the_pipeline_evaluates_plays_and_continues_the_built_in_teacher() {
     assert_eq!(student_report["perception"], "elevation-map");
     assert_eq!(student_report["rows"].as_array().unwrap().len(), 1);
     assert!(student_report["scan_error"]["dots"].as_u64().unwrap() > 0);
+    assert_eq!(student_report["policy_reads_scan"], true);
+    assert!(
+        !std::fs::read_to_string(out.join("student_eval.md"))
+            .unwrap()
+            .contains("does not read")
+    );
 
     let readme = std::fs::read_to_string(out.join("README.md")).unwrap();
     assert!(
