@@ -9,6 +9,7 @@
 use std::time::Instant;
 
 use candle_core::{DType, Device, Tensor, Var};
+use dppo_nn::kernels::{ChainStage, Intermediates, conv_chain};
 use dppo_nn::modules::{
     Activation, ActorCritic, ActorCriticConfig, Conv1d, HistoryEncoder, HistoryEncoderConfig,
     Linear, Mlp, ParamStore, ScanEncoder, ScanEncoderConfig,
@@ -95,13 +96,20 @@ fn main() -> dppo_rl::Result<()> {
         false,
         reps,
         |x| {
-            Ok(dppo_nn::kernels::embed_conv1d(
-                x,
-                (embed.weight(), embed.bias()),
-                (c0.weight(), c0.bias()),
-                4,
-                elu,
-            )?)
+            let w = embed.weight().reshape((30, 70, 1))?;
+            let stages = [
+                ChainStage {
+                    weight: &w,
+                    bias: embed.bias(),
+                    stride: 1,
+                },
+                ChainStage {
+                    weight: c0.weight(),
+                    bias: c0.bias(),
+                    stride: 4,
+                },
+            ];
+            Ok(conv_chain(x, &stages, elu, Intermediates::Recompute)?)
         },
     )?;
     let c1 = Conv1d::new(&mut store, "c1", 20, 10, 5, 1, 11, &mut rng)?;
@@ -119,6 +127,44 @@ fn main() -> dppo_rl::Result<()> {
         true,
         reps,
         |x| c2.forward_act(x, elu),
+    )?;
+    let hout = Linear::new(&mut store, "ho", 30, 32, &mut rng)?;
+    time_layer(
+        "the three after the front, separately",
+        &[n, 11, 20],
+        true,
+        reps,
+        |x| {
+            let h = c2.forward_act(&c1.forward_act(x, elu)?, elu)?;
+            hout.forward_act(&dppo_nn::modules::layers::flatten_channels_first(&h)?, elu)
+        },
+    )?;
+    time_layer(
+        "the three after the front as one op (what runs)",
+        &[n, 11, 20],
+        true,
+        reps,
+        |x| {
+            let w = hout.weight().reshape((32, 10, 3))?;
+            let stages = [
+                ChainStage {
+                    weight: c1.weight(),
+                    bias: c1.bias(),
+                    stride: 1,
+                },
+                ChainStage {
+                    weight: c2.weight(),
+                    bias: c2.bias(),
+                    stride: 1,
+                },
+                ChainStage {
+                    weight: &w,
+                    bias: hout.bias(),
+                    stride: 3,
+                },
+            ];
+            Ok(conv_chain(x, &stages, elu, Intermediates::Keep)?)
+        },
     )?;
     let hist = HistoryEncoder::new(
         &mut store,

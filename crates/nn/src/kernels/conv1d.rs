@@ -81,7 +81,7 @@ impl Conv {
     }
 
     /// True when the windows tile each sample exactly, so `x` already is the unfold buffer.
-    fn tiles(&self) -> bool {
+    pub fn tiles(&self) -> bool {
         self.kernel == self.stride && self.l_out() * self.kernel == self.len
     }
 

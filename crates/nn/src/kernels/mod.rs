@@ -14,8 +14,8 @@
 //! * [`linear`]: `act(x Wᵀ + b)`,
 //! * [`conv1d`]: a strided, channels-last 1-D convolution + bias + activation, unfolded into
 //!   one buffer and multiplied by `gemm`,
-//! * [`embed_conv1d`]: a per-frame linear embedding followed by such a convolution (the front
-//!   of the history encoder), block by block so that its large intermediate stays in cache.
+//! * [`conv_chain`]: a chain of such convolutions (an encoder's linear layers as convolutions
+//!   too) as one op, block by block of samples so that the intermediates stay in cache.
 //!
 //! Every op works in f32 (training) and f64 (the gradient tests); the point-wise passes are
 //! plain Rust over rows, compiled three times (baseline x86-64, AVX2, AVX-512) and chosen at
@@ -25,13 +25,13 @@
 
 mod activation;
 mod conv1d;
-mod embed_conv1d;
+mod conv_chain;
 mod linear;
 mod rows;
 
 pub use activation::{Activation, activation};
+pub use conv_chain::{ChainStage, Intermediates, conv_chain};
 pub use conv1d::conv1d;
-pub use embed_conv1d::embed_conv1d;
 pub use linear::linear;
 
 use candle_core::{CpuStorage, DType, Layout, Storage, Tensor, WithDType};

@@ -18,8 +18,9 @@
 //! is the group width / 50.
 //!
 //! Both use ELU after every layer (including the latent, as the published encoders do). The
-//! convolutions are [`Conv1d`] (one fused unfold + `gemm` op), channels-last; flattening uses PyTorch's
-//! channels-first order so that an identical PyTorch module loads the weights as they are.
+//! layers are [`Conv1d`] and [`Linear`] parameters, channels-last; flattening uses PyTorch's
+//! channels-first order so that an identical PyTorch module loads the weights as they are. Each
+//! encoder's forward runs as one op ([`kernels::conv_chain`]), block by block of samples.
 
 use candle_core::Tensor;
 use rand_chacha::ChaCha8Rng;
@@ -27,6 +28,7 @@ use serde::{Deserialize, Serialize};
 
 use super::layers::{Activation, Conv1d, Linear};
 use super::params::ParamStore;
+use crate::kernels::Intermediates;
 use crate::{Error, Result, kernels};
 
 /// One convolution layer of an encoder.
@@ -144,12 +146,31 @@ impl ConvStack {
         self.layers.iter().map(Conv1d::macs).sum()
     }
 
-    fn forward(&self, x: &Tensor, act: Activation) -> Result<Tensor> {
-        let mut h = x.clone();
-        for layer in &self.layers {
-            h = layer.forward_act(&h, act)?;
-        }
-        Ok(h)
+    /// The stages of [`kernels::conv_chain`]: `first` (a `[c_out, c_in, 1]` embedding) if
+    /// any, the convolutions, then the final map to the latent as a convolution whose kernel
+    /// spans the stack's output (`out_weight` `[latent, out_channels, out_len]`).
+    fn stages<'a>(
+        &'a self,
+        out_weight: &'a Tensor,
+        out_bias: &'a Tensor,
+        first: Option<(&'a Tensor, &'a Tensor)>,
+    ) -> Vec<kernels::ChainStage<'a>> {
+        let embed = first.map(|(weight, bias)| kernels::ChainStage {
+            weight,
+            bias,
+            stride: 1,
+        });
+        let convs = self.layers.iter().map(|l| kernels::ChainStage {
+            weight: l.weight(),
+            bias: l.bias(),
+            stride: l.stride(),
+        });
+        let out = kernels::ChainStage {
+            weight: out_weight,
+            bias: out_bias,
+            stride: self.out_len,
+        };
+        embed.into_iter().chain(convs).chain([out]).collect()
     }
 }
 
@@ -212,8 +233,14 @@ impl ScanEncoder {
     pub fn forward(&self, scan: &Tensor) -> Result<Tensor> {
         let n = scan.dims2()?.0;
         let x = scan.reshape((n, self.dots, 1))?;
-        let h = self.conv.forward(&x, self.activation)?;
-        self.out.forward_act_channels_first(&h, self.activation)
+        let out = self.out.weight().reshape((
+            self.out.out_dim(),
+            self.conv.out_channels,
+            self.conv.out_len,
+        ))?;
+        let stages = self.conv.stages(&out, self.out.bias(), None);
+        let z = kernels::conv_chain(&x, &stages, self.activation, Intermediates::Keep)?;
+        Ok(z.reshape((n, self.out.out_dim()))?)
     }
 }
 
@@ -318,32 +345,34 @@ impl HistoryEncoder {
 
     /// `[n, frames · frame_dim] → [n, latent_dim]`.
     ///
-    /// The frame embedding and the first convolution run as one op
-    /// ([`kernels::embed_conv1d`]): their intermediate is the largest tensor of the networks.
+    /// The encoder runs as two [`kernels::conv_chain`] ops, the embedding as a convolution of
+    /// kernel 1: its per-frame output, the largest tensor of the networks, never leaves a
+    /// block.
     pub fn forward(&self, history: &Tensor) -> Result<Tensor> {
         let n = history.dims2()?.0;
-        let act = self.activation;
         let frames = history.reshape((n, self.frames, self.frame_dim))?;
-        let h = match self.conv.layers.split_first() {
-            Some((first, rest)) => {
-                let mut h = kernels::embed_conv1d(
-                    &frames,
-                    (self.embed.weight(), self.embed.bias()),
-                    (first.weight(), first.bias()),
-                    first.stride(),
-                    act,
-                )?;
-                for layer in rest {
-                    h = layer.forward_act(&h, act)?;
-                }
-                h
-            }
-            None => self
-                .embed
-                .forward_act(&frames.reshape((n * self.frames, self.frame_dim))?, act)?
-                .reshape((n, self.frames, self.embed.out_dim()))?,
-        };
-        self.out.forward_act_channels_first(&h, act)
+        let embed = self
+            .embed
+            .weight()
+            .reshape((self.embed.out_dim(), self.frame_dim, 1))?;
+        let out = self.out.weight().reshape((
+            self.out.out_dim(),
+            self.conv.out_channels,
+            self.conv.out_len,
+        ))?;
+        let stages = self
+            .conv
+            .stages(&out, self.out.bias(), Some((&embed, self.embed.bias())));
+        // Two ops, split after the first convolution: the front's per-frame embedding is too
+        // large to keep for the backward (1500 values a sample), so it is recomputed there,
+        // while the first convolution, a third of the encoder's products, has a small output
+        // (11 × 20 values) that candle keeps as the tail's input; the tail keeps its own.
+        let (front, tail) = stages.split_at(stages.len().min(2));
+        let mut z = kernels::conv_chain(&frames, front, self.activation, Intermediates::Recompute)?;
+        if !tail.is_empty() {
+            z = kernels::conv_chain(&z, tail, self.activation, Intermediates::Keep)?;
+        }
+        Ok(z.reshape((n, self.out.out_dim()))?)
     }
 }
 
@@ -360,7 +389,8 @@ fn shape_error(prefix: &str, len: usize, e: Error) -> Error {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::modules::testing::{assert_grads_match_fd, random_tensor};
+    use crate::modules::layers::flatten_channels_first;
+    use crate::modules::testing::{assert_close, assert_grads_match_fd, random_tensor};
     use candle_core::DType;
     use rand::SeedableRng;
 
@@ -394,6 +424,72 @@ mod tests {
         assert_eq!(store.get("h.conv.0.weight").unwrap().dims(), &[20, 30, 8]);
         assert_eq!(store.get("s.conv.0.weight").unwrap().dims(), &[16, 1, 21]);
         assert_eq!(store.get("s.out.weight").unwrap().dims(), &[32, 160]);
+    }
+
+    /// Every layer on its own op, flattened in PyTorch's channels-first order: what the fused
+    /// forward must equal (the weights are PyTorch's).
+    fn layer_by_layer(
+        x: &Tensor,
+        embed: Option<&Linear>,
+        convs: &[Conv1d],
+        out: &Linear,
+        act: Activation,
+    ) -> Tensor {
+        let mut h = x.clone();
+        if let Some(e) = embed {
+            let (n, l, c) = h.dims3().unwrap();
+            h = e
+                .forward_act(&h.reshape((n * l, c)).unwrap(), act)
+                .unwrap()
+                .reshape((n, l, e.out_dim()))
+                .unwrap();
+        }
+        for c in convs {
+            h = c.forward_act(&h, act).unwrap();
+        }
+        out.forward_act(&flatten_channels_first(&h).unwrap(), act)
+            .unwrap()
+    }
+
+    #[test]
+    fn encoders_equal_their_layers_one_by_one() {
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        let mut store = ParamStore::new(DType::F64);
+        let scan = ScanEncoder::new(
+            &mut store,
+            "s",
+            441,
+            &ScanEncoderConfig::default(),
+            &mut rng,
+        )
+        .unwrap();
+        let hist = HistoryEncoder::new(
+            &mut store,
+            "h",
+            50 * 70,
+            &HistoryEncoderConfig::default(),
+            &mut rng,
+        )
+        .unwrap();
+        // 400 samples: more than one block of every chain.
+        let x = random_tensor(&[400, 441], DType::F64, &mut rng);
+        let want = layer_by_layer(
+            &x.reshape((400, 441, 1)).unwrap(),
+            None,
+            scan.conv_layers(),
+            scan.out_layer(),
+            Activation::Elu,
+        );
+        assert_close(&scan.forward(&x).unwrap(), &want, 1e-12, "scan encoder");
+        let x = random_tensor(&[400, 3500], DType::F64, &mut rng);
+        let want = layer_by_layer(
+            &x.reshape((400, 50, 70)).unwrap(),
+            Some(hist.embed_layer()),
+            hist.conv_layers(),
+            hist.out_layer(),
+            Activation::Elu,
+        );
+        assert_close(&hist.forward(&x).unwrap(), &want, 1e-12, "history encoder");
     }
 
     #[test]

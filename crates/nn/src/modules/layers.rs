@@ -80,28 +80,6 @@ impl Linear {
     pub fn forward_act(&self, x: &Tensor, act: Activation) -> Result<Tensor> {
         Ok(kernels::linear(x, &self.weight, &self.bias, act)?)
     }
-
-    /// `act(flatten_channels_first(x) Wᵀ + b)` for a channels-last `[n, len, channels]` `x`:
-    /// the same as [`flatten_channels_first`] then [`forward_act`](Self::forward_act), but the
-    /// weight's columns are put in channels-last order instead of the activations' (the weight
-    /// is `out × len · channels`, the activations `n` times that; candle's strided copy of the
-    /// activations took ~4 % of an actor forward).
-    pub fn forward_act_channels_first(&self, x: &Tensor, act: Activation) -> Result<Tensor> {
-        let (n, l, c) = x.dims3()?;
-        let o = self.out_dim();
-        let w = self
-            .weight
-            .reshape((o, c, l))?
-            .transpose(1, 2)?
-            .contiguous()?
-            .reshape((o, l * c))?;
-        Ok(kernels::linear(
-            &x.reshape((n, l * c))?,
-            &w,
-            &self.bias,
-            act,
-        )?)
-    }
 }
 
 /// Linear layers with an activation between them (none after the last).
@@ -299,7 +277,7 @@ pub fn concat_features(parts: &[Tensor]) -> Result<Tensor> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::modules::testing::{assert_close, assert_grads_match_fd, random_tensor};
+    use crate::modules::testing::{assert_grads_match_fd, random_tensor};
     use candle_core::{DType, Device};
     use rand::SeedableRng;
 
@@ -338,26 +316,5 @@ mod tests {
             .to_vec2::<f32>()
             .unwrap();
         assert_eq!(f[0], vec![0., 10., 1., 11., 2., 12.]);
-    }
-
-    #[test]
-    fn channels_first_linear_equals_flatten_then_linear() {
-        let mut rng = ChaCha8Rng::seed_from_u64(9);
-        let mut store = ParamStore::new(DType::F64);
-        let lin = Linear::new(&mut store, "out", 4 * 3, 5, &mut rng).unwrap();
-        let x = random_tensor(&[6, 4, 3], DType::F64, &mut rng);
-        let want = lin
-            .forward_act(&flatten_channels_first(&x).unwrap(), Activation::Elu)
-            .unwrap();
-        let got = lin.forward_act_channels_first(&x, Activation::Elu).unwrap();
-        assert_close(&got, &want, 1e-12, "channels-first linear");
-        // And its gradients, through the weight's permutation, match finite differences.
-        let probe = random_tensor(&[6, 5], DType::F64, &mut rng);
-        let params = vec![lin.weight().clone(), lin.bias().clone(), x.clone()];
-        assert_grads_match_fd(&params, |p| {
-            let l = Linear::from_tensors(p[0].clone(), p[1].clone());
-            let y = l.forward_act_channels_first(&p[2], Activation::Elu)?;
-            Ok((y * &probe)?.sum_all()?)
-        });
     }
 }

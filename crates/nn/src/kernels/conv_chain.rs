@@ -1,0 +1,616 @@
+//! A whole encoder as one op: a chain of channels-last convolutions, each followed by bias and
+//! activation, run block by block of samples so that every intermediate stays in cache.
+//!
+//! Each stage is a [`Conv`]; the encoders' linear layers are convolutions too: the shared
+//! per-frame embedding of the history encoder is one of kernel 1, and the final map of the
+//! flattened features to the latent is one whose kernel spans the whole input (PyTorch's
+//! `Linear` weight `[out, c · len + l]` over a channels-first flatten is exactly the
+//! convolution weight `[out, c, len]`).
+//!
+//! As separate ops, every stage was its own pass over the whole batch: its unfold buffer, its
+//! output and, in the backward, their gradients were tensors of megabytes, each read back from
+//! memory by the next op, and each a separate node of candle's graph (whose backward adds
+//! every gradient into a fresh zero tensor). The small later stages (10 output channels, a
+//! few thousand multiply-accumulates per sample) ran at a fifth of the products' rate. Here
+//! the batch is cut into blocks of samples ([`Chain::block`]), processed in parallel, each through
+//! every stage while in cache. The backward recomputes a block's intermediates instead of
+//! keeping them and sums the blocks' weight gradients in block order (deterministic whatever
+//! the thread count).
+//!
+//! The parameters travel packed in one vector (a custom op takes at most three tensors):
+//! `[w₀, b₀, w₁, b₁, …]`, each flattened, in stage order.
+
+use candle_core::backend::BackendStorage;
+use candle_core::{CpuStorage, CustomOp2, DType, Layout, Shape, Tensor};
+use rayon::prelude::*;
+use std::any::Any;
+use std::sync::Mutex;
+
+use super::Activation;
+use super::conv1d::Conv;
+use super::rows::{bias_act_block, grad_colsum_block};
+use super::{Float, MatRef, cpu_slice, float_dtype, matmul_serial, tensor_from, with_tensor};
+
+/// Samples per block.
+/// Values a block's buffers may hold together (1 MB of f32: within the L2 + L3 share a core
+/// reuses them from).
+const BLOCK_VALUES: usize = 1 << 18;
+
+/// One stage of [`conv_chain`]: PyTorch's `[c_out, c_in, kernel]` weight, `[c_out]` bias and
+/// the stride.
+pub struct ChainStage<'a> {
+    /// `[c_out, c_in, kernel]`.
+    pub weight: &'a Tensor,
+    /// `[c_out]`.
+    pub bias: &'a Tensor,
+    /// Step between windows.
+    pub stride: usize,
+}
+
+/// What the backward of a [`conv_chain`] has of the stages' outputs.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Intermediates {
+    /// Recomputed block by block: for outputs too large to keep (the history encoder's
+    /// per-frame embedding, 1500 values a sample), which then never leave the cache.
+    Recompute,
+    /// Kept from the forward (when a gradient can flow): for small outputs of stages whose
+    /// recomputation would cost about what their backward does.
+    Keep,
+}
+
+/// The stages applied in order to `x` `[batch, len, c_in]` (channels-last), each
+/// `act(conv(h, weight) + bias)`; returns `[batch, l_out, c_out]` of the last stage. f32 or
+/// f64.
+pub fn conv_chain(
+    x: &Tensor,
+    stages: &[ChainStage<'_>],
+    act: Activation,
+    intermediates: Intermediates,
+) -> candle_core::Result<Tensor> {
+    let (_, mut len, mut c_in) = x.dims3()?;
+    if stages.is_empty() {
+        candle_core::bail!("conv_chain: no stage");
+    }
+    let mut tensors = vec![x];
+    let mut convs = Vec::with_capacity(stages.len());
+    for (i, st) in stages.iter().enumerate() {
+        tensors.extend([st.weight, st.bias]);
+        let (c_out, w_c_in, kernel) = st.weight.dims3()?;
+        if w_c_in != c_in
+            || st.bias.dims() != [c_out]
+            || st.stride == 0
+            || kernel == 0
+            || kernel > len
+        {
+            candle_core::bail!(
+                "conv_chain: stage {i} (weight {:?}, bias {:?}, stride {}) does not fit its input [{len}, {c_in}]",
+                st.weight.dims(),
+                st.bias.dims(),
+                st.stride
+            );
+        }
+        let conv = Conv {
+            stride: st.stride,
+            kernel,
+            len,
+            c_in,
+            c_out,
+            act,
+        };
+        (len, c_in) = (conv.l_out(), c_out);
+        convs.push(conv);
+    }
+    float_dtype(&tensors)?;
+    let flat = stages
+        .iter()
+        .flat_map(|s| [s.weight.flatten_all(), Ok(s.bias.clone())])
+        .collect::<candle_core::Result<Vec<_>>>()?;
+    let params = Tensor::cat(&flat, 0)?;
+    let keep = intermediates == Intermediates::Keep && tensors.iter().any(|t| t.track_op());
+    let op = Chain {
+        stages: convs,
+        keep,
+        saved: Mutex::new(None),
+    };
+    x.contiguous()?.apply_op2(&params, op)
+}
+
+struct Chain {
+    stages: Vec<Conv>,
+    /// Whether the forward keeps every block's intermediates in `saved` for the backward.
+    keep: bool,
+    /// Per block, the outputs of every stage but the last (a `Vec<Vec<Vec<T>>>`).
+    saved: Mutex<Option<Box<dyn Any + Send + Sync>>>,
+}
+
+/// One stage's parameters, the weight rearranged for the `gemm` (`[c_out, kernel · c_in]`).
+struct StageParams<T> {
+    w2: Vec<T>,
+    b: Vec<T>,
+}
+
+/// One block's buffers, reused from block to block on a thread: every stage's output but the
+/// last (`h`) and every stage's unfold (`cols`, empty where the windows tile the input).
+/// The backward's gradient buffers are kept too (`g`, `dcols`, `dx`): zero-filling fresh ones
+/// for every block cost more than the small stages' products.
+struct Scratch<T> {
+    h: Vec<Vec<T>>,
+    cols: Vec<Vec<T>>,
+    g: Vec<T>,
+    dcols: Vec<T>,
+    dx: Vec<T>,
+}
+
+impl<T> Scratch<T> {
+    fn new(stages: usize) -> Self {
+        Self {
+            h: (0..stages.saturating_sub(1)).map(|_| Vec::new()).collect(),
+            cols: (0..stages).map(|_| Vec::new()).collect(),
+            g: Vec::new(),
+            dcols: Vec::new(),
+            dx: Vec::new(),
+        }
+    }
+}
+
+impl Chain {
+    /// `(weight, bias)` lengths of every stage, in packing order.
+    fn sizes(&self) -> impl Iterator<Item = (usize, usize)> + '_ {
+        self.stages.iter().map(|c| (c.c_out * c.kc(), c.c_out))
+    }
+
+    fn unpack<T: Float>(&self, p: &[T]) -> Vec<StageParams<T>> {
+        let mut at = 0;
+        self.stages
+            .iter()
+            .zip(self.sizes())
+            .map(|(c, (nw, nb))| {
+                let sp = StageParams {
+                    w2: c.rearrange(&p[at..at + nw]),
+                    b: p[at + nw..at + nw + nb].to_vec(),
+                };
+                at += nw + nb;
+                sp
+            })
+            .collect()
+    }
+
+    /// Samples per block: as many as [`BLOCK_VALUES`] hold, 8 to 256. Big enough that each
+    /// block's small products amortise the calls (the history front's is 33 samples, the
+    /// scan encoder's 180, the history tail's 218); a function of the shapes alone, so the blocks and the order their
+    /// gradients are summed in do not depend on the thread count.
+    fn block(&self) -> usize {
+        let per_sample: usize = self.in_row()
+            + self
+                .stages
+                .iter()
+                .map(|c| c.l_out() * (c.c_out + if c.tiles() { 0 } else { c.kc() }))
+                .sum::<usize>();
+        (BLOCK_VALUES / per_sample.max(1)).clamp(8, 256)
+    }
+
+    fn in_row(&self) -> usize {
+        let c = &self.stages[0];
+        c.len * c.c_in
+    }
+
+    fn out_row(&self) -> usize {
+        let c = self.stages.last().expect("a chain has a stage");
+        c.l_out() * c.c_out
+    }
+
+    /// Stage `i` of a block: `out ← act(unfold(input) · W₂ᵀ + b)` (the unfold kept in `cols`).
+    fn stage_forward<T: Float>(
+        c: &Conv,
+        p: &StageParams<T>,
+        input: &[T],
+        cols: &mut Vec<T>,
+        out: &mut Vec<T>,
+    ) {
+        let n = input.len() / (c.len * c.c_in);
+        let (rows, kc) = (n * c.l_out(), c.kc());
+        let src: &[T] = if c.tiles() {
+            cols.clear();
+            input
+        } else {
+            cols.resize(rows * kc, T::ZERO);
+            c.unfold_into(input, cols);
+            cols
+        };
+        out.resize(rows * c.c_out, T::ZERO);
+        matmul_serial(
+            (rows, c.c_out, kc),
+            out,
+            false,
+            MatRef::rows(src, kc),
+            MatRef::transposed(&p.w2, kc),
+        );
+        bias_act_block(c.act, out, &p.b);
+    }
+
+    /// A block's forward: every stage's output but the last into `s.h`, the last into `y`.
+    /// With `y` `None`, the last stage only unfolds its input (the backward has its output).
+    fn block_forward<T: Float>(
+        &self,
+        x: &[T],
+        p: &[StageParams<T>],
+        s: &mut Scratch<T>,
+        mut y: Option<&mut Vec<T>>,
+    ) {
+        let last = self.stages.len() - 1;
+        for (i, c) in self.stages.iter().enumerate() {
+            if i == last && y.is_none() {
+                // Its input's unfold is all the backward needs.
+                if !c.tiles() {
+                    let input: &[T] = if i == 0 { x } else { &s.h[i - 1] };
+                    let rows = input.len() / (c.len * c.c_in) * c.l_out();
+                    s.cols[i].resize(rows * c.kc(), T::ZERO);
+                    c.unfold_into(input, &mut s.cols[i]);
+                }
+                break;
+            }
+            let (before, from_i) = s.h.split_at_mut(i.min(last));
+            let input: &[T] = if i == 0 { x } else { &before[i - 1] };
+            let out = match (i == last, y.as_deref_mut()) {
+                (true, Some(y)) => y,
+                _ => &mut from_i[0],
+            };
+            Self::stage_forward(c, &p[i], input, &mut s.cols[i], out);
+        }
+    }
+
+    fn forward<T: Float>(&self, x: &[T], params: &[T]) -> Vec<T> {
+        let p = self.unpack(params);
+        let batch = x.len() / self.in_row();
+        let mut y = vec![T::ZERO; batch * self.out_row()];
+        let stages = self.stages.len();
+        let blocks = y
+            .par_chunks_mut(self.block() * self.out_row())
+            .zip(x.par_chunks(self.block() * self.in_row()));
+        if self.keep {
+            let saved: Vec<Vec<Vec<T>>> = blocks
+                .map_init(
+                    || Scratch::new(stages),
+                    |s, (yb, xb)| {
+                        let mut out = Vec::with_capacity(yb.len());
+                        self.block_forward(xb, &p, s, Some(&mut out));
+                        yb.copy_from_slice(&out);
+                        let fresh = (1..stages).map(|_| Vec::new()).collect();
+                        std::mem::replace(&mut s.h, fresh)
+                    },
+                )
+                .collect();
+            *self.saved.lock().unwrap_or_else(|e| e.into_inner()) = Some(Box::new(saved));
+        } else {
+            blocks.for_each_init(
+                || (Scratch::new(stages), Vec::new()),
+                |(s, out), (yb, xb)| {
+                    self.block_forward(xb, &p, s, Some(out));
+                    yb.copy_from_slice(out);
+                },
+            );
+        }
+        y
+    }
+
+    /// The unfold of every stage's input from the kept outputs `h` (for the backward).
+    fn unfold_all<T: Float>(&self, x: &[T], h: &[Vec<T>], cols: &mut [Vec<T>]) {
+        for (i, c) in self.stages.iter().enumerate() {
+            if c.tiles() {
+                continue;
+            }
+            let input: &[T] = if i == 0 { x } else { &h[i - 1] };
+            let rows = input.len() / (c.len * c.c_in) * c.l_out();
+            cols[i].resize(rows * c.kc(), T::ZERO);
+            c.unfold_into(input, &mut cols[i]);
+        }
+    }
+
+    /// The gradients of one block: packed parameters, and the block's input gradient if asked.
+    fn block_backward<T: Float>(
+        &self,
+        (x, y, g_out): (&[T], &[T], &[T]),
+        p: &[StageParams<T>],
+        s: &mut Scratch<T>,
+        saved: Option<&[Vec<T>]>,
+        need_dx: bool,
+    ) -> (Vec<T>, Vec<T>) {
+        match saved {
+            Some(h) => self.unfold_all(x, h, &mut s.cols),
+            None => self.block_forward(x, p, s, None),
+        }
+        let h: &[Vec<T>] = saved.unwrap_or(&s.h);
+        let total: usize = self.sizes().map(|(a, b)| a + b).sum();
+        let mut grads = vec![T::ZERO; total];
+        let mut at = total;
+        let mut g = std::mem::take(&mut s.g);
+        g.clear();
+        g.extend_from_slice(g_out);
+        let last = self.stages.len() - 1;
+        for (i, c) in self.stages.iter().enumerate().rev() {
+            let (nw, nb) = (c.c_out * c.kc(), c.c_out);
+            at -= nw + nb;
+            let (dw2, db) = grads[at..at + nw + nb].split_at_mut(nw);
+            let n = g.len() / (c.l_out() * c.c_out);
+            let (rows, kc) = (n * c.l_out(), c.kc());
+            let out: &[T] = if i == last { y } else { &h[i] };
+            grad_colsum_block(c.act, out, &mut g, db);
+            let input: &[T] = if i == 0 { x } else { &h[i - 1] };
+            let cols: &[T] = if c.tiles() { input } else { &s.cols[i] };
+            matmul_serial(
+                (c.c_out, kc, rows),
+                dw2,
+                false,
+                MatRef::transposed(&g, c.c_out),
+                MatRef::rows(cols, kc),
+            );
+            let restored = c.restore(dw2);
+            dw2.copy_from_slice(&restored);
+            if i == 0 && !need_dx {
+                break;
+            }
+            // Overwritten by the product (no accumulation), so never zero-filled.
+            s.dcols.resize(rows * kc, T::ZERO);
+            matmul_serial(
+                (rows, kc, c.c_out),
+                &mut s.dcols,
+                false,
+                MatRef::rows(&g, c.c_out),
+                MatRef::rows(&p[i].w2, kc),
+            );
+            if c.tiles() {
+                std::mem::swap(&mut g, &mut s.dcols);
+            } else {
+                s.dx.clear();
+                s.dx.resize(n * c.len * c.c_in, T::ZERO);
+                c.fold_into(&s.dcols, &mut s.dx);
+                std::mem::swap(&mut g, &mut s.dx);
+            }
+        }
+        let dx = if need_dx { g.clone() } else { Vec::new() };
+        s.g = g;
+        (grads, dx)
+    }
+
+    fn backward<T: Float>(
+        &self,
+        x: &Tensor,
+        params: &Tensor,
+        y: &Tensor,
+        grad: &Tensor,
+    ) -> candle_core::Result<(Option<Tensor>, Option<Tensor>)> {
+        let need_dx = x.track_op();
+        let g: Vec<T> = grad.contiguous()?.flatten_all()?.to_vec1()?;
+        let total = g.len();
+        let p = with_tensor::<T, _>(params, |ps, _| Ok(self.unpack(ps)))?;
+        let (in_block, out_block) = (self.block() * self.in_row(), self.block() * self.out_row());
+        let stages = self.stages.len();
+        let guard = self.saved.lock().unwrap_or_else(|e| e.into_inner());
+        let saved = guard
+            .as_ref()
+            .and_then(|b| b.downcast_ref::<Vec<Vec<Vec<T>>>>());
+        let parts: Vec<(Vec<T>, Vec<T>)> = with_tensor::<T, _>(x, |xs, l| {
+            let xs = &xs[..l.shape().elem_count()];
+            with_tensor::<T, _>(y, |ys, _| {
+                Ok(g.par_chunks(out_block)
+                    .zip(xs.par_chunks(in_block))
+                    .zip(ys[..total].par_chunks(out_block))
+                    .enumerate()
+                    .map_init(
+                        || Scratch::new(stages),
+                        |s, (b, ((gb, xb), yb))| {
+                            let kept = saved.map(|v| v[b].as_slice());
+                            self.block_backward((xb, yb, gb), &p, s, kept, need_dx)
+                        },
+                    )
+                    .collect())
+            })
+        })?;
+        let mut dp = vec![T::ZERO; params.elem_count()];
+        for (grads, _) in &parts {
+            for (t, &v) in dp.iter_mut().zip(grads) {
+                *t += v;
+            }
+        }
+        let dx = if need_dx {
+            let dx: Vec<T> = parts.into_iter().flat_map(|(_, dx)| dx).collect();
+            Some(tensor_from(dx, x.dims())?)
+        } else {
+            None
+        };
+        Ok((dx, Some(tensor_from(dp, params.dims())?)))
+    }
+}
+
+impl CustomOp2 for Chain {
+    fn name(&self) -> &'static str {
+        "conv-chain-act"
+    }
+
+    fn cpu_fwd(
+        &self,
+        xs: &CpuStorage,
+        xl: &Layout,
+        ps: &CpuStorage,
+        pl: &Layout,
+    ) -> candle_core::Result<(CpuStorage, Shape)> {
+        if !(xl.is_contiguous() && pl.is_contiguous()) {
+            candle_core::bail!("conv_chain: arguments must be contiguous");
+        }
+        let last = self.stages.last().expect("a chain has a stage");
+        let shape = Shape::from((xl.dims()[0], last.l_out(), last.c_out));
+        let (n, np) = (xl.shape().elem_count(), pl.shape().elem_count());
+        let (xo, po) = (xl.start_offset(), pl.start_offset());
+        let out = match xs.dtype() {
+            DType::F32 => CpuStorage::F32(
+                self.forward::<f32>(&cpu_slice(xs)?[xo..xo + n], &cpu_slice(ps)?[po..po + np]),
+            ),
+            DType::F64 => CpuStorage::F64(
+                self.forward::<f64>(&cpu_slice(xs)?[xo..xo + n], &cpu_slice(ps)?[po..po + np]),
+            ),
+            d => candle_core::bail!("conv_chain: unsupported dtype {d:?}"),
+        };
+        Ok((out, shape))
+    }
+
+    fn bwd(
+        &self,
+        x: &Tensor,
+        params: &Tensor,
+        y: &Tensor,
+        grad: &Tensor,
+    ) -> candle_core::Result<(Option<Tensor>, Option<Tensor>)> {
+        match x.dtype() {
+            DType::F32 => self.backward::<f32>(x, params, y, grad),
+            _ => self.backward::<f64>(x, params, y, grad),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::kernels::conv1d;
+    use crate::modules::testing::{assert_close, assert_grads_match_fd, random_tensor};
+    use candle_core::Var;
+    use rand::SeedableRng;
+    use rand_chacha::ChaCha8Rng;
+
+    /// `(c_out, kernel, stride)` of every stage.
+    type Shapes = [(usize, usize, usize)];
+
+    fn vars(b: usize, len: usize, c_in: usize, shapes: &Shapes, rng: &mut ChaCha8Rng) -> Vec<Var> {
+        let mut v =
+            vec![Var::from_tensor(&random_tensor(&[b, len, c_in], DType::F64, rng)).unwrap()];
+        let mut c = c_in;
+        for &(c_out, k, _) in shapes {
+            v.push(Var::from_tensor(&random_tensor(&[c_out, c, k], DType::F64, rng)).unwrap());
+            v.push(Var::from_tensor(&random_tensor(&[c_out], DType::F64, rng)).unwrap());
+            c = c_out;
+        }
+        v
+    }
+
+    fn chain(t: &[Tensor], shapes: &Shapes) -> candle_core::Result<Tensor> {
+        chain_with(t, shapes, Intermediates::Keep)
+    }
+
+    fn chain_with(
+        t: &[Tensor],
+        shapes: &Shapes,
+        keep: Intermediates,
+    ) -> candle_core::Result<Tensor> {
+        let stages: Vec<ChainStage> = shapes
+            .iter()
+            .enumerate()
+            .map(|(i, &(_, _, stride))| ChainStage {
+                weight: &t[1 + 2 * i],
+                bias: &t[2 + 2 * i],
+                stride,
+            })
+            .collect();
+        conv_chain(&t[0], &stages, Activation::Elu, keep)
+    }
+
+    /// The same stages as separate [`conv1d`] ops.
+    fn separate(t: &[Tensor], shapes: &Shapes) -> Tensor {
+        let mut h = t[0].clone();
+        for (i, &(_, _, stride)) in shapes.iter().enumerate() {
+            h = conv1d(&h, &t[1 + 2 * i], &t[2 + 2 * i], stride, Activation::Elu).unwrap();
+        }
+        h
+    }
+
+    #[test]
+    fn equals_the_stages_as_separate_ops_forward_and_backward() {
+        let mut rng = ChaCha8Rng::seed_from_u64(41);
+        // The history encoder's pattern (a kernel-1 embedding, strided and unit-stride
+        // convolutions, a kernel spanning the rest) and the scan encoder's (tiling windows);
+        // 700 samples: several blocks and a partial one.
+        // and the history front's (a strided convolution last, whose unfold the backward
+        // rebuilds).
+        let cases: [(usize, usize, &Shapes); 3] = [
+            (12, 5, &[(4, 1, 1), (3, 4, 2), (2, 2, 1), (3, 3, 3)]),
+            (20, 1, &[(3, 5, 5), (2, 3, 1), (4, 2, 2)]),
+            (12, 5, &[(4, 1, 1), (3, 4, 2)]),
+        ];
+        for ((len, c_in, shapes), keep) in cases
+            .into_iter()
+            .flat_map(|c| [(c, Intermediates::Keep), (c, Intermediates::Recompute)])
+        {
+            let v = vars(700, len, c_in, shapes, &mut rng);
+            let t: Vec<Tensor> = v.iter().map(|v| v.as_tensor().clone()).collect();
+            let ours = chain_with(&t, shapes, keep).unwrap();
+            let theirs = separate(&t, shapes);
+            assert_close(&ours, &theirs, 1e-12, &format!("{keep:?}: forward"));
+            let probe = random_tensor(ours.dims(), DType::F64, &mut rng);
+            let go = (ours * &probe)
+                .unwrap()
+                .sum_all()
+                .unwrap()
+                .backward()
+                .unwrap();
+            let gt = (theirs * &probe)
+                .unwrap()
+                .sum_all()
+                .unwrap()
+                .backward()
+                .unwrap();
+            for (i, v) in t.iter().enumerate() {
+                let (a, b) = (go.get(v).unwrap(), gt.get(v).unwrap());
+                assert_close(a, b, 1e-11, &format!("{keep:?}: grad {i}"));
+            }
+        }
+    }
+
+    #[test]
+    fn gradients_match_finite_differences() {
+        let mut rng = ChaCha8Rng::seed_from_u64(42);
+        let shapes: &Shapes = &[(3, 1, 1), (2, 3, 2), (2, 3, 1)];
+        let inputs: Vec<Tensor> = vars(3, 9, 2, shapes, &mut rng)
+            .iter()
+            .map(|v| v.as_tensor().clone())
+            .collect();
+        let probe = random_tensor(&[3, 2, 2], DType::F64, &mut rng);
+        assert_grads_match_fd(&inputs, |v| Ok((chain(v, shapes)? * &probe)?.sum_all()?));
+    }
+
+    #[test]
+    fn the_result_does_not_depend_on_the_thread_count() {
+        let mut rng = ChaCha8Rng::seed_from_u64(43);
+        let shapes: &Shapes = &[(4, 1, 1), (3, 4, 2), (3, 4, 4)];
+        let v: Vec<Var> = {
+            let mut v = vars(1000, 12, 5, shapes, &mut rng);
+            for var in &mut v {
+                *var = Var::from_tensor(&var.as_tensor().to_dtype(DType::F32).unwrap()).unwrap();
+            }
+            v
+        };
+        let run = |threads| {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap();
+            pool.install(|| {
+                let t: Vec<Tensor> = v.iter().map(|v| v.as_tensor().clone()).collect();
+                let y = chain(&t, shapes).unwrap();
+                let g = y.sqr().unwrap().sum_all().unwrap().backward().unwrap();
+                let mut out: Vec<f32> = y.flatten_all().unwrap().to_vec1().unwrap();
+                for t in &t {
+                    out.extend(
+                        g.get(t)
+                            .unwrap()
+                            .flatten_all()
+                            .unwrap()
+                            .to_vec1::<f32>()
+                            .unwrap(),
+                    );
+                }
+                out
+            })
+        };
+        let one = run(1);
+        assert_eq!(one, run(2));
+        assert_eq!(one, run(3));
+    }
+}
