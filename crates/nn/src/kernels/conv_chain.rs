@@ -1,5 +1,6 @@
-//! A whole encoder as one op: a chain of channels-last convolutions, each followed by bias and
-//! activation, run block by block of samples so that every intermediate stays in cache.
+//! Consecutive layers of an encoder as one op: a chain of channels-last convolutions, each
+//! followed by bias and activation, run block by block of samples so that every intermediate
+//! stays in cache.
 //!
 //! Each stage is a [`Conv`]; the encoders' linear layers are convolutions too: the shared
 //! per-frame embedding of the history encoder is one of kernel 1, and the final map of the
@@ -12,10 +13,11 @@
 //! memory by the next op, and each a separate node of candle's graph (whose backward adds
 //! every gradient into a fresh zero tensor). The small later stages (10 output channels, a
 //! few thousand multiply-accumulates per sample) ran at a fifth of the products' rate. Here
-//! the batch is cut into blocks of samples ([`Chain::block`]), processed in parallel, each through
-//! every stage while in cache. The backward recomputes a block's intermediates instead of
-//! keeping them and sums the blocks' weight gradients in block order (deterministic whatever
-//! the thread count).
+//! the batch is cut into blocks of samples (as many as 2¹⁸ values of buffers hold; a function
+//! of the shapes alone), processed in parallel, each through every stage while in cache. The
+//! backward either recomputes a block's intermediates or takes them as the forward kept them
+//! ([`Intermediates`]), and sums the blocks' weight gradients in block order (deterministic
+//! whatever the thread count).
 //!
 //! The parameters travel packed in one vector (a custom op takes at most three tensors):
 //! `[w₀, b₀, w₁, b₁, …]`, each flattened, in stage order.
@@ -31,7 +33,6 @@ use super::conv1d::Conv;
 use super::rows::{bias_act_block, grad_colsum_block};
 use super::{Float, MatRef, cpu_slice, float_dtype, matmul_serial, tensor_from, with_tensor};
 
-/// Samples per block.
 /// Values a block's buffers may hold together (1 MB of f32: within the L2 + L3 share a core
 /// reuses them from).
 const BLOCK_VALUES: usize = 1 << 18;
