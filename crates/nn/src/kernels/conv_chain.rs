@@ -116,6 +116,18 @@ pub fn conv_chain(
     x.contiguous()?.apply_op2(&params, op)
 }
 
+/// The unfold of `input` for stage `c` into `cols` (left empty where the windows tile the
+/// input, which then is its own unfold).
+fn unfold_stage<T: Float>(c: &Conv, input: &[T], cols: &mut Vec<T>) {
+    if c.tiles() {
+        cols.clear();
+        return;
+    }
+    let rows = input.len() / (c.len * c.c_in) * c.l_out();
+    cols.resize(rows * c.kc(), T::ZERO);
+    c.unfold_into(input, cols);
+}
+
 struct Chain {
     stages: Vec<Conv>,
     /// Whether the forward keeps every block's intermediates in `saved` for the backward.
@@ -210,14 +222,8 @@ impl Chain {
     ) {
         let n = input.len() / (c.len * c.c_in);
         let (rows, kc) = (n * c.l_out(), c.kc());
-        let src: &[T] = if c.tiles() {
-            cols.clear();
-            input
-        } else {
-            cols.resize(rows * kc, T::ZERO);
-            c.unfold_into(input, cols);
-            cols
-        };
+        unfold_stage(c, input, cols);
+        let src: &[T] = if c.tiles() { input } else { cols };
         out.resize(rows * c.c_out, T::ZERO);
         matmul_serial(
             (rows, c.c_out, kc),
@@ -242,12 +248,8 @@ impl Chain {
         for (i, c) in self.stages.iter().enumerate() {
             if i == last && y.is_none() {
                 // Its input's unfold is all the backward needs.
-                if !c.tiles() {
-                    let input: &[T] = if i == 0 { x } else { &s.h[i - 1] };
-                    let rows = input.len() / (c.len * c.c_in) * c.l_out();
-                    s.cols[i].resize(rows * c.kc(), T::ZERO);
-                    c.unfold_into(input, &mut s.cols[i]);
-                }
+                let input: &[T] = if i == 0 { x } else { &s.h[i - 1] };
+                unfold_stage(c, input, &mut s.cols[i]);
                 break;
             }
             let (before, from_i) = s.h.split_at_mut(i.min(last));
@@ -297,13 +299,8 @@ impl Chain {
     /// The unfold of every stage's input from the kept outputs `h` (for the backward).
     fn unfold_all<T: Float>(&self, x: &[T], h: &[Vec<T>], cols: &mut [Vec<T>]) {
         for (i, c) in self.stages.iter().enumerate() {
-            if c.tiles() {
-                continue;
-            }
             let input: &[T] = if i == 0 { x } else { &h[i - 1] };
-            let rows = input.len() / (c.len * c.c_in) * c.l_out();
-            cols[i].resize(rows * c.kc(), T::ZERO);
-            c.unfold_into(input, &mut cols[i]);
+            unfold_stage(c, input, &mut cols[i]);
         }
     }
 
