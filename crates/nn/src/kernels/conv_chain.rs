@@ -31,7 +31,10 @@ use std::sync::Mutex;
 use super::Activation;
 use super::conv1d::Conv;
 use super::rows::{bias_act_block, grad_colsum_block};
-use super::{Float, MatRef, cpu_slice, float_dtype, matmul_serial, tensor_from, with_tensor};
+use super::{
+    Float, MatRef, cpu_slice, float_dtype, matmul_serial, matmul_serial_into, tensor_from,
+    with_tensor,
+};
 
 /// Values a block's buffers may hold together (1 MB of f32: within the L2 + L3 share a core
 /// reuses them from).
@@ -224,11 +227,9 @@ impl Chain {
         let (rows, kc) = (n * c.l_out(), c.kc());
         unfold_stage(c, input, cols);
         let src: &[T] = if c.tiles() { input } else { cols };
-        out.resize(rows * c.c_out, T::ZERO);
-        matmul_serial(
+        matmul_serial_into(
             (rows, c.c_out, kc),
             out,
-            false,
             MatRef::rows(src, kc),
             MatRef::transposed(&p.w2, kc),
         );

@@ -70,6 +70,11 @@ impl Float for f32 {
     /// Branch-free `exp(x) − 1` on `[−87, 0]` (clamped below; NaN propagates): `x = n·ln 2 + r`
     /// with `|r| ≤ ln 2 / 2`, `eʳ − 1` by its Taylor series to `r⁷` (error < 2 ulp of the
     /// result), then `2ⁿ(eʳ − 1) + (2ⁿ − 1)`, which keeps full relative precision near 0.
+    ///
+    /// Every step is a fused multiply-add (`mul_add`): the ELU passes run this on every
+    /// hidden value, and as separate multiplies and adds it was 16–18 % of the encoders'
+    /// forward (`perf`, one thread). The kernels that call it are compiled with FMA enabled
+    /// (`rows.rs`); elsewhere `mul_add` is exact in software, the same result.
     #[inline(always)]
     fn expm1_nonpos(x: f32) -> f32 {
         const LOG2E: f32 = std::f32::consts::LOG2_E;
@@ -79,22 +84,21 @@ impl Float for f32 {
         const MAGIC: f32 = 12_582_912.0;
         let x = if x < -87.0 { -87.0 } else { x };
         let x = if x > 0.0 { 0.0 } else { x };
-        let t = x * LOG2E + MAGIC;
+        let t = x.mul_add(LOG2E, MAGIC);
         let n = t - MAGIC;
-        let r = (x - n * LN2_HI) - n * LN2_LO;
-        let p = 1.0 / 5040.0;
-        let p = p * r + 1.0 / 720.0;
-        let p = p * r + 1.0 / 120.0;
-        let p = p * r + 1.0 / 24.0;
-        let p = p * r + 1.0 / 6.0;
-        let p = p * r + 0.5;
-        let q = r + r * r * p;
+        let r = n.mul_add(-LN2_LO, n.mul_add(-LN2_HI, x));
+        let p = (1.0f32 / 5040.0).mul_add(r, 1.0 / 720.0);
+        let p = p.mul_add(r, 1.0 / 120.0);
+        let p = p.mul_add(r, 1.0 / 24.0);
+        let p = p.mul_add(r, 1.0 / 6.0);
+        let p = p.mul_add(r, 0.5);
+        let q = (r * r).mul_add(p, r);
         // 2ⁿ from the integer in t's mantissa: n + 127 in the exponent field.
         let bits = (t.to_bits() as i32)
             .wrapping_sub(0x4B40_0000)
             .wrapping_add(127);
         let two_n = f32::from_bits((bits as u32).wrapping_shl(23));
-        two_n * q + (two_n - 1.0)
+        two_n.mul_add(q, two_n - 1.0)
     }
 
     #[inline(always)]
@@ -216,6 +220,28 @@ pub(crate) fn matmul_serial<T: Float>(
     // SAFETY: `dst` holds at least `m × n` initialised values and is borrowed mutably, so it
     // cannot alias the shared `lhs` / `rhs`.
     unsafe { gemm_raw(1, shape, dst.as_mut_ptr(), accumulate, lhs, rhs) }
+}
+
+/// `dst ← lhs[m × k] · rhs[k × n]` on the calling thread, `dst` holding exactly the `m × n`
+/// products afterwards. Its capacity is reused and any new capacity is written by gemm
+/// without a zero-fill first (buffers kept per block of a chain grow once; a fresh one per
+/// block, as a kept intermediate is, would otherwise be zero-filled every block).
+pub(crate) fn matmul_serial_into<T: Float>(
+    shape: (usize, usize, usize),
+    dst: &mut Vec<T>,
+    lhs: MatRef<'_, T>,
+    rhs: MatRef<'_, T>,
+) {
+    let len = shape.0 * shape.1;
+    dst.clear();
+    dst.reserve(len);
+    // SAFETY: the capacity is at least `len` and `dst` is borrowed mutably, so it aliases
+    // neither `lhs` nor `rhs`; without `accumulate` gemm writes all `m × n` outputs and reads
+    // none (see `matmul_new`), so the first `len` values are initialised before `set_len`.
+    unsafe {
+        gemm_raw(1, shape, dst.as_mut_ptr(), false, lhs, rhs);
+        dst.set_len(len);
+    }
 }
 
 /// `lhs[m × k] · rhs[k × n]` as a new row-major vector, on the current rayon pool's threads

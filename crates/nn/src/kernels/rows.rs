@@ -1,8 +1,9 @@
 //! The point-wise passes of the kernels, over row-major `[rows, cols]` buffers.
 //!
 //! Each pass is a plain loop over one row that the compiler vectorises; `multiversion!`
-//! compiles it for AVX-512, AVX2 and the baseline and picks one at run time, so the binary
-//! needs no `-C target-cpu`. Rows are processed in fixed blocks of [`BLOCK_ROWS`] under rayon; the bias
+//! compiles it for AVX-512, AVX2 (both with FMA, which the activations' `mul_add`s need to be
+//! single instructions) and the baseline and picks one at run time, so the binary needs no
+//! `-C target-cpu`. Rows are processed in fixed blocks of [`BLOCK_ROWS`] under rayon; the bias
 //! gradient is summed per block and the block sums are added in order, so the result is the
 //! same whatever the number of threads.
 
@@ -22,20 +23,24 @@ macro_rules! multiversion {
         $vis fn $name<T: Float>($($a: $t),*) {
             #[cfg(target_arch = "x86_64")]
             {
-                #[target_feature(enable = "avx512f")]
+                #[target_feature(enable = "avx512f,fma")]
                 fn avx512<T: Float>($($a: $t),*) {
                     $body($($a),*)
                 }
-                #[target_feature(enable = "avx2")]
+                #[target_feature(enable = "avx2,fma")]
                 fn avx2<T: Float>($($a: $t),*) {
                     $body($($a),*)
                 }
-                if std::arch::is_x86_feature_detected!("avx512f") {
-                    // SAFETY: the CPU has AVX-512F.
+                if std::arch::is_x86_feature_detected!("avx512f")
+                    && std::arch::is_x86_feature_detected!("fma")
+                {
+                    // SAFETY: the CPU has AVX-512F and FMA.
                     return unsafe { avx512($($a),*) };
                 }
-                if std::arch::is_x86_feature_detected!("avx2") {
-                    // SAFETY: the CPU has AVX2.
+                if std::arch::is_x86_feature_detected!("avx2")
+                    && std::arch::is_x86_feature_detected!("fma")
+                {
+                    // SAFETY: the CPU has AVX2 and FMA.
                     return unsafe { avx2($($a),*) };
                 }
             }
