@@ -527,11 +527,13 @@ mod tests {
         // convolutions, a kernel spanning the rest) and the scan encoder's (tiling windows);
         // 700 samples: several blocks and a partial one.
         // and the history front's (a strided convolution last, whose unfold the backward
-        // rebuilds).
-        let cases: [(usize, usize, &Shapes); 3] = [
+        // rebuilds); the last with the history encoder's widths (30, 10) and one of 14, which
+        // gemm covers with vector kernels of 16 and 8 outputs and a remainder.
+        let cases: [(usize, usize, &Shapes); 4] = [
             (12, 5, &[(4, 1, 1), (3, 4, 2), (2, 2, 1), (3, 3, 3)]),
             (20, 1, &[(3, 5, 5), (2, 3, 1), (4, 2, 2)]),
             (12, 5, &[(4, 1, 1), (3, 4, 2)]),
+            (12, 5, &[(30, 1, 1), (10, 4, 2), (14, 3, 1)]),
         ];
         for ((len, c_in, shapes), keep) in cases
             .into_iter()
