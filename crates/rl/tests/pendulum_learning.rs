@@ -27,7 +27,9 @@ const MIN_SOLVED: usize = 4;
 
 /// One seed's run: the iteration it was solved at (if it was) and its evaluations
 /// `(iteration, mean return)`.
-fn run_seed(seed: u64) -> (Option<usize>, Vec<(usize, f64)>) {
+type SeedRun = (Option<usize>, Vec<(usize, f64)>);
+
+fn run_seed(seed: u64) -> SeedRun {
     let mut env = Pendulum::new(pendulum::PPO_NUM_ENVS, seed);
     let mut runner = OnPolicyRunner::new(env.spec(), pendulum::ppo_config(seed)).unwrap();
     let mut history = Vec::new();
@@ -64,7 +66,7 @@ fn ppo_solves_pendulum_for_most_seeds() {
     dppo_nn::memory::keep_freed_memory();
     let t0 = Instant::now();
     // Every seed on its own single-threaded pool, the seeds side by side on the cores.
-    let results: Vec<(u64, Option<usize>, Vec<(usize, f64)>)> = std::thread::scope(|s| {
+    let results: Vec<(u64, SeedRun)> = std::thread::scope(|s| {
         let handles: Vec<_> = SEEDS
             .map(|seed| {
                 s.spawn(move || {
@@ -72,21 +74,20 @@ fn ppo_solves_pendulum_for_most_seeds() {
                         .num_threads(1)
                         .build()
                         .unwrap();
-                    let (solved, history) = pool.install(|| run_seed(seed));
-                    (seed, solved, history)
+                    (seed, pool.install(|| run_seed(seed)))
                 })
             })
             .collect();
         handles.into_iter().map(|h| h.join().unwrap()).collect()
     });
-    for (seed, solved, _) in &results {
+    for (seed, (solved, _)) in &results {
         eprintln!("seed {seed}: solved at iteration {solved:?}");
     }
-    let solved = results.iter().filter(|r| r.1.is_some()).count();
+    let solved = results.iter().filter(|r| r.1.0.is_some()).count();
     let unsolved: Vec<_> = results
         .iter()
-        .filter(|r| r.1.is_none())
-        .map(|(seed, _, history)| (seed, history))
+        .filter(|r| r.1.0.is_none())
+        .map(|(seed, (_, history))| (seed, history))
         .collect();
     assert!(
         solved >= MIN_SOLVED,
