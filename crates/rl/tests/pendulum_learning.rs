@@ -13,6 +13,8 @@
 //! 2 from 65 to 135 iterations. Seeds 0–5 solve within 150 iterations on both (40–135).
 //! Broken learning solves none.
 
+mod common;
+
 use std::time::Instant;
 
 use dppo_rl::OnPolicyRunner;
@@ -65,21 +67,8 @@ fn ppo_solves_pendulum_for_most_seeds() {
     unsafe { std::env::set_var("CANDLE_NUM_THREADS", "1") };
     dppo_nn::memory::keep_freed_memory();
     let t0 = Instant::now();
-    // Every seed on its own single-threaded pool, the seeds side by side on the cores.
-    let results: Vec<(u64, SeedRun)> = std::thread::scope(|s| {
-        let handles: Vec<_> = SEEDS
-            .map(|seed| {
-                s.spawn(move || {
-                    let pool = rayon::ThreadPoolBuilder::new()
-                        .num_threads(1)
-                        .build()
-                        .unwrap();
-                    (seed, pool.install(|| run_seed(seed)))
-                })
-            })
-            .collect();
-        handles.into_iter().map(|h| h.join().unwrap()).collect()
-    });
+    let seeds: Vec<u64> = SEEDS.collect();
+    let results: Vec<(u64, SeedRun)> = common::each_seed(&seeds, |seed| (seed, run_seed(seed)));
     for (seed, (solved, _)) in &results {
         eprintln!("seed {seed}: solved at iteration {solved:?}");
     }

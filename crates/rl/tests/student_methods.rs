@@ -13,6 +13,8 @@
 //! up to 0.5 with rounding alone (dppo − rl on seed 1: 0.57, then 0.07), so the test asserts on
 //! the means over seeds 1–3, with margins inside what both builds show there.
 
+mod common;
+
 use std::sync::Once;
 
 use dppo_rl::algorithms::{StudentConfig, StudentMethod};
@@ -124,22 +126,7 @@ fn run_seed(seed: u64) -> (f64, Vec<(String, RunResult)>) {
 #[test]
 fn dppo_beats_distillation_and_rl_from_scratch_under_noise() {
     init();
-    // Every seed on its own single-threaded pool, the seeds side by side on the cores.
-    let per_seed: Vec<(f64, Vec<(String, RunResult)>)> = std::thread::scope(|s| {
-        let handles: Vec<_> = SEEDS
-            .iter()
-            .map(|&seed| {
-                s.spawn(move || {
-                    let pool = rayon::ThreadPoolBuilder::new()
-                        .num_threads(1)
-                        .build()
-                        .unwrap();
-                    pool.install(|| run_seed(seed))
-                })
-            })
-            .collect();
-        handles.into_iter().map(|h| h.join().unwrap()).collect()
-    });
+    let per_seed: Vec<(f64, Vec<(String, RunResult)>)> = common::each_seed(&SEEDS, run_seed);
     let teacher_return = per_seed.iter().map(|r| r.0).sum::<f64>() / per_seed.len() as f64;
     let runs: Vec<(String, RunResult)> = per_seed.into_iter().flat_map(|r| r.1).collect();
     let table = Comparison::new(&runs, teacher_return).unwrap();

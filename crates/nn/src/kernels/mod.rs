@@ -223,10 +223,22 @@ pub(crate) fn matmul_serial<T: Float>(
 }
 
 /// `dst ← lhs[m × k] · rhs[k × n]` on the calling thread, `dst` holding exactly the `m × n`
-/// products afterwards. Its capacity is reused and any new capacity is written by gemm
-/// without a zero-fill first (buffers kept per block of a chain grow once; a fresh one per
-/// block, as a kept intermediate is, would otherwise be zero-filled every block).
+/// products afterwards (see [`matmul_into`]).
 pub(crate) fn matmul_serial_into<T: Float>(
+    shape: (usize, usize, usize),
+    dst: &mut Vec<T>,
+    lhs: MatRef<'_, T>,
+    rhs: MatRef<'_, T>,
+) {
+    matmul_into(1, shape, dst, lhs, rhs);
+}
+
+/// `dst ← lhs · rhs` on `threads` threads. `dst`'s capacity is reused and any new capacity
+/// is written by gemm without a zero-fill first: zero-filling buffers that gemm overwrites at
+/// once cost about 7 % of a PPO update (`dppo bench learn`), and the intermediates a chain
+/// keeps for its backward are fresh vectors every block.
+fn matmul_into<T: Float>(
+    threads: usize,
     shape: (usize, usize, usize),
     dst: &mut Vec<T>,
     lhs: MatRef<'_, T>,
@@ -237,32 +249,23 @@ pub(crate) fn matmul_serial_into<T: Float>(
     dst.reserve(len);
     // SAFETY: the capacity is at least `len` and `dst` is borrowed mutably, so it aliases
     // neither `lhs` nor `rhs`; without `accumulate` gemm writes all `m × n` outputs and reads
-    // none (see `matmul_new`), so the first `len` values are initialised before `set_len`.
+    // none (`gemm_raw` zero-fills them when `k` is 0), so the first `len` values are
+    // initialised before `set_len`.
     unsafe {
-        gemm_raw(1, shape, dst.as_mut_ptr(), false, lhs, rhs);
+        gemm_raw(threads, shape, dst.as_mut_ptr(), false, lhs, rhs);
         dst.set_len(len);
     }
 }
 
 /// `lhs[m × k] · rhs[k × n]` as a new row-major vector, on the current rayon pool's threads
-/// (candle's own count reads `RAYON_NUM_THREADS` only, so it ignored `--threads`). The product is
-/// written straight into fresh capacity: zero-filling buffers of tens of megabytes that gemm
-/// overwrites at once cost about 7% of a PPO update (measured with `dppo bench learn`).
+/// (candle's own count reads `RAYON_NUM_THREADS` only, so it ignored `--threads`).
 pub(crate) fn matmul_new<T: Float>(
     shape: (usize, usize, usize),
     lhs: MatRef<'_, T>,
     rhs: MatRef<'_, T>,
 ) -> Vec<T> {
-    let threads = rayon::current_num_threads();
-    let len = shape.0 * shape.1;
-    let mut v = Vec::with_capacity(len);
-    // SAFETY: the capacity is `len` and the new vector aliases nothing; without `accumulate`
-    // gemm writes each of the `m × n` outputs and reads none (`gemm_raw` zero-fills them when
-    // `k` is 0), so all `len` values are initialised before `set_len`.
-    unsafe {
-        gemm_raw(threads, shape, v.as_mut_ptr(), false, lhs, rhs);
-        v.set_len(len);
-    }
+    let mut v = Vec::new();
+    matmul_into(rayon::current_num_threads(), shape, &mut v, lhs, rhs);
     v
 }
 
