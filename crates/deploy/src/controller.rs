@@ -13,6 +13,7 @@
 //! position and velocity (the map and the point clouds are in that world frame).
 
 use candle_core::{Device, Tensor};
+use dppo_nn::kernels::no_backward;
 use dppo_nn::util::copy_to_slice;
 use dppo_obs::gait::{GaitClock, GaitParams};
 use dppo_obs::math::{planar_to_yaw_frame, quat_to_mat, roll_pitch_yaw, to_body, to_world};
@@ -317,7 +318,7 @@ impl Controller {
                 &Device::Cpu,
             )?);
         }
-        let mean = self.bundle.policy.actor().forward(&inputs)?;
+        let mean = no_backward(|| self.bundle.policy.actor().forward(&inputs))?;
         copy_to_slice(&mean, &mut self.raw_action)?;
         let d = &self.bundle.file.deploy;
         for i in 0..n {

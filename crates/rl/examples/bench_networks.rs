@@ -91,7 +91,7 @@ fn main() -> dppo_rl::Result<()> {
         |x| c0.forward_act(x, elu),
     )?;
     time_layer(
-        "embed + conv 30→20 as one op (what runs)",
+        "embed + conv 30→20 as one op, recomputing the embedding",
         &[n, 50, 70],
         false,
         reps,
@@ -110,6 +110,28 @@ fn main() -> dppo_rl::Result<()> {
                 },
             ];
             Ok(conv_chain(x, &stages, elu, Intermediates::Recompute)?)
+        },
+    )?;
+    time_layer(
+        "embed + conv 30→20 as one op, the embedding kept (what runs)",
+        &[n, 50, 70],
+        false,
+        reps,
+        |x| {
+            let w = embed.weight().reshape((30, 70, 1))?;
+            let stages = [
+                ChainStage {
+                    weight: &w,
+                    bias: embed.bias(),
+                    stride: 1,
+                },
+                ChainStage {
+                    weight: c0.weight(),
+                    bias: c0.bias(),
+                    stride: 4,
+                },
+            ];
+            Ok(conv_chain(x, &stages, elu, Intermediates::Keep)?)
         },
     )?;
     let c1 = Conv1d::new(&mut store, "c1", 20, 10, 5, 1, 11, &mut rng)?;
@@ -226,7 +248,31 @@ fn main() -> dppo_rl::Result<()> {
         last.forward(x)
     })?;
     let mlp = Mlp::new(&mut store, "mlp", 134, &[512, 256, 128], 18, elu, &mut rng)?;
-    time_layer("whole MLP", &[n, 134], true, reps, |x| mlp.forward(x))?;
+    // Twice each, alternated: the machine's speed drifts within a run.
+    for _ in 0..2 {
+        time_layer(
+            "whole MLP as separate layer ops",
+            &[n, 134],
+            true,
+            reps,
+            |x| {
+                let last = mlp.layers().len() - 1;
+                let mut h = x.clone();
+                for (i, l) in mlp.layers().iter().enumerate() {
+                    let act = if i < last { elu } else { Activation::Identity };
+                    h = l.forward_act(&h, act)?;
+                }
+                Ok(h)
+            },
+        )?;
+        time_layer(
+            "whole MLP as one op (what runs)",
+            &[n, 134],
+            true,
+            reps,
+            |x| mlp.forward(x),
+        )?;
+    }
 
     println!("actor and critic (the default actor-critic, locomotion layout):");
     let spec = dppo_rl::bench::locomotion_spec(n);
@@ -241,7 +287,7 @@ fn main() -> dppo_rl::Result<()> {
     let mut train = Vec::new();
     for _ in 0..reps + 1 {
         let t0 = Instant::now();
-        std::hint::black_box(ac.action_mean(&inputs)?);
+        std::hint::black_box(dppo_nn::kernels::no_backward(|| ac.action_mean(&inputs))?);
         fwd.push(t0.elapsed().as_secs_f64());
         let t0 = Instant::now();
         let loss = (ac.action_mean(&inputs)?.sqr()?.mean_all()?

@@ -20,7 +20,7 @@ use serde::{Deserialize, Serialize};
 use crate::Result;
 use crate::algorithms::{Ppo, PpoConfig};
 use crate::storage::RolloutStorage;
-use dppo_nn::kernels;
+use dppo_nn::kernels::{self, no_backward};
 use dppo_nn::modules::{ActorCritic, ActorCriticConfig};
 
 /// What to time.
@@ -218,7 +218,7 @@ pub fn learn_benchmark(cfg: &LearnBenchConfig) -> Result<LearnBench> {
         inference_gflop,
         &mut gemm,
         || {
-            std::hint::black_box(policy.action_mean(&inputs)?);
+            std::hint::black_box(no_backward(|| policy.action_mean(&inputs))?);
             Ok(())
         },
     )?;

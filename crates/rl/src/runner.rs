@@ -36,6 +36,7 @@ use crate::config::TrainConfig;
 use crate::storage::{RolloutStorage, StepFlags};
 use crate::teacher::Teacher;
 use crate::{Error, Result};
+use dppo_nn::kernels::no_backward;
 use dppo_nn::modules::actor_critic::sample_gaussian;
 use dppo_nn::modules::{ActorCritic, ObsNormalizer};
 use dppo_nn::util::{copy_to_slice, with_f32_slice};
@@ -419,8 +420,12 @@ impl OnPolicyRunner {
                 &Device::Cpu,
             )?);
         }
-        let mean = self.policy.action_mean(&inputs)?;
-        let values = self.policy.value(&inputs)?;
+        let (mean, values) = no_backward(|| -> Result<_> {
+            Ok((
+                self.policy.action_mean(&inputs)?,
+                self.policy.value(&inputs)?,
+            ))
+        })?;
         let (aslot, sslot) = (self.storage.slot(t, a_n), self.storage.slot(t, 1));
         copy_to_slice(&mean, &mut self.storage.action_mean[aslot.clone()])?;
         copy_to_slice(&values, &mut self.storage.values[sslot.clone()])?;
@@ -504,7 +509,7 @@ impl OnPolicyRunner {
                 }
                 ts.push(Tensor::from_slice(&buf[..k * d], (k, *d), &Device::Cpu)?);
             }
-            let v = self.policy.critic().forward(&ts)?;
+            let v = no_backward(|| self.policy.critic().forward(&ts))?;
             copy_to_slice(&v, &mut self.scratch.values[..k])?;
             for (r, &e) in self.scratch.rows.iter().enumerate() {
                 self.storage.bootstrap_values[sslot.start + e] = self.scratch.values[r];
@@ -548,7 +553,7 @@ impl OnPolicyRunner {
             self.normalizer.normalize(g, &cur[g], &mut buf[..e_n * d]);
             ts.push(Tensor::from_slice(&buf[..e_n * d], (e_n, d), &Device::Cpu)?);
         }
-        let v = self.policy.critic().forward(&ts)?;
+        let v = no_backward(|| self.policy.critic().forward(&ts))?;
         copy_to_slice(&v, &mut self.scratch.last_values)?;
         let (gamma, lambda) = (self.cfg.ppo.gamma, self.cfg.ppo.lambda);
         self.storage
@@ -656,7 +661,8 @@ impl OnPolicyRunner {
             self.normalizer.normalize(g, src, &mut buf);
             inputs.push(Tensor::from_vec(buf, (n, *d), &Device::Cpu)?);
         }
-        Ok(copy_to_slice(&self.policy.action_mean(&inputs)?, actions)?)
+        let mean = no_backward(|| self.policy.action_mean(&inputs))?;
+        Ok(copy_to_slice(&mean, actions)?)
     }
 
     /// Runs the deterministic policy in `env` (reset first) until every env has finished one

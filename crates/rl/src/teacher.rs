@@ -20,6 +20,7 @@ use dppo_vecenv::{EnvSpec, Observations};
 use crate::checkpoint;
 use crate::runner::OnPolicyRunner;
 use crate::{Error, Result};
+use dppo_nn::kernels::no_backward;
 use dppo_nn::modules::{ActorCritic, NormalizerState, ObsNormalizer};
 use dppo_nn::util::copy_to_slice;
 
@@ -161,7 +162,7 @@ impl Teacher {
                 &Device::Cpu,
             )?);
         }
-        let mean = self.policy.actor().forward(&inputs)?;
+        let mean = no_backward(|| self.policy.actor().forward(&inputs))?;
         Ok(copy_to_slice(&mean, out)?)
     }
 

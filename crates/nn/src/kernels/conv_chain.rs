@@ -30,6 +30,7 @@ use std::sync::Mutex;
 
 use super::Activation;
 use super::conv1d::Conv;
+use super::no_backward::backward_possible;
 use super::rows::{bias_act_block, grad_colsum_block};
 use super::{
     Float, MatRef, cpu_slice, float_dtype, matmul_serial, matmul_serial_into, tensor_from,
@@ -54,12 +55,18 @@ pub struct ChainStage<'a> {
 /// What the backward of a [`conv_chain`] has of the stages' outputs.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Intermediates {
-    /// Recomputed block by block: for outputs too large to keep (the history encoder's
-    /// per-frame embedding, 1500 values a sample), which then never leave the cache.
+    /// Recomputed block by block in the backward, where they never leave the cache: half the
+    /// memory of [`Keep`](Self::Keep), for about one more forward of the chain's products.
     Recompute,
     /// Kept from the forward (when a gradient can flow): for small outputs of stages whose
     /// recomputation would cost about what their backward does.
     Keep,
+}
+
+/// Whether a chain made now keeps its intermediates: asked to, a gradient can flow, and not
+/// inside [`no_backward`](crate::kernels::no_backward).
+fn keeps(intermediates: Intermediates, tracked: bool) -> bool {
+    intermediates == Intermediates::Keep && backward_possible(tracked)
 }
 
 /// The stages applied in order to `x` `[batch, len, c_in]` (channels-last), each
@@ -110,7 +117,7 @@ pub fn conv_chain(
         .flat_map(|s| [s.weight.flatten_all(), Ok(s.bias.clone())])
         .collect::<candle_core::Result<Vec<_>>>()?;
     let params = Tensor::cat(&flat, 0)?;
-    let keep = intermediates == Intermediates::Keep && tensors.iter().any(|t| t.track_op());
+    let keep = keeps(intermediates, tensors.iter().any(|t| t.track_op()));
     let op = Chain {
         stages: convs,
         keep,
@@ -129,6 +136,14 @@ fn unfold_stage<T: Float>(c: &Conv, input: &[T], cols: &mut Vec<T>) {
     let rows = input.len() / (c.len * c.c_in) * c.l_out();
     cols.resize(rows * c.kc(), T::ZERO);
     c.unfold_into(input, cols);
+}
+
+/// Where [`Chain::stage_forward`] writes a stage's output.
+enum StageOut<'a, T> {
+    /// An intermediate, resized to the output (its capacity kept from block to block).
+    Kept(&'a mut Vec<T>),
+    /// The block's share of the chain's output, at least the stage's output long.
+    Slice(&'a mut [T]),
 }
 
 struct Chain {
@@ -215,24 +230,35 @@ impl Chain {
         c.l_out() * c.c_out
     }
 
-    /// Stage `i` of a block: `out ← act(unfold(input) · W₂ᵀ + b)` (the unfold kept in `cols`).
+    /// Stage `i` of a block: `out ← act(unfold(input) · W₂ᵀ + b)` (the unfold kept in `cols`),
+    /// into `out`'s kept capacity (an intermediate) or into the slice the block's result goes
+    /// to (the last stage: no zero-fill and no copy of the chain's output).
     fn stage_forward<T: Float>(
         c: &Conv,
         p: &StageParams<T>,
         input: &[T],
         cols: &mut Vec<T>,
-        out: &mut Vec<T>,
+        out: StageOut<'_, T>,
     ) {
         let n = input.len() / (c.len * c.c_in);
-        let (rows, kc) = (n * c.l_out(), c.kc());
+        let shape = (n * c.l_out(), c.c_out, c.kc());
         unfold_stage(c, input, cols);
         let src: &[T] = if c.tiles() { input } else { cols };
-        matmul_serial_into(
-            (rows, c.c_out, kc),
-            out,
-            MatRef::rows(src, kc),
-            MatRef::transposed(&p.w2, kc),
+        let (lhs, rhs) = (
+            MatRef::rows(src, shape.2),
+            MatRef::transposed(&p.w2, shape.2),
         );
+        let out: &mut [T] = match out {
+            StageOut::Kept(v) => {
+                matmul_serial_into(shape, v, lhs, rhs);
+                v
+            }
+            StageOut::Slice(y) => {
+                let y = &mut y[..shape.0 * shape.1];
+                matmul_serial(shape, y, false, lhs, rhs);
+                y
+            }
+        };
         bias_act_block(c.act, out, &p.b);
     }
 
@@ -243,7 +269,7 @@ impl Chain {
         x: &[T],
         p: &[StageParams<T>],
         s: &mut Scratch<T>,
-        mut y: Option<&mut Vec<T>>,
+        mut y: Option<&mut [T]>,
     ) {
         let last = self.stages.len() - 1;
         for (i, c) in self.stages.iter().enumerate() {
@@ -256,8 +282,8 @@ impl Chain {
             let (before, from_i) = s.h.split_at_mut(i.min(last));
             let input: &[T] = if i == 0 { x } else { &before[i - 1] };
             let out = match (i == last, y.as_deref_mut()) {
-                (true, Some(y)) => y,
-                _ => &mut from_i[0],
+                (true, Some(y)) => StageOut::Slice(y),
+                _ => StageOut::Kept(&mut from_i[0]),
             };
             Self::stage_forward(c, &p[i], input, &mut s.cols[i], out);
         }
@@ -276,9 +302,7 @@ impl Chain {
                 .map_init(
                     || Scratch::new(stages),
                     |s, (yb, xb)| {
-                        let mut out = Vec::with_capacity(yb.len());
-                        self.block_forward(xb, &p, s, Some(&mut out));
-                        yb.copy_from_slice(&out);
+                        self.block_forward(xb, &p, s, Some(yb));
                         let fresh = (1..stages).map(|_| Vec::new()).collect();
                         std::mem::replace(&mut s.h, fresh)
                     },
@@ -287,11 +311,8 @@ impl Chain {
             *self.saved.lock().unwrap_or_else(|e| e.into_inner()) = Some(Box::new(saved));
         } else {
             blocks.for_each_init(
-                || (Scratch::new(stages), Vec::new()),
-                |(s, out), (yb, xb)| {
-                    self.block_forward(xb, &p, s, Some(out));
-                    yb.copy_from_slice(out);
-                },
+                || Scratch::new(stages),
+                |s, (yb, xb)| self.block_forward(xb, &p, s, Some(yb)),
             );
         }
         y
@@ -469,7 +490,7 @@ impl CustomOp2 for Chain {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::kernels::conv1d;
+    use crate::kernels::{conv1d, no_backward};
     use crate::modules::testing::{assert_close, assert_grads_match_fd, random_tensor};
     use candle_core::Var;
     use rand::SeedableRng;
@@ -535,15 +556,26 @@ mod tests {
             (12, 5, &[(4, 1, 1), (3, 4, 2)]),
             (12, 5, &[(30, 1, 1), (10, 4, 2), (14, 3, 1)]),
         ];
-        for ((len, c_in, shapes), keep) in cases
-            .into_iter()
-            .flat_map(|c| [(c, Intermediates::Keep), (c, Intermediates::Recompute)])
+        // Kept, recomputed, and made inside `no_backward` (kept nothing, so the backward
+        // outside recomputes).
+        let modes = [
+            (Intermediates::Keep, false),
+            (Intermediates::Recompute, false),
+            (Intermediates::Keep, true),
+        ];
+        for ((len, c_in, shapes), (keep, inference)) in
+            cases.into_iter().flat_map(|c| modes.map(|m| (c, m)))
         {
             let v = vars(700, len, c_in, shapes, &mut rng);
             let t: Vec<Tensor> = v.iter().map(|v| v.as_tensor().clone()).collect();
-            let ours = chain_with(&t, shapes, keep).unwrap();
+            let ours = if inference {
+                no_backward(|| chain_with(&t, shapes, keep)).unwrap()
+            } else {
+                chain_with(&t, shapes, keep).unwrap()
+            };
+            let keep = format!("{keep:?}{}", if inference { " in no_backward" } else { "" });
             let theirs = separate(&t, shapes);
-            assert_close(&ours, &theirs, 1e-12, &format!("{keep:?}: forward"));
+            assert_close(&ours, &theirs, 1e-12, &format!("{keep}: forward"));
             let probe = random_tensor(ours.dims(), DType::F64, &mut rng);
             let go = (ours * &probe)
                 .unwrap()
@@ -559,9 +591,17 @@ mod tests {
                 .unwrap();
             for (i, v) in t.iter().enumerate() {
                 let (a, b) = (go.get(v).unwrap(), gt.get(v).unwrap());
-                assert_close(a, b, 1e-11, &format!("{keep:?}: grad {i}"));
+                assert_close(a, b, 1e-11, &format!("{keep}: grad {i}"));
             }
         }
+    }
+
+    #[test]
+    fn keeps_only_when_asked_and_a_backward_is_possible() {
+        assert!(keeps(Intermediates::Keep, true));
+        assert!(!keeps(Intermediates::Keep, false));
+        assert!(!keeps(Intermediates::Recompute, true));
+        assert!(!no_backward(|| keeps(Intermediates::Keep, true)));
     }
 
     #[test]

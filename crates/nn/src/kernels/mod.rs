@@ -15,7 +15,11 @@
 //! * [`conv1d`]: a strided, channels-last 1-D convolution + bias + activation, unfolded into
 //!   one buffer and multiplied by `gemm`,
 //! * [`conv_chain`]: a chain of such convolutions (an encoder's linear layers as convolutions
-//!   too) as one op, block by block of samples so that the intermediates stay in cache.
+//!   too) as one op, block by block of samples so that the intermediates stay in cache,
+//! * [`mlp`]: a stack of `linear` layers as one op, one backward for the whole stack.
+//!
+//! Inside [`no_backward`] (inference: rollouts, evaluation, deployment) the ops keep nothing
+//! for a backward.
 //!
 //! Every op works in f32 (training) and f64 (the gradient tests); the point-wise passes are
 //! plain Rust over rows, compiled three times (baseline x86-64, AVX2, AVX-512) and chosen at
@@ -27,12 +31,16 @@ mod activation;
 mod conv1d;
 mod conv_chain;
 mod linear;
+mod mlp;
+mod no_backward;
 mod rows;
 
 pub use activation::{Activation, activation};
 pub use conv_chain::{ChainStage, Intermediates, conv_chain};
 pub use conv1d::conv1d;
 pub use linear::linear;
+pub use mlp::{MlpLayer, mlp};
+pub use no_backward::no_backward;
 
 use candle_core::{CpuStorage, DType, Layout, Storage, Tensor, WithDType};
 use rayon::prelude::*;

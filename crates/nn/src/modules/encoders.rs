@@ -363,12 +363,14 @@ impl HistoryEncoder {
         let stages = self
             .conv
             .stages(&out, self.out.bias(), Some((&embed, self.embed.bias())));
-        // Two ops, split after the first convolution: the front's per-frame embedding is too
-        // large to keep for the backward (1500 values a sample), so it is recomputed there,
-        // while the first convolution, a third of the encoder's products, has a small output
-        // (11 × 20 values) that candle keeps as the tail's input; the tail keeps its own.
+        // Two ops, split after the first convolution, whose small output (11 × 20 values) candle
+        // keeps as the tail's input. Each keeps its intermediates for the backward, the front's
+        // per-frame embedding too (1500 values a sample, 74 MB for a mirrored minibatch of
+        // 6144): recomputing it there made the front's backward 13–26 % slower (one thread,
+        // batch 3072, `examples/bench_networks.rs`), though the recomputation never leaves the
+        // cache.
         let (front, tail) = stages.split_at(stages.len().min(2));
-        let mut z = kernels::conv_chain(&frames, front, self.activation, Intermediates::Recompute)?;
+        let mut z = kernels::conv_chain(&frames, front, self.activation, Intermediates::Keep)?;
         if !tail.is_empty() {
             z = kernels::conv_chain(&z, tail, self.activation, Intermediates::Keep)?;
         }

@@ -135,19 +135,25 @@ impl Mlp {
         self.layers.iter().map(Linear::macs).sum()
     }
 
-    /// `[n, in] → [n, out]`.
+    /// `[n, in] → [n, out]`, the layers as one op ([`kernels::mlp`]: the values of
+    /// [`Linear::forward_act`] layer after layer, without a graph node between them).
     pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        let mut h = x.clone();
         let last = self.layers.len() - 1;
-        for (i, layer) in self.layers.iter().enumerate() {
-            let act = if i < last {
-                self.activation
-            } else {
-                Activation::Identity
-            };
-            h = layer.forward_act(&h, act)?;
-        }
-        Ok(h)
+        let layers: Vec<kernels::MlpLayer> = self
+            .layers
+            .iter()
+            .enumerate()
+            .map(|(i, l)| kernels::MlpLayer {
+                weight: &l.weight,
+                bias: &l.bias,
+                act: if i < last {
+                    self.activation
+                } else {
+                    Activation::Identity
+                },
+            })
+            .collect();
+        Ok(kernels::mlp(x, &layers)?)
     }
 }
 
