@@ -366,7 +366,7 @@ impl HistoryEncoder {
         // Two ops, split after the first convolution, whose small output (11 × 20 values) candle
         // keeps as the tail's input. Each keeps its intermediates for the backward, the front's
         // per-frame embedding too (1500 values a sample, 74 MB for a mirrored minibatch of
-        // 6144): recomputing it there made the front's backward 13–26 % slower (one thread,
+        // 6144): recomputing it there made the front's backward 9–27 % slower (one thread,
         // batch 3072, `examples/bench_networks.rs`), though the recomputation never leaves the
         // cache.
         let (front, tail) = stages.split_at(stages.len().min(2));
