@@ -90,50 +90,33 @@ fn main() -> dppo_rl::Result<()> {
         reps,
         |x| c0.forward_act(x, elu),
     )?;
-    time_layer(
-        "embed + conv 30→20 as one op, recomputing the embedding",
-        &[n, 50, 70],
-        false,
-        reps,
-        |x| {
-            let w = embed.weight().reshape((30, 70, 1))?;
-            let stages = [
-                ChainStage {
-                    weight: &w,
-                    bias: embed.bias(),
-                    stride: 1,
-                },
-                ChainStage {
-                    weight: c0.weight(),
-                    bias: c0.bias(),
-                    stride: 4,
-                },
-            ];
-            Ok(conv_chain(x, &stages, elu, Intermediates::Recompute)?)
+    let front_w = embed.weight().reshape((30, 70, 1))?;
+    let front = [
+        ChainStage {
+            weight: &front_w,
+            bias: embed.bias(),
+            stride: 1,
         },
-    )?;
-    time_layer(
-        "embed + conv 30→20 as one op, the embedding kept (what runs)",
-        &[n, 50, 70],
-        false,
-        reps,
-        |x| {
-            let w = embed.weight().reshape((30, 70, 1))?;
-            let stages = [
-                ChainStage {
-                    weight: &w,
-                    bias: embed.bias(),
-                    stride: 1,
-                },
-                ChainStage {
-                    weight: c0.weight(),
-                    bias: c0.bias(),
-                    stride: 4,
-                },
-            ];
-            Ok(conv_chain(x, &stages, elu, Intermediates::Keep)?)
+        ChainStage {
+            weight: c0.weight(),
+            bias: c0.bias(),
+            stride: 4,
         },
-    )?;
+    ];
+    for (label, mode) in [
+        (
+            "embed + conv 30→20 as one op, recomputing the embedding",
+            Intermediates::Recompute,
+        ),
+        (
+            "embed + conv 30→20 as one op, the embedding kept (what runs)",
+            Intermediates::Keep,
+        ),
+    ] {
+        time_layer(label, &[n, 50, 70], false, reps, |x| {
+            Ok(conv_chain(x, &front, elu, mode)?)
+        })?;
+    }
     let c1 = Conv1d::new(&mut store, "c1", 20, 10, 5, 1, 11, &mut rng)?;
     time_layer(
         "conv 20→10 k5 s1, 11→7, + ELU",
