@@ -9,6 +9,7 @@
 #![warn(missing_docs)]
 
 pub mod error;
+mod indexed_rows;
 pub mod kernels;
 pub mod memory;
 pub mod modules;
@@ -17,4 +18,5 @@ pub mod util;
 pub mod weights;
 
 pub use error::{Error, Result};
+pub use indexed_rows::IndexedRows;
 pub use modules::{ActorCritic, ActorCriticConfig, NetworkConfig};

@@ -247,8 +247,9 @@ pub fn learn_benchmark(cfg: &LearnBenchConfig) -> Result<LearnBench> {
     })
 }
 
-/// A full rollout of random transitions (observations in (−1, 1), unit-scale advantages).
-fn random_rollout(
+/// A full rollout of `cfg.num_envs × cfg.num_steps` random transitions over groups of widths
+/// `dims` (observations in (−1, 1), unit-scale advantages).
+pub fn random_rollout(
     cfg: &LearnBenchConfig,
     dims: &[usize],
     action_dim: usize,
@@ -261,7 +262,7 @@ fn random_rollout(
         }
     };
     for o in &mut s.obs {
-        fill(o, 1.0);
+        fill(std::sync::Arc::make_mut(o).as_mut_slice(), 1.0);
     }
     fill(&mut s.actions, 1.0);
     fill(&mut s.action_mean, 0.1);

@@ -23,6 +23,7 @@
 //! tensors and candle's own intermediate results.
 
 use std::collections::VecDeque;
+use std::sync::Arc;
 use std::time::Instant;
 
 use candle_core::{DType, Device, Tensor};
@@ -412,8 +413,9 @@ impl OnPolicyRunner {
                 self.normalizer.symmetrize(g, &m.inputs[g]);
             }
             let slot = self.storage.slot(t, *d);
+            let stored = Arc::make_mut(&mut self.storage.obs[g]);
             self.normalizer
-                .normalize(g, &cur[g], &mut self.storage.obs[g][slot.clone()]);
+                .normalize(g, &cur[g], &mut stored[slot.clone()]);
             inputs.push(Tensor::from_slice(
                 &self.storage.obs[g][slot],
                 (e_n, *d),

@@ -23,7 +23,7 @@
 //! `[w₀, b₀, w₁, b₁, …]`, each flattened, in stage order.
 
 use candle_core::backend::BackendStorage;
-use candle_core::{CpuStorage, CustomOp2, DType, Layout, Shape, Tensor};
+use candle_core::{CpuStorage, CustomOp1, CustomOp2, DType, Layout, Shape, Tensor};
 use rayon::prelude::*;
 use std::any::Any;
 use std::sync::Mutex;
@@ -36,6 +36,7 @@ use super::{
     Float, MatRef, cpu_slice, float_dtype, matmul_serial, matmul_serial_into, tensor_from,
     with_tensor,
 };
+use crate::IndexedRows;
 
 /// Values a block's buffers may hold together (1 MB of f32: within the L2 + L3 share a core
 /// reuses them from).
@@ -78,14 +79,66 @@ pub fn conv_chain(
     act: Activation,
     intermediates: Intermediates,
 ) -> candle_core::Result<Tensor> {
-    let (_, mut len, mut c_in) = x.dims3()?;
+    let (_, len, c_in) = x.dims3()?;
+    let (convs, params) = chain_params(len, c_in, stages, act)?;
+    let mut tensors = vec![x, &params];
+    tensors.extend(stages.iter().flat_map(|s| [s.weight, s.bias]));
+    float_dtype(&tensors)?;
+    let op = Chain {
+        stages: convs,
+        keep: keeps(intermediates, tensors.iter().any(|t| t.track_op())),
+        saved: Mutex::new(None),
+    };
+    x.contiguous()?.apply_op2(&params, op)
+}
+
+/// [`conv_chain`] over the rows of `x`, each `[len, c_in]` (channels-last, `len · c_in` =
+/// `x.width()`), read from its table block by block instead of from a gathered tensor (see
+/// [`IndexedRows`]); returns `[x.len(), l_out, c_out]`. f32 only; no gradient flows to `x`.
+pub fn conv_chain_rows(
+    x: &IndexedRows,
+    (len, c_in): (usize, usize),
+    stages: &[ChainStage<'_>],
+    act: Activation,
+    intermediates: Intermediates,
+) -> candle_core::Result<Tensor> {
+    if len * c_in != x.width() {
+        candle_core::bail!(
+            "conv_chain_rows: rows of {} values are not [{len}, {c_in}]",
+            x.width()
+        );
+    }
+    let (convs, params) = chain_params(len, c_in, stages, act)?;
+    if params.dtype() != DType::F32 {
+        candle_core::bail!("conv_chain_rows: the parameters must be f32, as the rows are");
+    }
+    let tracked = stages
+        .iter()
+        .any(|s| s.weight.track_op() || s.bias.track_op());
+    let op = ChainRows {
+        chain: Chain {
+            stages: convs,
+            keep: keeps(intermediates, tracked),
+            saved: Mutex::new(None),
+        },
+        rows: x.clone(),
+    };
+    params.apply_op1(op)
+}
+
+/// The stages checked against an input of `[len, c_in]` per sample, and their parameters packed
+/// in one vector.
+fn chain_params(
+    mut len: usize,
+    mut c_in: usize,
+    stages: &[ChainStage<'_>],
+    act: Activation,
+) -> candle_core::Result<(Vec<Conv>, Tensor)> {
     if stages.is_empty() {
         candle_core::bail!("conv_chain: no stage");
     }
-    let mut tensors = vec![x];
     let mut convs = Vec::with_capacity(stages.len());
     for (i, st) in stages.iter().enumerate() {
-        tensors.extend([st.weight, st.bias]);
         let (c_out, w_c_in, kernel) = st.weight.dims3()?;
         if w_c_in != c_in
             || st.bias.dims() != [c_out]
@@ -111,19 +164,41 @@ pub fn conv_chain(
         (len, c_in) = (conv.l_out(), c_out);
         convs.push(conv);
     }
-    float_dtype(&tensors)?;
+    let weights: Vec<&Tensor> = stages.iter().flat_map(|s| [s.weight, s.bias]).collect();
+    float_dtype(&weights)?;
     let flat = stages
         .iter()
         .flat_map(|s| [s.weight.flatten_all(), Ok(s.bias.clone())])
         .collect::<candle_core::Result<Vec<_>>>()?;
-    let params = Tensor::cat(&flat, 0)?;
-    let keep = keeps(intermediates, tensors.iter().any(|t| t.track_op()));
-    let op = Chain {
-        stages: convs,
-        keep,
-        saved: Mutex::new(None),
-    };
-    x.contiguous()?.apply_op2(&params, op)
+    Ok((convs, Tensor::cat(&flat, 0)?))
+}
+
+/// Where a chain's input samples come from, block by block.
+trait ChainInput<T>: Sync {
+    /// Samples `first..first + n`, each `row` values: a slice of the input itself, or copied
+    /// into `buf`.
+    fn samples<'a>(&'a self, first: usize, n: usize, row: usize, buf: &'a mut Vec<T>) -> &'a [T];
+}
+
+impl<T: Float> ChainInput<T> for [T] {
+    fn samples<'a>(&'a self, first: usize, n: usize, row: usize, _: &'a mut Vec<T>) -> &'a [T] {
+        &self[first * row..(first + n) * row]
+    }
+}
+
+impl ChainInput<f32> for IndexedRows {
+    fn samples<'a>(
+        &'a self,
+        first: usize,
+        n: usize,
+        row: usize,
+        buf: &'a mut Vec<f32>,
+    ) -> &'a [f32] {
+        // Overwritten by the copy, so never zero-filled past the first block.
+        buf.resize(n * row, 0.0);
+        self.copy_rows(first, buf);
+        buf
+    }
 }
 
 /// The unfold of `input` for stage `c` into `cols` (left empty where the windows tile the
@@ -165,6 +240,8 @@ struct StageParams<T> {
 /// The backward's gradient buffers are kept too (`g`, `dcols`, `dx`): zero-filling fresh ones
 /// for every block cost more than the small stages' products.
 struct Scratch<T> {
+    /// The block's input samples, where they are copied from a table.
+    x: Vec<T>,
     h: Vec<Vec<T>>,
     cols: Vec<Vec<T>>,
     g: Vec<T>,
@@ -175,6 +252,7 @@ struct Scratch<T> {
 impl<T> Scratch<T> {
     fn new(stages: usize) -> Self {
         Self {
+            x: Vec::new(),
             h: (0..stages.saturating_sub(1)).map(|_| Vec::new()).collect(),
             cols: (0..stages).map(|_| Vec::new()).collect(),
             g: Vec::new(),
@@ -289,20 +367,30 @@ impl Chain {
         }
     }
 
-    fn forward<T: Float>(&self, x: &[T], params: &[T]) -> Vec<T> {
+    /// The chain over `batch` samples of `x`, block by block.
+    fn forward<T: Float, X: ChainInput<T> + ?Sized>(
+        &self,
+        x: &X,
+        batch: usize,
+        params: &[T],
+    ) -> Vec<T> {
         let p = self.unpack(params);
-        let batch = x.len() / self.in_row();
-        let mut y = vec![T::ZERO; batch * self.out_row()];
+        let (block, in_row, out_row) = (self.block(), self.in_row(), self.out_row());
+        let mut y = vec![T::ZERO; batch * out_row];
         let stages = self.stages.len();
-        let blocks = y
-            .par_chunks_mut(self.block() * self.out_row())
-            .zip(x.par_chunks(self.block() * self.in_row()));
+        let run = |s: &mut Scratch<T>, (b, yb): (usize, &mut [T])| {
+            let mut buf = std::mem::take(&mut s.x);
+            let xb = x.samples(b * block, yb.len() / out_row, in_row, &mut buf);
+            self.block_forward(xb, &p, s, Some(yb));
+            s.x = buf;
+        };
+        let blocks = y.par_chunks_mut(block * out_row).enumerate();
         if self.keep {
             let saved: Vec<Vec<Vec<T>>> = blocks
                 .map_init(
                     || Scratch::new(stages),
-                    |s, (yb, xb)| {
-                        self.block_forward(xb, &p, s, Some(yb));
+                    |s, blk| {
+                        run(s, blk);
                         let fresh = (1..stages).map(|_| Vec::new()).collect();
                         std::mem::replace(&mut s.h, fresh)
                     },
@@ -310,10 +398,7 @@ impl Chain {
                 .collect();
             *self.saved.lock().unwrap_or_else(|e| e.into_inner()) = Some(Box::new(saved));
         } else {
-            blocks.for_each_init(
-                || Scratch::new(stages),
-                |s, (yb, xb)| self.block_forward(xb, &p, s, Some(yb)),
-            );
+            blocks.for_each_init(|| Scratch::new(stages), run);
         }
         y
     }
@@ -392,39 +477,40 @@ impl Chain {
         (grads, dx)
     }
 
-    fn backward<T: Float>(
+    /// The gradients of the packed parameters and, if `need_dx`, of the input (`[batch, …]`
+    /// as `x_dims`).
+    fn backward<T: Float, X: ChainInput<T> + ?Sized>(
         &self,
-        x: &Tensor,
+        (x, x_dims, need_dx): (&X, &[usize], bool),
         params: &Tensor,
         y: &Tensor,
         grad: &Tensor,
     ) -> candle_core::Result<(Option<Tensor>, Option<Tensor>)> {
-        let need_dx = x.track_op();
         let g: Vec<T> = grad.contiguous()?.flatten_all()?.to_vec1()?;
         let total = g.len();
         let p = with_tensor::<T, _>(params, |ps, _| Ok(self.unpack(ps)))?;
-        let (in_block, out_block) = (self.block() * self.in_row(), self.block() * self.out_row());
+        let (block, in_row, out_row) = (self.block(), self.in_row(), self.out_row());
         let stages = self.stages.len();
         let guard = self.saved.lock().unwrap_or_else(|e| e.into_inner());
         let saved = guard
             .as_ref()
             .and_then(|b| b.downcast_ref::<Vec<Vec<Vec<T>>>>());
-        let parts: Vec<(Vec<T>, Vec<T>)> = with_tensor::<T, _>(x, |xs, l| {
-            let xs = &xs[..l.shape().elem_count()];
-            with_tensor::<T, _>(y, |ys, _| {
-                Ok(g.par_chunks(out_block)
-                    .zip(xs.par_chunks(in_block))
-                    .zip(ys[..total].par_chunks(out_block))
-                    .enumerate()
-                    .map_init(
-                        || Scratch::new(stages),
-                        |s, (b, ((gb, xb), yb))| {
-                            let kept = saved.map(|v| v[b].as_slice());
-                            self.block_backward((xb, yb, gb), &p, s, kept, need_dx)
-                        },
-                    )
-                    .collect())
-            })
+        let parts: Vec<(Vec<T>, Vec<T>)> = with_tensor::<T, _>(y, |ys, _| {
+            Ok(g.par_chunks(block * out_row)
+                .zip(ys[..total].par_chunks(block * out_row))
+                .enumerate()
+                .map_init(
+                    || Scratch::new(stages),
+                    |s, (b, (gb, yb))| {
+                        let mut buf = std::mem::take(&mut s.x);
+                        let xb = x.samples(b * block, gb.len() / out_row, in_row, &mut buf);
+                        let kept = saved.map(|v| v[b].as_slice());
+                        let out = self.block_backward((xb, yb, gb), &p, s, kept, need_dx);
+                        s.x = buf;
+                        out
+                    },
+                )
+                .collect())
         })?;
         let mut dp = vec![T::ZERO; params.elem_count()];
         for (grads, _) in &parts {
@@ -434,11 +520,25 @@ impl Chain {
         }
         let dx = if need_dx {
             let dx: Vec<T> = parts.into_iter().flat_map(|(_, dx)| dx).collect();
-            Some(tensor_from(dx, x.dims())?)
+            Some(tensor_from(dx, x_dims)?)
         } else {
             None
         };
         Ok((dx, Some(tensor_from(dp, params.dims())?)))
+    }
+
+    /// [`backward`](Self::backward) for the dense input tensor `x`.
+    fn backward_dense<T: Float>(
+        &self,
+        x: &Tensor,
+        params: &Tensor,
+        y: &Tensor,
+        grad: &Tensor,
+    ) -> candle_core::Result<(Option<Tensor>, Option<Tensor>)> {
+        with_tensor::<T, _>(x, |xs, l| {
+            let xs = &xs[..l.shape().elem_count()];
+            self.backward((xs, x.dims(), x.track_op()), params, y, grad)
+        })
     }
 }
 
@@ -461,13 +561,18 @@ impl CustomOp2 for Chain {
         let shape = Shape::from((xl.dims()[0], last.l_out(), last.c_out));
         let (n, np) = (xl.shape().elem_count(), pl.shape().elem_count());
         let (xo, po) = (xl.start_offset(), pl.start_offset());
+        let batch = xl.dims()[0];
         let out = match xs.dtype() {
-            DType::F32 => CpuStorage::F32(
-                self.forward::<f32>(&cpu_slice(xs)?[xo..xo + n], &cpu_slice(ps)?[po..po + np]),
-            ),
-            DType::F64 => CpuStorage::F64(
-                self.forward::<f64>(&cpu_slice(xs)?[xo..xo + n], &cpu_slice(ps)?[po..po + np]),
-            ),
+            DType::F32 => CpuStorage::F32(self.forward::<f32, _>(
+                &cpu_slice(xs)?[xo..xo + n],
+                batch,
+                &cpu_slice(ps)?[po..po + np],
+            )),
+            DType::F64 => CpuStorage::F64(self.forward::<f64, _>(
+                &cpu_slice(xs)?[xo..xo + n],
+                batch,
+                &cpu_slice(ps)?[po..po + np],
+            )),
             d => candle_core::bail!("conv_chain: unsupported dtype {d:?}"),
         };
         Ok((out, shape))
@@ -481,9 +586,49 @@ impl CustomOp2 for Chain {
         grad: &Tensor,
     ) -> candle_core::Result<(Option<Tensor>, Option<Tensor>)> {
         match x.dtype() {
-            DType::F32 => self.backward::<f32>(x, params, y, grad),
-            _ => self.backward::<f64>(x, params, y, grad),
+            DType::F32 => self.backward_dense::<f32>(x, params, y, grad),
+            _ => self.backward_dense::<f64>(x, params, y, grad),
         }
+    }
+}
+
+/// [`conv_chain_rows`]'s op: the parameters are its only tensor, the rows travel with it.
+struct ChainRows {
+    chain: Chain,
+    rows: IndexedRows,
+}
+
+impl CustomOp1 for ChainRows {
+    fn name(&self) -> &'static str {
+        "conv-chain-rows-act"
+    }
+
+    fn cpu_fwd(&self, ps: &CpuStorage, pl: &Layout) -> candle_core::Result<(CpuStorage, Shape)> {
+        let CpuStorage::F32(p) = ps else {
+            candle_core::bail!("conv_chain_rows: the parameters must be f32");
+        };
+        if !pl.is_contiguous() {
+            candle_core::bail!("conv_chain_rows: the parameters must be contiguous");
+        }
+        let po = pl.start_offset();
+        let p = &p[po..po + pl.shape().elem_count()];
+        let batch = self.rows.len();
+        let last = self.chain.stages.last().expect("a chain has a stage");
+        let shape = Shape::from((batch, last.l_out(), last.c_out));
+        let y = self.chain.forward::<f32, _>(&self.rows, batch, p);
+        Ok((CpuStorage::F32(y), shape))
+    }
+
+    fn bwd(
+        &self,
+        params: &Tensor,
+        y: &Tensor,
+        grad: &Tensor,
+    ) -> candle_core::Result<Option<Tensor>> {
+        let (_, dp) = self
+            .chain
+            .backward::<f32, _>((&self.rows, &[], false), params, y, grad)?;
+        Ok(dp)
     }
 }
 
@@ -493,7 +638,7 @@ mod tests {
     use crate::kernels::{conv1d, no_backward};
     use crate::modules::testing::{assert_close, assert_grads_match_fd, random_tensor};
     use candle_core::Var;
-    use rand::SeedableRng;
+    use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
 
     /// `(c_out, kernel, stride)` of every stage.
@@ -594,6 +739,86 @@ mod tests {
                 assert_close(a, b, 1e-11, &format!("{keep}: grad {i}"));
             }
         }
+    }
+
+    /// The weights of `shapes` over `c_in` input channels, f32 vars.
+    fn f32_stage_vars(c_in: usize, shapes: &Shapes, rng: &mut ChaCha8Rng) -> Vec<Var> {
+        let mut c = c_in;
+        let mut v = Vec::new();
+        for &(c_out, k, _) in shapes {
+            for dims in [vec![c_out, c, k], vec![c_out]] {
+                let t = random_tensor(&dims, DType::F32, rng);
+                v.push(Var::from_tensor(&t).unwrap());
+            }
+            c = c_out;
+        }
+        v
+    }
+
+    #[test]
+    fn rows_read_in_place_equal_their_gathered_copy_bit_for_bit() {
+        use crate::IndexedRows;
+        use dppo_vecenv::SignedPermutation;
+        use std::sync::Arc;
+        let mut rng = ChaCha8Rng::seed_from_u64(44);
+        // The history front's pattern (a kernel-1 embedding, then a strided convolution) over
+        // 12 steps of 5 channels; 300 picks of a 400-row table: several blocks and a partial
+        // one, some rows picked twice.
+        let (len, c_in, shapes): (usize, usize, &Shapes) = (12, 5, &[(30, 1, 1), (10, 4, 2)]);
+        let width = len * c_in;
+        let table: Vec<f32> = (0..400 * width)
+            .map(|_| rng.random_range(-1.0..1.0))
+            .collect();
+        let picks: Arc<[u32]> = (0..300).map(|_| rng.random_range(0..400u32)).collect();
+        let mirror = SignedPermutation {
+            src: (0..width).rev().collect(),
+            sign: (0..width)
+                .map(|j| if j % 3 == 0 { -1.0 } else { 1.0 })
+                .collect(),
+        };
+        let w = f32_stage_vars(c_in, shapes, &mut rng);
+        let wt: Vec<Tensor> = w.iter().map(|v| v.as_tensor().clone()).collect();
+        let stages: Vec<ChainStage> = shapes
+            .iter()
+            .enumerate()
+            .map(|(i, &(_, _, stride))| ChainStage {
+                weight: &wt[2 * i],
+                bias: &wt[2 * i + 1],
+                stride,
+            })
+            .collect();
+        let table = Arc::new(table);
+        for (mirror, keep, (start, n)) in [
+            (None, Intermediates::Keep, (0, 300)),
+            (Some(Arc::new(mirror)), Intermediates::Keep, (250, 300)),
+            (None, Intermediates::Recompute, (17, 200)),
+        ] {
+            let all = IndexedRows::new(table.clone(), width, picks.clone(), mirror).unwrap();
+            let rows = all.narrow(start, n).unwrap();
+            let dense = rows.to_tensor().unwrap().reshape((n, len, c_in)).unwrap();
+            let ours = conv_chain_rows(&rows, (len, c_in), &stages, Activation::Elu, keep).unwrap();
+            let theirs = conv_chain(&dense, &stages, Activation::Elu, keep).unwrap();
+            let flat = |t: &Tensor| t.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+            assert_eq!(flat(&ours), flat(&theirs), "{keep:?} from {start}: forward");
+            let probe = random_tensor(ours.dims(), DType::F32, &mut rng);
+            let grads = |y: Tensor| (y * &probe).unwrap().sum_all().unwrap().backward().unwrap();
+            let (go, gt) = (grads(ours), grads(theirs));
+            for (i, t) in wt.iter().enumerate() {
+                let (a, b) = (go.get(t).unwrap(), gt.get(t).unwrap());
+                assert_eq!(flat(a), flat(b), "{keep:?} from {start}: gradient {i}");
+            }
+        }
+        let rows = IndexedRows::new(table, width, picks, None).unwrap();
+        assert!(
+            conv_chain_rows(
+                &rows,
+                (len + 1, c_in),
+                &stages,
+                Activation::Elu,
+                Intermediates::Keep
+            )
+            .is_err()
+        );
     }
 
     #[test]

@@ -38,10 +38,19 @@ pub struct MlpLayer<'a> {
 ///
 /// The forward keeps every hidden layer's output for the backward when a gradient can flow
 /// (outside [`no_backward`](super::no_backward)); otherwise a backward recomputes them.
-pub fn mlp(x: &Tensor, layers: &[MlpLayer<'_>]) -> candle_core::Result<Tensor> {
+///
+/// The backward computes `x`'s gradient in columns `grad_from..` only and gives the columns
+/// before zero: for an input whose leading columns are data no gradient is asked of (the
+/// observations beside the encoders' latents, `Mlp::forward_cat`). The paper's actor and
+/// critic have 70 and 99 such columns of 134 and 131, whose gradient was 4 % of an update's
+/// multiply-accumulates.
+pub fn mlp(x: &Tensor, layers: &[MlpLayer<'_>], grad_from: usize) -> candle_core::Result<Tensor> {
     let (_, mut width) = x.dims2()?;
     if layers.is_empty() {
         candle_core::bail!("mlp: no layer");
+    }
+    if grad_from > width {
+        candle_core::bail!("mlp: input gradient from column {grad_from} of {width}");
     }
     let mut tensors = vec![x];
     let mut shapes = Vec::with_capacity(layers.len());
@@ -71,6 +80,7 @@ pub fn mlp(x: &Tensor, layers: &[MlpLayer<'_>]) -> candle_core::Result<Tensor> {
     let op = Stack {
         keep: backward_possible(tensors.iter().any(|t| t.track_op())),
         layers: shapes,
+        grad_from,
         saved: Mutex::new(None),
     };
     x.contiguous()?.apply_op2(&params, op)
@@ -86,6 +96,8 @@ struct Width {
 
 struct Stack {
     layers: Vec<Width>,
+    /// First column of the input that gets a gradient.
+    grad_from: usize,
     /// Whether the forward keeps the hidden outputs in `saved` for the backward.
     keep: bool,
     /// The outputs of every layer but the last (a `Vec<Vec<T>>`).
@@ -167,6 +179,10 @@ impl Stack {
             if i == 0 && !need_dx {
                 break;
             }
+            if i == 0 && self.grad_from > 0 {
+                dx = Some(self.input_grad(n, l.inp, l.out, &g_pre, lp.w));
+                break;
+            }
             g = matmul_new(
                 (n, l.inp, l.out),
                 MatRef::rows(&g_pre, l.out),
@@ -177,6 +193,36 @@ impl Stack {
             }
         }
         (dp, dx)
+    }
+
+    /// The first layer's input gradient `[n, inp]`: `g_pre · W` in columns
+    /// [`grad_from`](Self::grad_from)`..`, zero before.
+    fn input_grad<T: Float>(
+        &self,
+        n: usize,
+        inp: usize,
+        out: usize,
+        g_pre: &[T],
+        w: &[T],
+    ) -> Vec<T> {
+        let from = self.grad_from;
+        let cols = inp - from;
+        let part = matmul_new(
+            (n, cols, out),
+            MatRef::rows(g_pre, out),
+            MatRef {
+                data: &w[from..],
+                rs: inp,
+                cs: 1,
+            },
+        );
+        let mut dx = vec![T::ZERO; n * inp];
+        if cols > 0 {
+            for (row, src) in dx.chunks_exact_mut(inp).zip(part.chunks_exact(cols)) {
+                row[from..].copy_from_slice(src);
+            }
+        }
+        dx
     }
 
     fn bwd_typed<T: Float>(
@@ -327,9 +373,9 @@ mod tests {
         for inference in [false, true] {
             let t = vars(600, &[13, 40, 24, 7], DType::F32, &mut rng);
             let ours = if inference {
-                no_backward(|| mlp(&t[0], &layers(&t, &acts))).unwrap()
+                no_backward(|| mlp(&t[0], &layers(&t, &acts), 0)).unwrap()
             } else {
-                mlp(&t[0], &layers(&t, &acts)).unwrap()
+                mlp(&t[0], &layers(&t, &acts), 0).unwrap()
             };
             let theirs = separate(&t, &acts);
             let label = if inference {
@@ -359,13 +405,39 @@ mod tests {
     }
 
     #[test]
+    fn the_input_gradient_from_a_column_is_the_full_one_there_bit_for_bit() {
+        let mut rng = ChaCha8Rng::seed_from_u64(54);
+        let acts = [Activation::Elu, Activation::Identity];
+        // The actor's first layer's widths: 70 data columns, then 64 of latents.
+        let t = vars(600, &[134, 40, 7], DType::F32, &mut rng);
+        let probe = random_tensor(&[600, 7], DType::F32, &mut rng);
+        let grads = |from: usize| {
+            let y = mlp(&t[0], &layers(&t, &acts), from).unwrap();
+            (y * &probe).unwrap().sum_all().unwrap().backward().unwrap()
+        };
+        let (full, part) = (grads(0), grads(70));
+        let dx =
+            |g: &candle_core::backprop::GradStore| g.get(&t[0]).unwrap().to_vec2::<f32>().unwrap();
+        for (a, b) in dx(&full).iter().zip(dx(&part)) {
+            assert!(b[..70].iter().all(|&v| v == 0.0));
+            assert_eq!(
+                a[70..].iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
+                b[70..].iter().map(|v| v.to_bits()).collect::<Vec<_>>()
+            );
+        }
+        for v in &t[1..] {
+            assert_eq!(bits(full.get(v).unwrap()), bits(part.get(v).unwrap()));
+        }
+    }
+
+    #[test]
     fn gradients_match_finite_differences() {
         let mut rng = ChaCha8Rng::seed_from_u64(52);
         let acts = [Activation::Tanh, Activation::Elu, Activation::Identity];
         let t = vars(5, &[4, 6, 3, 2], DType::F64, &mut rng);
         let probe = random_tensor(&[5, 2], DType::F64, &mut rng);
         assert_grads_match_fd(&t, |v| {
-            Ok((mlp(&v[0], &layers(v, &acts))? * &probe)?.sum_all()?)
+            Ok((mlp(&v[0], &layers(v, &acts), 0)? * &probe)?.sum_all()?)
         });
     }
 
@@ -385,8 +457,9 @@ mod tests {
                 act: Activation::Elu,
             },
         ];
-        let e = mlp(&t[0], &wrong).unwrap_err().to_string();
+        let e = mlp(&t[0], &wrong, 0).unwrap_err().to_string();
         assert!(e.contains("mlp: layer 0"), "{e}");
-        assert!(mlp(&t[0], &[]).is_err());
+        assert!(mlp(&t[0], &[], 0).is_err());
+        assert!(mlp(&t[0], &layers(&t, &[Activation::Elu; 2]), 5).is_err());
     }
 }

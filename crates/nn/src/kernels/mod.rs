@@ -36,7 +36,7 @@ mod no_backward;
 mod rows;
 
 pub use activation::{Activation, activation};
-pub use conv_chain::{ChainStage, Intermediates, conv_chain};
+pub use conv_chain::{ChainStage, Intermediates, conv_chain, conv_chain_rows};
 pub use conv1d::conv1d;
 pub use linear::linear;
 pub use mlp::{MlpLayer, mlp};

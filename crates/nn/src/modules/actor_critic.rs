@@ -20,7 +20,8 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use super::encoders::{HistoryEncoder, HistoryEncoderConfig, ScanEncoder, ScanEncoderConfig};
-use super::layers::{Activation, Mlp, concat_features};
+use super::group_batch::GroupBatch;
+use super::layers::{Activation, Mlp};
 use super::params::ParamStore;
 use crate::{Error, Result};
 
@@ -271,6 +272,13 @@ impl Network {
 
     /// `inputs[i]` is `[n, width_i]` for group `i` of [`groups`](Self::groups); returns `[n, out]`.
     pub fn forward(&self, inputs: &[Tensor]) -> Result<Tensor> {
+        let batch: Vec<GroupBatch> = inputs.iter().cloned().map(GroupBatch::from).collect();
+        self.forward_batch(&batch)
+    }
+
+    /// [`forward`](Self::forward) over group batches: indexed rows go to the encoders as they
+    /// are and are gathered for the MLP's raw groups.
+    pub fn forward_batch(&self, inputs: &[GroupBatch]) -> Result<Tensor> {
         if inputs.len() != self.groups.len() {
             return Err(Error::Config(format!(
                 "network expects {} input groups, got {}",
@@ -278,16 +286,25 @@ impl Network {
                 inputs.len()
             )));
         }
-        let mut parts: Vec<Tensor> = inputs[..self.num_raw].to_vec();
+        let mut parts: Vec<Tensor> = inputs[..self.num_raw]
+            .iter()
+            .map(GroupBatch::to_tensor)
+            .collect::<Result<_>>()?;
         let mut k = self.num_raw;
         if let Some(e) = &self.scan {
-            parts.push(e.forward(&inputs[k])?);
+            parts.push(e.forward_batch(&inputs[k])?);
             k += 1;
         }
         if let Some(e) = &self.history {
-            parts.push(e.forward(&inputs[k])?);
+            parts.push(e.forward_batch(&inputs[k])?);
         }
-        self.mlp.forward(&concat_features(&parts)?)
+        self.mlp.forward_cat(&parts)
+    }
+
+    /// Whether input `i` (of [`groups`](Self::groups)) is read by an encoder, which takes
+    /// indexed rows without gathering them (the raw groups enter the MLP's input as tensors).
+    pub fn reads_indexed(&self, i: usize) -> bool {
+        i >= self.num_raw && i < self.groups.len()
     }
 }
 
@@ -429,6 +446,34 @@ impl ActorCritic {
     pub fn value(&self, inputs: &[Tensor]) -> Result<Tensor> {
         let x: Vec<Tensor> = self.critic_idx.iter().map(|&i| inputs[i].clone()).collect();
         Ok(self.critic.forward(&x)?.squeeze(1)?)
+    }
+
+    /// [`action_mean`](Self::action_mean) over group batches.
+    pub fn action_mean_batch(&self, inputs: &[GroupBatch]) -> Result<Tensor> {
+        let x: Vec<GroupBatch> = self.actor_idx.iter().map(|&i| inputs[i].clone()).collect();
+        self.actor.forward_batch(&x)
+    }
+
+    /// [`value`](Self::value) over group batches.
+    pub fn value_batch(&self, inputs: &[GroupBatch]) -> Result<Tensor> {
+        let x: Vec<GroupBatch> = self.critic_idx.iter().map(|&i| inputs[i].clone()).collect();
+        Ok(self.critic.forward_batch(&x)?.squeeze(1)?)
+    }
+
+    /// Whether input `i` (of [`inputs`](Self::inputs)) is read by encoders only, so that a
+    /// minibatch may hand it over as indexed rows ([`GroupBatch::Indexed`]) at no gathering
+    /// cost.
+    pub fn reads_indexed(&self, i: usize) -> bool {
+        let uses = |net: &Network, idx: &[usize]| {
+            idx.iter()
+                .position(|&j| j == i)
+                .map(|k| net.reads_indexed(k))
+        };
+        let (a, c) = (
+            uses(&self.actor, &self.actor_idx),
+            uses(&self.critic, &self.critic_idx),
+        );
+        a.unwrap_or(true) && c.unwrap_or(true) && (a.is_some() || c.is_some())
     }
 }
 
@@ -575,6 +620,53 @@ mod tests {
             p.get("actor.log_std").unwrap().to_vec1::<f32>().unwrap(),
             vec![0.0; 18]
         );
+    }
+
+    #[test]
+    fn indexed_rows_give_the_gathered_batch_bit_for_bit() {
+        use crate::IndexedRows;
+        use std::sync::Arc;
+        let spec = locomotion_spec();
+        let mut rng = ChaCha8Rng::seed_from_u64(6);
+        let ac =
+            ActorCritic::new(&ActorCriticConfig::default(), &spec, DType::F32, &mut rng).unwrap();
+        // The scan and the history are read by encoders alone; proprio and privileged enter
+        // the MLPs as they are.
+        let indexed: Vec<bool> = (0..ac.inputs().len())
+            .map(|i| ac.reads_indexed(i))
+            .collect();
+        assert_eq!(indexed, [false, true, true, false]);
+        // A table of 50 rows, 70 picked (some twice): the same actions and values as the
+        // gathered rows, and the same gradients.
+        let picks: Arc<[u32]> = (0..70).map(|i| (i * 7 % 50) as u32).collect();
+        let (batch, dense): (Vec<GroupBatch>, Vec<Tensor>) = ac
+            .inputs()
+            .iter()
+            .map(|(_, d)| {
+                let table = random_tensor(&[50, *d], DType::F32, &mut rng);
+                let table = Arc::new(table.flatten_all().unwrap().to_vec1::<f32>().unwrap());
+                let rows = IndexedRows::new(table, *d, picks.clone(), None).unwrap();
+                let t = rows.to_tensor().unwrap();
+                (GroupBatch::Indexed(rows), t)
+            })
+            .unzip();
+        let flat = |t: &Tensor| t.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+        let (m_i, m_d) = (
+            ac.action_mean_batch(&batch).unwrap(),
+            ac.action_mean(&dense).unwrap(),
+        );
+        assert_eq!(flat(&m_i), flat(&m_d));
+        let (v_i, v_d) = (ac.value_batch(&batch).unwrap(), ac.value(&dense).unwrap());
+        assert_eq!(flat(&v_i), flat(&v_d));
+        let loss = |m: Tensor, v: Tensor| (m.sum_all().unwrap() + v.sum_all().unwrap()).unwrap();
+        let (g_i, g_d) = (
+            loss(m_i, v_i).backward().unwrap(),
+            loss(m_d, v_d).backward().unwrap(),
+        );
+        for (name, var) in ac.params().iter() {
+            let (a, b) = (g_i.get(var.as_tensor()), g_d.get(var.as_tensor()));
+            assert_eq!(a.map(flat), b.map(flat), "{name}");
+        }
     }
 
     #[test]

@@ -26,6 +26,7 @@ use candle_core::Tensor;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
+use super::group_batch::GroupBatch;
 use super::layers::{Activation, Conv1d, Linear};
 use super::params::ParamStore;
 use crate::kernels::Intermediates;
@@ -231,15 +232,28 @@ impl ScanEncoder {
 
     /// `[n, dots] → [n, latent_dim]`.
     pub fn forward(&self, scan: &Tensor) -> Result<Tensor> {
-        let n = scan.dims2()?.0;
-        let x = scan.reshape((n, self.dots, 1))?;
+        self.forward_batch(&GroupBatch::Tensor(scan.clone()))
+    }
+
+    /// [`forward`](Self::forward) over a group batch: indexed rows are read from their table
+    /// block by block ([`kernels::conv_chain_rows`]), never gathered.
+    pub fn forward_batch(&self, scan: &GroupBatch) -> Result<Tensor> {
+        let n = scan.rows()?;
         let out = self.out.weight().reshape((
             self.out.out_dim(),
             self.conv.out_channels,
             self.conv.out_len,
         ))?;
         let stages = self.conv.stages(&out, self.out.bias(), None);
-        let z = kernels::conv_chain(&x, &stages, self.activation, Intermediates::Keep)?;
+        let (act, keep) = (self.activation, Intermediates::Keep);
+        let z = match scan {
+            GroupBatch::Tensor(t) => {
+                kernels::conv_chain(&t.reshape((n, self.dots, 1))?, &stages, act, keep)?
+            }
+            GroupBatch::Indexed(rows) => {
+                kernels::conv_chain_rows(rows, (self.dots, 1), &stages, act, keep)?
+            }
+        };
         Ok(z.reshape((n, self.out.out_dim()))?)
     }
 }
@@ -349,8 +363,13 @@ impl HistoryEncoder {
     /// kernel 1: its per-frame output, the largest tensor of the networks, never leaves a
     /// block.
     pub fn forward(&self, history: &Tensor) -> Result<Tensor> {
-        let n = history.dims2()?.0;
-        let frames = history.reshape((n, self.frames, self.frame_dim))?;
+        self.forward_batch(&GroupBatch::Tensor(history.clone()))
+    }
+
+    /// [`forward`](Self::forward) over a group batch: indexed rows are read from their table
+    /// block by block by the first op ([`kernels::conv_chain_rows`]), never gathered.
+    pub fn forward_batch(&self, history: &GroupBatch) -> Result<Tensor> {
+        let n = history.rows()?;
         let embed = self
             .embed
             .weight()
@@ -370,9 +389,19 @@ impl HistoryEncoder {
         // batch 3072, `examples/bench_networks.rs`), though the recomputation never leaves the
         // cache.
         let (front, tail) = stages.split_at(stages.len().min(2));
-        let mut z = kernels::conv_chain(&frames, front, self.activation, Intermediates::Keep)?;
+        let keep = Intermediates::Keep;
+        let mut z = match history {
+            GroupBatch::Tensor(t) => {
+                let frames = t.reshape((n, self.frames, self.frame_dim))?;
+                kernels::conv_chain(&frames, front, self.activation, keep)?
+            }
+            GroupBatch::Indexed(rows) => {
+                let shape = (self.frames, self.frame_dim);
+                kernels::conv_chain_rows(rows, shape, front, self.activation, keep)?
+            }
+        };
         if !tail.is_empty() {
-            z = kernels::conv_chain(&z, tail, self.activation, Intermediates::Keep)?;
+            z = kernels::conv_chain(&z, tail, self.activation, keep)?;
         }
         Ok(z.reshape((n, self.out.out_dim()))?)
     }

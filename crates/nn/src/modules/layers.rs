@@ -138,6 +138,21 @@ impl Mlp {
     /// `[n, in] → [n, out]`, the layers as one op ([`kernels::mlp`]: the values of
     /// [`Linear::forward_act`] layer after layer, without a graph node between them).
     pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        self.forward_grad_from(x, 0)
+    }
+
+    /// [`forward`](Self::forward) over `parts` concatenated along the features: the input
+    /// gradient is computed only from the first part that can take one (the leading parts that
+    /// track no gradient, such as observations, get none).
+    pub fn forward_cat(&self, parts: &[Tensor]) -> Result<Tensor> {
+        let mut from = 0;
+        for p in parts.iter().take_while(|p| !p.track_op()) {
+            from += p.dims2()?.1;
+        }
+        self.forward_grad_from(&concat_features(parts)?, from)
+    }
+
+    fn forward_grad_from(&self, x: &Tensor, grad_from: usize) -> Result<Tensor> {
         let last = self.layers.len() - 1;
         let layers: Vec<kernels::MlpLayer> = self
             .layers
@@ -153,7 +168,7 @@ impl Mlp {
                 },
             })
             .collect();
-        Ok(kernels::mlp(x, &layers)?)
+        Ok(kernels::mlp(x, &layers, grad_from)?)
     }
 }
 

@@ -6,6 +6,7 @@
 
 pub mod actor_critic;
 pub mod encoders;
+pub mod group_batch;
 pub mod layers;
 pub mod normalizer;
 pub mod params;
@@ -18,6 +19,7 @@ pub use actor_critic::{
 pub use encoders::{
     ConvLayerConfig, HistoryEncoder, HistoryEncoderConfig, ScanEncoder, ScanEncoderConfig,
 };
+pub use group_batch::GroupBatch;
 pub use layers::{Activation, Conv1d, Linear, Mlp};
 pub use normalizer::{NormalizerConfig, NormalizerState, ObsNormalizer, RunningMeanStd};
 pub use params::ParamStore;

@@ -33,6 +33,7 @@
 //! [`UpdateStats::skipped_minibatches`], and reported once on stderr.
 
 use std::ops::Range;
+use std::sync::Arc;
 
 use candle_core::backprop::GradStore;
 use candle_core::{Device, Tensor};
@@ -44,6 +45,8 @@ use super::distillation::{LossWeights, distillation_loss};
 use super::shards::{ShardPools, combine_grads, shard_ranges};
 use crate::storage::RolloutStorage;
 use crate::{Error, Result};
+use dppo_nn::IndexedRows;
+use dppo_nn::modules::GroupBatch;
 use dppo_nn::modules::actor_critic::{
     ActorCritic, gaussian_entropy, gaussian_log_prob, gaussian_log_prob_masked,
 };
@@ -307,6 +310,7 @@ pub struct Ppo {
     weights: LossWeights,
     warned_non_finite: bool,
     shard_pools: ShardPools,
+    indexed_reads: bool,
 }
 
 impl Ppo {
@@ -325,6 +329,7 @@ impl Ppo {
             weights: LossWeights::PPO_ONLY,
             warned_non_finite: false,
             shard_pools: ShardPools::default(),
+            indexed_reads: true,
         })
     }
 
@@ -354,6 +359,13 @@ impl Ppo {
     /// α and β.
     pub fn loss_weights(&self) -> LossWeights {
         self.weights
+    }
+
+    /// Whether minibatches hand the groups that only encoders read to the policy as
+    /// rows of the rollout, read in place (on by default), instead of gathered copies. The two
+    /// give the same update bit for bit; off is there to measure the difference.
+    pub fn set_indexed_reads(&mut self, on: bool) {
+        self.indexed_reads = on;
     }
 
     /// The current learning rate.
@@ -443,7 +455,15 @@ impl Ppo {
         Ok(stats)
     }
 
-    fn gather(&mut self, storage: &RolloutStorage, mb: &[u32]) -> Result<Vec<Tensor>> {
+    /// The minibatch `mb` of `storage`: every group the policy reads through encoders only as
+    /// indexed rows of the rollout (read in place), the others gathered into tensors, and the
+    /// per-transition buffers of [`Minibatch`].
+    fn gather(
+        &mut self,
+        policy: &ActorCritic,
+        storage: &RolloutStorage,
+        mb: &[u32],
+    ) -> Result<Vec<GroupBatch>> {
         let a = storage.action_dim();
         let mirror = if self.cfg.mirror_augmentation {
             Some(self.mirror.as_ref().ok_or_else(|| {
@@ -456,6 +476,7 @@ impl Ppo {
         };
         let m = &mut self.mb;
         m.obs.resize(storage.group_dims().len(), None);
+        let mut picks: Option<Arc<[u32]>> = None;
         let inputs = storage
             .group_dims()
             .iter()
@@ -463,10 +484,19 @@ impl Ppo {
             .zip(&mut m.obs)
             .zip(&storage.obs)
             .map(|(((g, &d), slot), src)| {
-                Ok(match mirror {
+                if self.indexed_reads && policy.reads_indexed(g) {
+                    // A gathered copy would be written once more and read back: the history's
+                    // is the largest buffer of the update (86 MB for a minibatch of 6144).
+                    *slot = None;
+                    let picks = picks.get_or_insert_with(|| Arc::from(mb)).clone();
+                    let mirror = mirror.map(|mi| Arc::new(mi.inputs[g].clone()));
+                    let rows = IndexedRows::new(src.clone(), d, picks, mirror)?;
+                    return Ok(GroupBatch::Indexed(rows));
+                }
+                Ok(GroupBatch::Tensor(match mirror {
                     Some(mi) => gather_rows_mirrored_into(slot, src, mb, &mi.inputs[g])?.clone(),
                     None => gather_rows_into(slot, src, mb, d)?.clone(),
-                })
+                }))
             })
             .collect::<Result<Vec<_>>>()?;
         // With the mirror, every per-transition quantity is laid out twice: originals, then
@@ -532,9 +562,9 @@ impl Ppo {
         mb: &[u32],
         stats: &mut UpdateStats,
     ) -> Result<()> {
-        let inputs = self.gather(storage, mb)?;
+        let inputs = self.gather(policy, storage, mb)?;
         // Rows learned from: the minibatch, and its mirror image when augmenting.
-        let n = inputs[0].dims()[0];
+        let n = inputs[0].rows()?;
         let originals = mb.len();
         let a = storage.action_dim();
         let ranges = shard_ranges(n, ShardPools::shards_for(n));
@@ -627,7 +657,7 @@ impl Ppo {
     fn shard_loss(
         &self,
         policy: &ActorCritic,
-        inputs: &[Tensor],
+        inputs: &[GroupBatch],
         a: usize,
         masked: bool,
         rows: Range<usize>,
@@ -636,10 +666,10 @@ impl Ppo {
         let len = rows.len();
         let x = inputs
             .iter()
-            .map(|t| t.narrow(0, rows.start, len))
-            .collect::<std::result::Result<Vec<_>, _>>()?;
-        let mean = policy.action_mean(&x)?;
-        let values = policy.value(&x)?;
+            .map(|t| t.narrow(rows.start, len))
+            .collect::<dppo_nn::Result<Vec<_>>>()?;
+        let mean = policy.action_mean_batch(&x)?;
+        let values = policy.value_batch(&x)?;
         let log_std = policy.log_std();
         let m = &self.mb;
         let actions = Tensor::from_slice(per_row(&m.actions, a, &rows), (len, a), &dev)?;
@@ -834,7 +864,7 @@ mod tests {
         use rand::Rng;
         let mut s = RolloutStorage::new(2, envs, 2, &[3]);
         let mut fill = |v: &mut [f32]| v.iter_mut().for_each(|x| *x = rng.random_range(-1.0..1.0));
-        fill(&mut s.obs[0]);
+        fill(Arc::make_mut(&mut s.obs[0]).as_mut_slice());
         fill(&mut s.actions);
         fill(&mut s.action_mean);
         fill(&mut s.log_probs);
@@ -925,12 +955,15 @@ mod tests {
                 let obs = &batch.obs[0][src * 3..src * 3 + 3];
                 let act = &batch.actions[src * 2..src * 2 + 2];
                 if m {
-                    mirror.inputs[0].apply(obs, &mut doubled.obs[0][dst * 3..dst * 3 + 3]);
+                    mirror.inputs[0].apply(
+                        obs,
+                        &mut Arc::make_mut(&mut doubled.obs[0])[dst * 3..dst * 3 + 3],
+                    );
                     mirror
                         .actions
                         .apply(act, &mut doubled.actions[dst * 2..dst * 2 + 2]);
                 } else {
-                    doubled.obs[0][dst * 3..dst * 3 + 3].copy_from_slice(obs);
+                    Arc::make_mut(&mut doubled.obs[0])[dst * 3..dst * 3 + 3].copy_from_slice(obs);
                     doubled.actions[dst * 2..dst * 2 + 2].copy_from_slice(act);
                 }
                 doubled.action_mean[dst * 2..dst * 2 + 2]

@@ -18,6 +18,8 @@
 //!
 //! In every one of these cases the advantage of the step before does not flow across the reset.
 
+use std::sync::Arc;
+
 /// Per-step flags of one transition.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct StepFlags {
@@ -37,8 +39,10 @@ pub struct RolloutStorage {
     action_dim: usize,
     group_dims: Vec<usize>,
     step: usize,
-    /// Normalised observations per input group, `[step × env × dim]`.
-    pub obs: Vec<Vec<f32>>,
+    /// Normalised observations per input group, `[step × env × dim]`. Shared, so that an
+    /// update's ops read a group's rows in place (`dppo_nn::IndexedRows`); written through
+    /// `Arc::make_mut`, which copies only while an op still holds the buffer.
+    pub obs: Vec<Arc<Vec<f32>>>,
     /// Actions taken (as sampled, before any clipping by the env), `[step × env × action]`.
     pub actions: Vec<f32>,
     /// Mean action of the behaviour policy, `[step × env × action]`.
@@ -78,7 +82,10 @@ impl RolloutStorage {
             action_dim,
             group_dims: group_dims.to_vec(),
             step: 0,
-            obs: group_dims.iter().map(|d| vec![0.0; n * d]).collect(),
+            obs: group_dims
+                .iter()
+                .map(|d| Arc::new(vec![0.0; n * d]))
+                .collect(),
             actions: vec![0.0; n * action_dim],
             action_mean: vec![0.0; n * action_dim],
             log_probs: vec![0.0; n],
