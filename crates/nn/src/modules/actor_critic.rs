@@ -272,8 +272,7 @@ impl Network {
 
     /// `inputs[i]` is `[n, width_i]` for group `i` of [`groups`](Self::groups); returns `[n, out]`.
     pub fn forward(&self, inputs: &[Tensor]) -> Result<Tensor> {
-        let batch: Vec<GroupBatch> = inputs.iter().cloned().map(GroupBatch::from).collect();
-        self.forward_batch(&batch)
+        self.forward_batch(&tensor_batches(inputs))
     }
 
     /// [`forward`](Self::forward) over group batches: indexed rows go to the encoders as they
@@ -306,6 +305,11 @@ impl Network {
     pub fn reads_indexed(&self, i: usize) -> bool {
         i >= self.num_raw && i < self.groups.len()
     }
+}
+
+/// Tensors as group batches (handles cloned: no data is copied).
+fn tensor_batches(inputs: &[Tensor]) -> Vec<GroupBatch> {
+    inputs.iter().cloned().map(GroupBatch::from).collect()
 }
 
 fn rename_group(e: Error, group: &str) -> Error {
@@ -438,14 +442,12 @@ impl ActorCritic {
 
     /// Mean action `[n, action_dim]`; `inputs` follows [`inputs`](Self::inputs).
     pub fn action_mean(&self, inputs: &[Tensor]) -> Result<Tensor> {
-        let x: Vec<Tensor> = self.actor_idx.iter().map(|&i| inputs[i].clone()).collect();
-        self.actor.forward(&x)
+        self.action_mean_batch(&tensor_batches(inputs))
     }
 
     /// Value `[n]`; `inputs` follows [`inputs`](Self::inputs).
     pub fn value(&self, inputs: &[Tensor]) -> Result<Tensor> {
-        let x: Vec<Tensor> = self.critic_idx.iter().map(|&i| inputs[i].clone()).collect();
-        Ok(self.critic.forward(&x)?.squeeze(1)?)
+        self.value_batch(&tensor_batches(inputs))
     }
 
     /// [`action_mean`](Self::action_mean) over group batches.
