@@ -26,6 +26,7 @@ use candle_core::backend::BackendStorage;
 use candle_core::{CpuStorage, CustomOp1, CustomOp2, DType, Layout, Shape, Tensor};
 use rayon::prelude::*;
 use std::any::Any;
+use std::mem::MaybeUninit;
 use std::sync::Mutex;
 
 use super::Activation;
@@ -33,8 +34,8 @@ use super::conv1d::Conv;
 use super::no_backward::backward_possible;
 use super::rows::{bias_act_block, grad_colsum_block};
 use super::{
-    Float, MatRef, cpu_slice, float_dtype, matmul_serial, matmul_serial_into, tensor_from,
-    with_tensor,
+    Float, MatRef, cpu_slice, float_dtype, matmul_serial, matmul_serial_into, matmul_serial_uninit,
+    tensor_from, with_tensor,
 };
 use crate::IndexedRows;
 
@@ -217,8 +218,9 @@ fn unfold_stage<T: Float>(c: &Conv, input: &[T], cols: &mut Vec<T>) {
 enum StageOut<'a, T> {
     /// An intermediate, resized to the output (its capacity kept from block to block).
     Kept(&'a mut Vec<T>),
-    /// The block's share of the chain's output, at least the stage's output long.
-    Slice(&'a mut [T]),
+    /// The block's share of the chain's output, exactly the stage's output long, not yet
+    /// written.
+    Slice(&'a mut [MaybeUninit<T>]),
 }
 
 struct Chain {
@@ -331,11 +333,7 @@ impl Chain {
                 matmul_serial_into(shape, v, lhs, rhs);
                 v
             }
-            StageOut::Slice(y) => {
-                let y = &mut y[..shape.0 * shape.1];
-                matmul_serial(shape, y, false, lhs, rhs);
-                y
-            }
+            StageOut::Slice(y) => matmul_serial_uninit(shape, y, lhs, rhs),
         };
         bias_act_block(c.act, out, &p.b);
     }
@@ -347,7 +345,7 @@ impl Chain {
         x: &[T],
         p: &[StageParams<T>],
         s: &mut Scratch<T>,
-        mut y: Option<&mut [T]>,
+        mut y: Option<&mut [MaybeUninit<T>]>,
     ) {
         let last = self.stages.len() - 1;
         for (i, c) in self.stages.iter().enumerate() {
@@ -376,15 +374,19 @@ impl Chain {
     ) -> Vec<T> {
         let p = self.unpack(params);
         let (block, in_row, out_row) = (self.block(), self.in_row(), self.out_row());
-        let mut y = vec![T::ZERO; batch * out_row];
+        let len = batch * out_row;
+        // Not zero-filled first: each block writes all of its share (`matmul_serial_uninit`).
+        let mut y: Vec<T> = Vec::with_capacity(len);
         let stages = self.stages.len();
-        let run = |s: &mut Scratch<T>, (b, yb): (usize, &mut [T])| {
+        let run = |s: &mut Scratch<T>, (b, yb): (usize, &mut [MaybeUninit<T>])| {
             let mut buf = std::mem::take(&mut s.x);
             let xb = x.samples(b * block, yb.len() / out_row, in_row, &mut buf);
             self.block_forward(xb, &p, s, Some(yb));
             s.x = buf;
         };
-        let blocks = y.par_chunks_mut(block * out_row).enumerate();
+        let blocks = y.spare_capacity_mut()[..len]
+            .par_chunks_mut(block * out_row)
+            .enumerate();
         if self.keep {
             let saved: Vec<Vec<Vec<T>>> = blocks
                 .map_init(
@@ -400,6 +402,9 @@ impl Chain {
         } else {
             blocks.for_each_init(|| Scratch::new(stages), run);
         }
+        // SAFETY: each block's last stage wrote all of its share (`matmul_serial_uninit`
+        // checks the length), and the blocks cover the first `len` slots.
+        unsafe { y.set_len(len) };
         y
     }
 

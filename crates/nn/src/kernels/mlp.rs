@@ -18,11 +18,13 @@ use std::sync::Mutex;
 
 use super::Activation;
 use super::no_backward::backward_possible;
+use super::rows::bias_act_block;
 use super::rows::grad_colsum_from;
 use super::{
-    Float, MatRef, cpu_slice, float_dtype, matmul_bias_act_new, matmul_new, tensor_from,
-    with_tensor,
+    Float, GEMM_BLOCK_ROWS, MatRef, cpu_slice, float_dtype, matmul_bias_act_new, matmul_new,
+    matmul_serial_into, tensor_from, with_tensor,
 };
+use rayon::prelude::*;
 
 /// One layer of [`mlp`]: PyTorch's `[out, in]` weight, `[out]` bias, and the activation after it.
 pub struct MlpLayer<'a> {
@@ -143,6 +145,44 @@ impl Stack {
             hs.push(y);
         }
         hs
+    }
+
+    /// The last layer's output alone, for a forward that keeps nothing: each block of
+    /// [`GEMM_BLOCK_ROWS`] rows goes through every layer before the next block starts, so its
+    /// hidden outputs stay in the core's cache instead of travelling through memory as whole
+    /// `[n × 512]` (8 MB at batch 4096) and smaller layers. The blocks are those of
+    /// [`matmul_bias_act_new`], each layer's product on one thread, so the values are bitwise
+    /// those of [`forward`](Self::forward).
+    fn forward_last<T: Float>(&self, x: &[T], params: &[T]) -> Vec<T> {
+        let inp = self.layers[0].inp;
+        let n = x.len() / inp;
+        if n <= GEMM_BLOCK_ROWS {
+            return self.forward(x, params).pop().expect("an mlp has a layer");
+        }
+        let p = self.unpack(params);
+        let out = self.layers.last().expect("an mlp has a layer").out;
+        let mut y = vec![T::ZERO; n * out];
+        y.par_chunks_mut(GEMM_BLOCK_ROWS * out)
+            .zip(x.par_chunks(GEMM_BLOCK_ROWS * inp))
+            .for_each_init(
+                || (Vec::new(), Vec::new()),
+                |(h, next), (y_block, x_block)| {
+                    let rows = x_block.len() / inp;
+                    for (i, (l, lp)) in self.layers.iter().zip(&p).enumerate() {
+                        let input: &[T] = if i == 0 { x_block } else { h };
+                        matmul_serial_into(
+                            (rows, l.out, l.inp),
+                            next,
+                            MatRef::rows(input, l.inp),
+                            MatRef::transposed(lp.w, l.inp),
+                        );
+                        bias_act_block(l.act, next, lp.b);
+                        std::mem::swap(h, next);
+                    }
+                    y_block.copy_from_slice(h);
+                },
+            );
+        y
     }
 
     /// The packed parameter gradients and, if asked, the input's; `hidden` are the outputs of
@@ -278,6 +318,9 @@ impl CustomOp2 for Stack {
         let (n, np) = (xl.shape().elem_count(), pl.shape().elem_count());
         let (xo, po) = (xl.start_offset(), pl.start_offset());
         fn run<T: Float>(s: &Stack, x: &[T], p: &[T]) -> Vec<T> {
+            if !s.keep {
+                return s.forward_last(x, p);
+            }
             let mut hs = s.forward(x, p);
             let y = hs.pop().expect("an mlp has a layer");
             if s.keep {
@@ -368,16 +411,32 @@ mod tests {
     #[test]
     fn equals_the_layers_as_separate_ops_bit_for_bit() {
         let mut rng = ChaCha8Rng::seed_from_u64(51);
-        let acts = [Activation::Elu, Activation::Elu, Activation::Identity];
-        // 600 rows: several row blocks of the products and a partial one.
-        for inference in [false, true] {
-            let t = vars(600, &[13, 40, 24, 7], DType::F32, &mut rng);
+        // 600 rows: several row blocks of the products and a partial one; small widths and
+        // the paper's actor's (where gemm takes other kernels).
+        let small: (&[usize], &[Activation]) = (
+            &[13, 40, 24, 7],
+            &[Activation::Elu, Activation::Elu, Activation::Identity],
+        );
+        let actor: (&[usize], &[Activation]) = (
+            &[134, 512, 256, 128, 19],
+            &[
+                Activation::Elu,
+                Activation::Elu,
+                Activation::Elu,
+                Activation::Identity,
+            ],
+        );
+        for ((widths, acts), inference) in [small, actor]
+            .into_iter()
+            .flat_map(|w| [(w, false), (w, true)])
+        {
+            let t = vars(600, widths, DType::F32, &mut rng);
             let ours = if inference {
-                no_backward(|| mlp(&t[0], &layers(&t, &acts), 0)).unwrap()
+                no_backward(|| mlp(&t[0], &layers(&t, acts), 0)).unwrap()
             } else {
-                mlp(&t[0], &layers(&t, &acts), 0).unwrap()
+                mlp(&t[0], &layers(&t, acts), 0).unwrap()
             };
-            let theirs = separate(&t, &acts);
+            let theirs = separate(&t, acts);
             let label = if inference {
                 "made in no_backward"
             } else {

@@ -16,7 +16,8 @@
 //!   one buffer and multiplied by `gemm`,
 //! * [`conv_chain`]: a chain of such convolutions (an encoder's linear layers as convolutions
 //!   too) as one op, block by block of samples so that the intermediates stay in cache,
-//! * [`mlp`]: a stack of `linear` layers as one op, one backward for the whole stack.
+//! * [`mlp`]: a stack of `linear` layers as one op, one backward for the whole stack,
+//! * [`concat_cols`]: matrices side by side (the MLPs' inputs), rows in parallel.
 //!
 //! Inside [`no_backward`] (inference: rollouts, evaluation, deployment) the ops keep nothing
 //! for a backward.
@@ -28,6 +29,7 @@
 //! number of threads or on scheduling.
 
 mod activation;
+mod concat;
 mod conv1d;
 mod conv_chain;
 mod linear;
@@ -36,6 +38,7 @@ mod no_backward;
 mod rows;
 
 pub use activation::{Activation, activation};
+pub use concat::concat_cols;
 pub use conv_chain::{ChainStage, Intermediates, conv_chain, conv_chain_rows};
 pub use conv1d::conv1d;
 pub use linear::linear;
@@ -44,6 +47,7 @@ pub use no_backward::no_backward;
 
 use candle_core::{CpuStorage, DType, Layout, Storage, Tensor, WithDType};
 use rayon::prelude::*;
+use std::mem::MaybeUninit;
 
 /// The element types the kernels run on (f32 for training, f64 for gradient checks).
 pub(crate) trait Float:
@@ -228,6 +232,27 @@ pub(crate) fn matmul_serial<T: Float>(
     // SAFETY: `dst` holds at least `m × n` initialised values and is borrowed mutably, so it
     // cannot alias the shared `lhs` / `rhs`.
     unsafe { gemm_raw(1, shape, dst.as_mut_ptr(), accumulate, lhs, rhs) }
+}
+
+/// `dst ← lhs[m × k] · rhs[k × n]` on the calling thread into uninitialised slots (exactly
+/// `m × n` of them), returned initialised: an op's output is filled block by block this way
+/// instead of zero-filled first, a pass the calling thread made alone before the blocks ran.
+pub(crate) fn matmul_serial_uninit<'d, T: Float>(
+    shape: (usize, usize, usize),
+    dst: &'d mut [MaybeUninit<T>],
+    lhs: MatRef<'_, T>,
+    rhs: MatRef<'_, T>,
+) -> &'d mut [T] {
+    let len = shape.0 * shape.1;
+    assert_eq!(dst.len(), len, "matmul: output size");
+    let ptr = dst.as_mut_ptr().cast::<T>();
+    // SAFETY: `ptr` is valid for the `len` writes (borrowed mutably, so aliasing neither `lhs`
+    // nor `rhs`); without `accumulate` gemm writes all `m × n` outputs and reads none
+    // (`gemm_raw` zero-fills them when `k` is 0), after which they are initialised.
+    unsafe {
+        gemm_raw(1, shape, ptr, false, lhs, rhs);
+        std::slice::from_raw_parts_mut(ptr, len)
+    }
 }
 
 /// `dst ← lhs[m × k] · rhs[k × n]` on the calling thread, `dst` holding exactly the `m × n`

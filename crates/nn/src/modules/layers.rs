@@ -11,7 +11,7 @@
 //! its activation is one fused op, [`crate::kernels::linear`] (one `gemm` plus one point-wise
 //! pass forward, a hand-written backward), which is where the CPU time of the networks goes.
 
-use candle_core::{D, Tensor};
+use candle_core::Tensor;
 use rand_chacha::ChaCha8Rng;
 
 use super::params::{ParamStore, torch_default_bound};
@@ -292,7 +292,8 @@ pub fn concat_features(parts: &[Tensor]) -> Result<Tensor> {
     if parts.len() == 1 {
         return Ok(parts[0].clone());
     }
-    Ok(Tensor::cat(parts, D::Minus1)?)
+    let refs: Vec<&Tensor> = parts.iter().collect();
+    Ok(kernels::concat_cols(&refs)?)
 }
 
 #[cfg(test)]
