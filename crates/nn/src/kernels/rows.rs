@@ -8,6 +8,7 @@
 //! same whatever the number of threads.
 
 use rayon::prelude::*;
+use std::mem::MaybeUninit;
 
 use super::Activation;
 use super::{Float, act_grad, act_value};
@@ -152,7 +153,7 @@ fn grad_colsum_from_body<T: Float>(
     act: Activation,
     y: &[T],
     g_in: &[T],
-    g: &mut [T],
+    g: &mut [MaybeUninit<T>],
     colsum: &mut [T],
 ) {
     match act {
@@ -167,20 +168,23 @@ fn grad_colsum_from_body<T: Float>(
 fn grad_rows_from<T: Float>(
     y: &[T],
     g_in: &[T],
-    g: &mut [T],
+    g: &mut [MaybeUninit<T>],
     colsum: &mut [T],
     d: impl Fn(T) -> T,
 ) {
-    let cols = colsum.len();
-    if cols == 0 {
-        return;
-    }
-    let n = y.len().min(g_in.len()).min(g.len()) / cols * cols;
-    let (y, g_in, g) = (&y[..n], &g_in[..n], &mut g[..n]);
+    let n = g.len();
+    assert!(
+        y.len() >= n && g_in.len() >= n && n.is_multiple_of(colsum.len().max(1)),
+        "grad_colsum_from: block sizes"
+    );
     for ((&y, &gi), g) in y.iter().zip(g_in).zip(g.iter_mut()) {
-        *g = gi * d(y);
+        g.write(gi * d(y));
     }
-    add_rows(g, colsum);
+    // SAFETY: the loop wrote all `n` slots (`y` and `g_in` are at least as long).
+    let g = unsafe { &*(std::ptr::from_ref(g) as *const [T]) };
+    if !colsum.is_empty() {
+        add_rows(g, colsum);
+    }
 }
 
 #[inline(always)]
@@ -217,7 +221,7 @@ fn grad_each<T: Float>(y: &[T], g: &mut [T], d: impl Fn(T) -> T) {
 }
 
 multiversion!(
-    grad_colsum_from_block = grad_colsum_from_body(act: Activation, y: &[T], g_in: &[T], g: &mut [T], colsum: &mut [T])
+    grad_colsum_from_block = grad_colsum_from_body(act: Activation, y: &[T], g_in: &[T], g: &mut [MaybeUninit<T>], colsum: &mut [T])
 );
 multiversion!(act_block = act_body(act: Activation, y: &mut [T]));
 multiversion!(grad_block = grad_body(act: Activation, y: &[T], g: &mut [T]));
@@ -265,17 +269,22 @@ pub(crate) fn grad_colsum_from<T: Float>(
         return (Vec::new(), total);
     }
     let n = g_in.len();
-    let mut g = vec![T::ZERO; n];
+    assert!(n.is_multiple_of(cols), "grad_colsum_from: not whole rows");
+    // Not zero-filled first: every block writes all of its share (a zero-fill was 0.6 % of a
+    // PPO update on one thread, `perf`).
+    let mut g: Vec<T> = Vec::with_capacity(n);
     let partial: Vec<Vec<T>> = y[..n]
         .par_chunks(BLOCK_ROWS * cols)
         .zip(g_in.par_chunks(BLOCK_ROWS * cols))
-        .zip(g.par_chunks_mut(BLOCK_ROWS * cols))
+        .zip(g.spare_capacity_mut()[..n].par_chunks_mut(BLOCK_ROWS * cols))
         .map(|((yb, gib), gb)| {
             let mut s = vec![T::ZERO; cols];
             grad_colsum_from_block(act, yb, gib, gb, &mut s);
             s
         })
         .collect();
+    // SAFETY: the blocks cover the first `n` slots and each wrote all of its own.
+    unsafe { g.set_len(n) };
     for s in &partial {
         for (t, &v) in total.iter_mut().zip(s) {
             *t += v;
