@@ -15,6 +15,7 @@
 //! `clip_grad_norm_`, which candle lacks; the coefficient is applied to the gradient inside
 //! [`Adam::step`] rather than by rewriting the `GradStore`.
 
+use rayon::prelude::*;
 use std::cell::RefCell;
 
 use candle_core::backprop::GradStore;
@@ -56,6 +57,9 @@ pub struct Adam {
     steps: Vec<u64>,
 }
 
+/// Parameters per parallel block of the step.
+const ADAM_BLOCK: usize = 1 << 14;
+
 struct AdamKernel<'a> {
     grad: &'a [f32],
     m: RefCell<&'a mut [f32]>,
@@ -88,13 +92,23 @@ impl InplaceOp1 for AdamKernel<'_> {
         let mut v = self.v.borrow_mut();
         let (b1, b2) = (self.beta1, self.beta2);
         let (c1, c2) = (self.one_minus_beta1, self.one_minus_beta2);
-        for i in 0..n {
-            let g = self.grad[i] * self.scale;
-            m[i] = b1 * m[i] + c1 * g;
-            v[i] = b2 * v[i] + c2 * g * g;
-            let denom = v[i].sqrt() / self.bc2_sqrt + self.eps;
-            p[i] -= self.step_size * m[i] / denom;
-        }
+        // Element-wise, so the blocks may run on any thread in any order: the same bits.
+        // Serial, the step was 0.55 % of a PPO update's samples on the calling thread while
+        // the other thread waited (`perf`, two threads).
+        let (scale, bc2_sqrt, eps, step) = (self.scale, self.bc2_sqrt, self.eps, self.step_size);
+        p.par_chunks_mut(ADAM_BLOCK)
+            .zip(m[..n].par_chunks_mut(ADAM_BLOCK))
+            .zip(v[..n].par_chunks_mut(ADAM_BLOCK))
+            .zip(self.grad[..n].par_chunks(ADAM_BLOCK))
+            .for_each(|(((p, m), v), grad)| {
+                for (((p, m), v), &g) in p.iter_mut().zip(m).zip(v).zip(grad) {
+                    let g = g * scale;
+                    *m = b1 * *m + c1 * g;
+                    *v = b2 * *v + c2 * g * g;
+                    let denom = v.sqrt() / bc2_sqrt + eps;
+                    *p -= step * *m / denom;
+                }
+            });
         Ok(())
     }
 }
