@@ -178,22 +178,10 @@ impl CustomOp3 for Concat {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::modules::testing::random_tensor;
+    use crate::modules::testing::{bits, random_tensor};
     use candle_core::Var;
     use rand::SeedableRng;
     use rand_chacha::ChaCha8Rng;
-
-    fn bits(t: &Tensor) -> Vec<u64> {
-        t.flatten_all()
-            .unwrap()
-            .to_dtype(DType::F64)
-            .unwrap()
-            .to_vec1::<f64>()
-            .unwrap()
-            .iter()
-            .map(|v| v.to_bits())
-            .collect()
-    }
 
     /// The op against candle's `cat`: values, and the gradients that reach each part (the
     /// first part an observation that takes none, as the MLPs' inputs have).

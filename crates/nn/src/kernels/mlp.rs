@@ -362,7 +362,7 @@ impl CustomOp2 for Stack {
 mod tests {
     use super::*;
     use crate::kernels::{linear, no_backward};
-    use crate::modules::testing::{assert_grads_match_fd, random_tensor};
+    use crate::modules::testing::{assert_grads_match_fd, bits, random_tensor};
     use candle_core::Var;
     use rand::SeedableRng;
     use rand_chacha::ChaCha8Rng;
@@ -396,16 +396,6 @@ mod tests {
             h = linear(&h, &t[1 + 2 * i], &t[2 + 2 * i], act).unwrap();
         }
         h
-    }
-
-    fn bits(t: &Tensor) -> Vec<u32> {
-        t.flatten_all()
-            .unwrap()
-            .to_vec1::<f32>()
-            .unwrap()
-            .iter()
-            .map(|v| v.to_bits())
-            .collect()
     }
 
     #[test]

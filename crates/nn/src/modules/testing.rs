@@ -6,6 +6,18 @@ use rand_chacha::ChaCha8Rng;
 
 use crate::Result;
 
+/// The bit patterns of `t`'s values (f32 or f64, widened to f64 exactly), for bitwise
+/// comparisons.
+pub fn bits(t: &Tensor) -> Vec<u64> {
+    t.flatten_all()
+        .and_then(|t| t.to_dtype(DType::F64))
+        .and_then(|t| t.to_vec1::<f64>())
+        .expect("a float tensor")
+        .iter()
+        .map(|v| v.to_bits())
+        .collect()
+}
+
 /// A tensor of `shape` with entries from U(−1, 1).
 pub fn random_tensor(shape: &[usize], dtype: DType, rng: &mut ChaCha8Rng) -> Tensor {
     let n: usize = shape.iter().product();
