@@ -94,7 +94,9 @@ impl CustomOp1 for Act {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::modules::testing::{assert_close, assert_grads_match_fd, random_tensor};
+    use crate::modules::testing::{
+        assert_close, assert_grads_match_fd, probed_grads, random_tensor,
+    };
     use rand::SeedableRng;
     use rand_chacha::ChaCha8Rng;
 
@@ -109,18 +111,7 @@ mod tests {
             let theirs = var.as_tensor().elu(1.0).unwrap();
             assert_close(&ours, &theirs, tol, &format!("{dtype:?} forward"));
             let probe = random_tensor(&[200, 200], dtype, &mut rng);
-            let go = (ours * &probe)
-                .unwrap()
-                .sum_all()
-                .unwrap()
-                .backward()
-                .unwrap();
-            let gt = (theirs * &probe)
-                .unwrap()
-                .sum_all()
-                .unwrap()
-                .backward()
-                .unwrap();
+            let (go, gt) = (probed_grads(ours, &probe), probed_grads(theirs, &probe));
             let (a, b) = (
                 go.get(var.as_tensor()).unwrap(),
                 gt.get(var.as_tensor()).unwrap(),

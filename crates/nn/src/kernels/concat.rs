@@ -178,7 +178,7 @@ impl CustomOp3 for Concat {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::modules::testing::{bits, random_tensor};
+    use crate::modules::testing::{bits, probed_grads, random_tensor};
     use candle_core::Var;
     use rand::SeedableRng;
     use rand_chacha::ChaCha8Rng;
@@ -212,18 +212,7 @@ mod tests {
             assert_eq!(ours.dims(), theirs.dims());
             assert_eq!(bits(&ours), bits(&theirs), "{widths:?}: forward");
             let probe = random_tensor(ours.dims(), dtype, &mut rng);
-            let go = (ours * &probe)
-                .unwrap()
-                .sum_all()
-                .unwrap()
-                .backward()
-                .unwrap();
-            let gt = (theirs * &probe)
-                .unwrap()
-                .sum_all()
-                .unwrap()
-                .backward()
-                .unwrap();
+            let (go, gt) = (probed_grads(ours, &probe), probed_grads(theirs, &probe));
             assert!(
                 go.get(&parts[0]).is_none(),
                 "an observation takes no gradient"

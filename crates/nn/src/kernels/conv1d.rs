@@ -307,7 +307,9 @@ impl CustomOp3 for Conv {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::modules::testing::{assert_close, assert_grads_match_fd, random_tensor};
+    use crate::modules::testing::{
+        assert_close, assert_grads_match_fd, probed_grads, random_tensor,
+    };
     use rand::SeedableRng;
     use rand_chacha::ChaCha8Rng;
 
@@ -393,18 +395,7 @@ mod tests {
                     assert_close(&ours, &reference, 1e-12, &what);
                 }
                 let probe = random_tensor(ours.dims(), DType::F64, &mut rng);
-                let go = (ours * &probe)
-                    .unwrap()
-                    .sum_all()
-                    .unwrap()
-                    .backward()
-                    .unwrap();
-                let gt = (theirs * &probe)
-                    .unwrap()
-                    .sum_all()
-                    .unwrap()
-                    .backward()
-                    .unwrap();
+                let (go, gt) = (probed_grads(ours, &probe), probed_grads(theirs, &probe));
                 for (i, v) in t.iter().enumerate() {
                     let (a, b) = (go.get(v).unwrap(), gt.get(v).unwrap());
                     assert_close(a, b, 1e-11, &format!("{what}: grad {i}"));

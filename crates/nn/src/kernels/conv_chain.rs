@@ -641,7 +641,9 @@ impl CustomOp1 for ChainRows {
 mod tests {
     use super::*;
     use crate::kernels::{conv1d, no_backward};
-    use crate::modules::testing::{assert_close, assert_grads_match_fd, random_tensor};
+    use crate::modules::testing::{
+        assert_close, assert_grads_match_fd, probed_grads, random_tensor,
+    };
     use candle_core::Var;
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
@@ -727,18 +729,7 @@ mod tests {
             let theirs = separate(&t, shapes);
             assert_close(&ours, &theirs, 1e-12, &format!("{keep}: forward"));
             let probe = random_tensor(ours.dims(), DType::F64, &mut rng);
-            let go = (ours * &probe)
-                .unwrap()
-                .sum_all()
-                .unwrap()
-                .backward()
-                .unwrap();
-            let gt = (theirs * &probe)
-                .unwrap()
-                .sum_all()
-                .unwrap()
-                .backward()
-                .unwrap();
+            let (go, gt) = (probed_grads(ours, &probe), probed_grads(theirs, &probe));
             for (i, v) in t.iter().enumerate() {
                 let (a, b) = (go.get(v).unwrap(), gt.get(v).unwrap());
                 assert_close(a, b, 1e-11, &format!("{keep}: grad {i}"));
@@ -806,8 +797,7 @@ mod tests {
             let flat = |t: &Tensor| t.flatten_all().unwrap().to_vec1::<f32>().unwrap();
             assert_eq!(flat(&ours), flat(&theirs), "{keep:?} from {start}: forward");
             let probe = random_tensor(ours.dims(), DType::F32, &mut rng);
-            let grads = |y: Tensor| (y * &probe).unwrap().sum_all().unwrap().backward().unwrap();
-            let (go, gt) = (grads(ours), grads(theirs));
+            let (go, gt) = (probed_grads(ours, &probe), probed_grads(theirs, &probe));
             for (i, t) in wt.iter().enumerate() {
                 let (a, b) = (go.get(t).unwrap(), gt.get(t).unwrap());
                 assert_eq!(flat(a), flat(b), "{keep:?} from {start}: gradient {i}");

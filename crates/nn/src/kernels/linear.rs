@@ -189,7 +189,9 @@ impl CustomOp3 for LinearAct {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::modules::testing::{assert_close, assert_grads_match_fd, random_tensor};
+    use crate::modules::testing::{
+        assert_close, assert_grads_match_fd, probed_grads, random_tensor,
+    };
     use rand::SeedableRng;
     use rand_chacha::ChaCha8Rng;
 
@@ -229,18 +231,7 @@ mod tests {
                 let theirs = stock(&t[0], &t[1], &t[2], act);
                 let tol = if dtype == DType::F64 { 1e-12 } else { 2e-5 };
                 assert_close(&ours, &theirs, tol, &format!("{act:?} {dtype:?} forward"));
-                let go = (ours * &probe)
-                    .unwrap()
-                    .sum_all()
-                    .unwrap()
-                    .backward()
-                    .unwrap();
-                let gt = (theirs * &probe)
-                    .unwrap()
-                    .sum_all()
-                    .unwrap()
-                    .backward()
-                    .unwrap();
+                let (go, gt) = (probed_grads(ours, &probe), probed_grads(theirs, &probe));
                 for (k, v) in t.iter().enumerate() {
                     let (a, b) = (go.get(v).unwrap(), gt.get(v).unwrap());
                     assert_close(a, b, tol * 10.0, &format!("{act:?} {dtype:?} grad {k}"));

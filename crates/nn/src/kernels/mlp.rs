@@ -362,7 +362,7 @@ impl CustomOp2 for Stack {
 mod tests {
     use super::*;
     use crate::kernels::{linear, no_backward};
-    use crate::modules::testing::{assert_grads_match_fd, bits, random_tensor};
+    use crate::modules::testing::{assert_grads_match_fd, bits, probed_grads, random_tensor};
     use candle_core::Var;
     use rand::SeedableRng;
     use rand_chacha::ChaCha8Rng;
@@ -434,18 +434,7 @@ mod tests {
             };
             assert_eq!(bits(&ours), bits(&theirs), "{label}: forward");
             let probe = random_tensor(ours.dims(), DType::F32, &mut rng);
-            let go = (ours * &probe)
-                .unwrap()
-                .sum_all()
-                .unwrap()
-                .backward()
-                .unwrap();
-            let gt = (theirs * &probe)
-                .unwrap()
-                .sum_all()
-                .unwrap()
-                .backward()
-                .unwrap();
+            let (go, gt) = (probed_grads(ours, &probe), probed_grads(theirs, &probe));
             for (i, v) in t.iter().enumerate() {
                 let (a, b) = (go.get(v).unwrap(), gt.get(v).unwrap());
                 assert_eq!(bits(a), bits(b), "{label}: gradient {i}");
@@ -462,7 +451,7 @@ mod tests {
         let probe = random_tensor(&[600, 7], DType::F32, &mut rng);
         let grads = |from: usize| {
             let y = mlp(&t[0], &layers(&t, &acts), from).unwrap();
-            (y * &probe).unwrap().sum_all().unwrap().backward().unwrap()
+            probed_grads(y, &probe)
         };
         let (full, part) = (grads(0), grads(70));
         let dx =

@@ -1,5 +1,6 @@
 //! Test helpers: random tensors and a finite-difference gradient check (f64).
 
+use candle_core::backprop::GradStore;
 use candle_core::{DType, Device, Tensor, Var};
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
@@ -16,6 +17,12 @@ pub fn bits(t: &Tensor) -> Vec<u64> {
         .iter()
         .map(|v| v.to_bits())
         .collect()
+}
+
+/// The gradients of `Σ y ⊙ probe`: the backward of `y` against the upstream gradient `probe`
+/// (one probe for an op and its reference gives comparable gradients).
+pub fn probed_grads(y: Tensor, probe: &Tensor) -> GradStore {
+    (y * probe).unwrap().sum_all().unwrap().backward().unwrap()
 }
 
 /// A tensor of `shape` with entries from U(−1, 1).
