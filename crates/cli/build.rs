@@ -28,15 +28,24 @@ fn main() {
     std::fs::write(out.join("builtins.rs"), code).expect("OUT_DIR is writable");
 }
 
-/// The folder's files (sorted), or `None` when it does not exist.
+/// The folder's files (sorted), or `None` when it does not exist. The training log
+/// (`progress.csv`, megabytes) stays in the repository: loading, evaluating or continuing the
+/// checkpoint does not read it.
 fn builtin_files(dir: &Path) -> Option<Vec<PathBuf>> {
     let entries = std::fs::read_dir(dir).ok()?;
     let mut files: Vec<PathBuf> = entries
         .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| p.is_file())
+        .filter(|p| p.is_file() && !is_training_log(p))
         .collect();
     files.sort();
     Some(files)
+}
+
+/// `progress.csv` and its rotated parts (`progress.1.csv`, …).
+fn is_training_log(path: &Path) -> bool {
+    path.file_name()
+        .and_then(|n| n.to_str())
+        .is_some_and(|n| n.starts_with("progress") && n.ends_with(".csv"))
 }
 
 /// One `Builtin { … }` literal: its files by name and a hash of names and contents (all but the

@@ -123,11 +123,9 @@ fn bad_rows_and_missing_checkpoints_are_one_line_errors() {
     assert!(!o.status.success() && err.contains("level 12"), "{err}");
 }
 
-#[test]
-fn training_logs_the_suite_every_eval_interval_and_plot_draws_the_curves() {
-    let dir = tempfile::tempdir().unwrap();
-    let run = dir.path().join("run");
-    let o = dppo()
+/// Three iterations of a tiny training into `run`, evaluating every `eval_interval` (0: never).
+fn train_tiny(run: &std::path::Path, eval_interval: u64) -> std::process::Output {
+    dppo()
         .args([
             "train",
             "--envs",
@@ -137,12 +135,8 @@ fn training_logs_the_suite_every_eval_interval_and_plot_draws_the_curves() {
             "--threads",
             "2",
         ])
-        .args([
-            "--set",
-            "train.num_steps_per_env=8",
-            "--set",
-            "runner.eval_interval=2",
-        ])
+        .args(["--set", "train.num_steps_per_env=8", "--set"])
+        .arg(format!("runner.eval_interval={eval_interval}"))
         .args([
             "--set",
             "runner.eval_episodes=2",
@@ -150,9 +144,16 @@ fn training_logs_the_suite_every_eval_interval_and_plot_draws_the_curves() {
             "env.episode_length_s=0.2",
         ])
         .arg("--out")
-        .arg(&run)
+        .arg(run)
         .output()
-        .unwrap();
+        .unwrap()
+}
+
+#[test]
+fn training_logs_the_suite_every_eval_interval_and_plot_draws_the_curves() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = dir.path().join("run");
+    let o = train_tiny(&run, 2);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let stdout = String::from_utf8_lossy(&o.stdout);
     assert!(
@@ -170,6 +171,19 @@ fn training_logs_the_suite_every_eval_interval_and_plot_draws_the_curves() {
     // Every default terrain type at two levels, two episodes each; none at iteration 1.
     assert_eq!(evals, ["NaN", "36", "NaN"], "{csv}");
     assert!(header.contains(&"Episode/rew_tracking_x") && header.contains(&"Episode/distance_m"));
+
+    // The evaluation is a monitor: without it the run trains to the same bytes (a training's
+    // time budget may leave it out).
+    let quiet = dir.path().join("quiet");
+    let o = train_tiny(&quiet, 0);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    for f in ["model_3.safetensors", "model_3.optim.safetensors"] {
+        let (a, b) = (std::fs::read(run.join(f)), std::fs::read(quiet.join(f)));
+        assert!(
+            a.unwrap() == b.unwrap(),
+            "{f} differs with the evaluation off"
+        );
+    }
 
     let o = dppo().arg("plot").arg(&run).output().unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
