@@ -124,6 +124,8 @@ impl Config {
             })?;
             merge(&mut over, Value::Table(table));
         }
+        // The file's overrides alone, to tell a bad value of the file from one of `--set`.
+        let from_file = over.clone();
         for set in sets {
             apply_set(&mut over, set)?;
         }
@@ -135,16 +137,23 @@ impl Config {
                 )
             })?,
         };
-        let mut tree =
+        let defaults =
             Value::try_from(Config::defaults(task)).context("serialising the defaults")?;
+        let mut tree = defaults.clone();
         merge(&mut tree, over);
         if let Some(key) = first_non_finite(&tree, "") {
             bail!("invalid config: `{key}` is not a finite number (NaN and inf are refused)");
         }
         let config: Config = tree.try_into().map_err(|e: toml::de::Error| {
-            let origin = file
-                .map(|p| p.display().to_string())
-                .unwrap_or_else(|| "--set".into());
+            let file_alone_fails = || {
+                let mut t = defaults.clone();
+                merge(&mut t, from_file.clone());
+                t.try_into::<Config>().is_err()
+            };
+            let origin = match file {
+                Some(p) if sets.is_empty() || file_alone_fails() => p.display().to_string(),
+                _ => "--set".into(),
+            };
             anyhow::anyhow!("invalid config ({origin}): {}", one_line(&e.to_string()))
         })?;
         config
@@ -319,6 +328,17 @@ mod tests {
         std::fs::write(&p, "[env]\ndecimaton = 2\n").unwrap();
         let err = Config::load(Some(&p), &[]).unwrap_err().to_string();
         assert!(err.contains("decimaton") && err.contains("c.toml"), "{err}");
+        // A bad `--set` beside a good file names `--set`; a bad file beside a good `--set`, the file.
+        std::fs::write(&p, "[env]\ndecimation = 2\n").unwrap();
+        let err = Config::load(Some(&p), &["env.num_envs=-3".into()])
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("(--set)") && err.contains("num_envs"), "{err}");
+        std::fs::write(&p, "[env]\nnum_envs = -3\n").unwrap();
+        let err = Config::load(Some(&p), &["env.decimation=3".into()])
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("c.toml") && err.contains("num_envs"), "{err}");
         std::fs::write(&p, "[env\n").unwrap();
         assert!(
             Config::load(Some(&p), &[])
