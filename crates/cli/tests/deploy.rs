@@ -213,3 +213,25 @@ fn sim2sim_runs_the_controller_and_refuses_a_bad_physics_step() {
     assert!(!o.status.success() && err.contains("--physics-dt"), "{err}");
     assert_eq!(err.trim().lines().count(), 1, "{err}");
 }
+
+/// The shipped policies survive the robot-side controller: `dppo deploy --sim2sim` of the
+/// built-in teacher and student (1 kHz physics, each robot's scan from its own depth camera
+/// and elevation map) crosses every flat tile at every evaluation command. Before the
+/// controller's whole action (the phase-rate action included) reached the env row by row,
+/// every robot but the first fell.
+#[test]
+fn sim2sim_of_the_built_in_policies_crosses_flat_ground() {
+    for checkpoint in ["teacher", "student"] {
+        let o = dppo()
+            .args(["deploy", "--sim2sim", "--checkpoint", checkpoint])
+            .args(["--terrain", "flat:0", "--episodes", "6", "--seed", "13"])
+            .args(["--threads", "2", "--json"])
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let report: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+        assert_eq!(report["episodes"], 6, "{report}");
+        assert_eq!(report["success_rate"], 1.0, "{checkpoint}: {report}");
+        assert_eq!(report["fall_rate"], 0.0, "{checkpoint}: {report}");
+    }
+}

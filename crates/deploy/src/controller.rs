@@ -61,6 +61,11 @@ pub struct Output<'a> {
     pub kd: &'a [f64],
     /// The policy's action (after the clip), the joints'.
     pub action: &'a [f64],
+    /// The actor's whole output as it left the network, before any clip: the joints' actions,
+    /// then the gait clock's rate action where the policy has one. This is the action row a
+    /// training env steps with, so a simulated robot can be driven by exactly what the policy
+    /// said and decode it with training's own code.
+    pub policy_action: &'a [f32],
     /// The rate the gait clock runs at until the next step (1 without the phase-rate action).
     pub phase_rate: f64,
 }
@@ -197,6 +202,17 @@ impl Controller {
     /// The last step's observations: `proprio`, `history` and the scan readings.
     pub fn observations(&self) -> (&[f32], &[f32], &[f32]) {
         (&self.frame, &self.history, &self.scan)
+    }
+
+    /// The last step's joint position targets (rad, policy order; the default pose before the
+    /// first step).
+    pub fn targets(&self) -> &[f64] {
+        &self.targets
+    }
+
+    /// The gait clock (its phase is the one the last step's observation read).
+    pub fn gait(&self) -> &GaitClock {
+        &self.gait
     }
 
     /// The elevation map (after the first step).
@@ -336,6 +352,7 @@ impl Controller {
             kp: &d.kp,
             kd: &d.kd,
             action: &self.action,
+            policy_action: &self.raw_action,
             phase_rate: self.gait.rate,
         })
     }

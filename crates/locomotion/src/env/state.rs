@@ -284,6 +284,14 @@ impl EnvState {
         &self.gait
     }
 
+    /// Puts this episode's gait clock at `phase` (cycles, wrapped into `[0, 1)`), its rate and
+    /// parameters unchanged: for a runtime that keeps its own clock, as the robot-side
+    /// controller does from phase 0, so that the env's gait rewards and its decoding of the
+    /// phase-rate action run on the clock the policy reads.
+    pub fn set_gait_phase(&mut self, phase: f64) {
+        self.gait.phase = phase.rem_euclid(1.0);
+    }
+
     /// What a trajectory log records of this env now (after a step or a reset).
     pub fn probe(&self, world: &World) -> Probe {
         let base = sensing::base_state(&self.data, &world.index);
@@ -408,6 +416,13 @@ impl EnvState {
     /// Planar distance walked from the spawn point this episode (for the curriculum).
     pub fn walked(&self) -> f64 {
         self.tally.distance_walked
+    }
+
+    /// Env steps taken in the current episode (0 right after a reset): how a runtime that
+    /// drives the env from outside, such as a robot-side controller, sees that an episode
+    /// began (`finished` is taken by the vector env within the step that ends an episode).
+    pub fn episode_steps(&self) -> usize {
+        self.tally.step
     }
 
     /// Distance the commands asked for this episode (for the curriculum).
