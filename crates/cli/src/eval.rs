@@ -6,6 +6,7 @@ use std::path::PathBuf;
 use anyhow::{Context, Result, bail};
 use clap::Args;
 use dppo_locomotion::eval::{self, EvalCase, EvalRow, SuiteConfig};
+use dppo_locomotion::perturbation::Perturbation;
 use serde::Serialize;
 
 use crate::config::Config;
@@ -39,12 +40,30 @@ pub struct EvalArgs {
     /// each robot's simulated depth camera (as on the robot; ~1.6 ms per frame per env).
     #[arg(long, value_enum)]
     pub perception: Option<Perception>,
+    /// The suite: `default` (the terrain rows), or `robustness` (flat:0 and stairs_up:6, and
+    /// any `--terrain` given, each under every perturbation of docs/EVALUATION.md).
+    #[arg(long, value_enum, default_value_t = Suite::Default)]
+    pub suite: Suite,
+    /// Run every row under a perturbation, `NAME=VALUE` (e.g. `friction=0.3`, `payload=5`,
+    /// `latency_ms=40`, `push_forward=1.0`); repeatable, each one a set of rows (added to the
+    /// robustness suite's).
+    #[arg(long = "perturb", value_name = "NAME=VALUE")]
+    pub perturb: Vec<String>,
     /// Print one JSON object instead of a Markdown table.
     #[arg(long)]
     pub json: bool,
     /// Also write the JSON object to this file (written whole or not at all).
     #[arg(long, value_name = "FILE")]
     pub save_json: Option<PathBuf>,
+}
+
+/// `--suite`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum Suite {
+    /// Every terrain type at four levels (or the `--terrain` rows).
+    Default,
+    /// The robustness rows: every perturbation on flat:0 and stairs_up:6.
+    Robustness,
 }
 
 /// `--perception`.
@@ -172,7 +191,7 @@ pub fn run(args: &EvalArgs) -> Result<()> {
         None => {}
     }
     let robot = runtime::robot(&args.common)?;
-    let cases = parse_cases(&args.terrains, &cfg)?;
+    let (cases, perturbations) = suite_rows(args.suite, &args.terrains, &args.perturb, &cfg)?;
     let runner = load_policy(&cfg, &robot, &stem)?;
     let suite = SuiteConfig {
         cases,
@@ -187,6 +206,7 @@ pub fn run(args: &EvalArgs) -> Result<()> {
         },
         noise_scale: args.noise_scale,
         seed: cfg.seed,
+        perturbations,
     };
     let mut errors = ErrorSums::default();
     let height_scale = cfg.env.observations.height_scale;
@@ -228,6 +248,42 @@ pub fn run(args: &EvalArgs) -> Result<()> {
         print!("{}", markdown(&report));
     }
     Ok(())
+}
+
+/// The cases and perturbations of `suite` with the `--terrain` and `--perturb` options.
+pub(crate) fn suite_rows(
+    suite: Suite,
+    terrains: &[String],
+    perturb: &[String],
+    cfg: &Config,
+) -> Result<(Vec<EvalCase>, Vec<Perturbation>)> {
+    let mut extra = Vec::new();
+    for p in perturb {
+        extra.push(Perturbation::parse(p).map_err(|e| anyhow::anyhow!("--perturb {p}: {e}"))?);
+    }
+    Ok(match suite {
+        Suite::Default => (
+            parse_cases(terrains, cfg)?,
+            if extra.is_empty() {
+                vec![Perturbation::nominal()]
+            } else {
+                extra
+            },
+        ),
+        Suite::Robustness => {
+            let mut specs = vec!["flat:0".to_string(), "stairs_up:6".to_string()];
+            specs.extend(
+                terrains
+                    .iter()
+                    .filter(|t| !specs.contains(t))
+                    .cloned()
+                    .collect::<Vec<_>>(),
+            );
+            let mut perturbations = Perturbation::robustness_suite();
+            perturbations.extend(extra);
+            (parse_cases(&specs, cfg)?, perturbations)
+        }
+    })
 }
 
 /// `TYPE` or `TYPE:LEVEL` rows; none means the default suite of the run's terrain.
@@ -304,18 +360,32 @@ fn markdown(r: &Report<'_>) -> String {
             r.excused_contacts.join(", ")
         ));
     }
+    let perturbed = r.rows.iter().any(|row| row.perturbation != "nominal");
+    if perturbed {
+        s.push_str("| perturbation ");
+    }
     s.push_str("| terrain | level | parameter | episodes | success | 95 % CI | falls | fell later | distance (m) | err vx | err vy | err yaw |");
     if excused {
         s.push_str(" touched on tile | strict success | strict 95 % CI |");
     }
+    s.push('\n');
+    if perturbed {
+        s.push_str("| --- ");
+    }
     s.push_str(
-        "\n| --- | ---: | ---: | ---: | ---: | --- | ---: | ---: | ---: | ---: | ---: | ---: |",
+        "| --- | ---: | ---: | ---: | ---: | --- | ---: | ---: | ---: | ---: | ---: | ---: |",
     );
     if excused {
         s.push_str(" ---: | ---: | --- |");
     }
     s.push('\n');
     for row in r.rows {
+        if perturbed {
+            s.push_str(&match row.value {
+                Some(v) => format!("| {}={v} ", row.perturbation),
+                None => format!("| {} ", row.perturbation),
+            });
+        }
         s.push_str(&format!(
             "| {} | {} | {:.3} | {} | {:.2} | [{:.2}, {:.2}] | {:.2} | {} | {:.2} | {:.3} | {:.3} | {:.3} |",
             row.terrain,

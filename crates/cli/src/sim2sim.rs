@@ -68,6 +68,7 @@ pub fn run(args: &DeployArgs) -> Result<()> {
         commands: eval::DEFAULT_COMMANDS.to_vec(),
         noise_scale: 1.0,
         seed: cfg.seed,
+        perturbations: vec![dppo_locomotion::perturbation::Perturbation::nominal()],
     };
     let mut robots = Sim2Sim::new(bundle, cfg.env.perception.camera.clone());
     let t0 = std::time::Instant::now();
@@ -204,8 +205,10 @@ impl Sim2Sim {
                 robot.controller.reset();
                 robot.steps = 0;
             }
-            let frame =
-                (robot.steps % every == 0).then(|| robot.camera.capture(e.data_mut(), field, true));
+            let frame = robot
+                .steps
+                .is_multiple_of(every)
+                .then(|| robot.camera.capture(e.data_mut(), field, true));
             robot.steps += 1;
             let m = measured_state(e.data(), index);
             let state = RobotState {
@@ -251,6 +254,14 @@ mod tests {
 
     use super::*;
 
+    fn max_abs_diff(a: &[f32], b: &[f32]) -> f32 {
+        assert_eq!(a.len(), b.len());
+        a.iter()
+            .zip(b)
+            .map(|(x, y)| (x - y).abs())
+            .fold(0.0, f32::max)
+    }
+
     /// Regression: the controller's 18 joint actions were written at a stride of 18 into the
     /// env's rows of 19 (the phase-rate action), so every robot but the first was driven by a
     /// neighbour's shifted action and fell. Here every shipped policy drives several envs
@@ -290,6 +301,7 @@ mod tests {
             commands: eval::DEFAULT_COMMANDS.to_vec(),
             noise_scale: 1.0,
             seed: 5,
+            perturbations: vec![dppo_locomotion::perturbation::Perturbation::nominal()],
         };
         let mut robots = Sim2Sim::new(bundle, cfg.env.perception.camera.clone());
         // The controllers' targets and clock rates of the last step, per env.
@@ -389,13 +401,4 @@ mod tests {
             "{name}: {rows:?}"
         );
     }
-}
-
-#[cfg(test)]
-fn max_abs_diff(a: &[f32], b: &[f32]) -> f32 {
-    assert_eq!(a.len(), b.len());
-    a.iter()
-        .zip(b)
-        .map(|(x, y)| (x - y).abs())
-        .fold(0.0, f32::max)
 }

@@ -442,6 +442,7 @@ pub(crate) fn evaluate(
         commands: eval::DEFAULT_COMMANDS.to_vec(),
         noise_scale,
         seed: cfg.seed,
+        perturbations: vec![dppo_locomotion::perturbation::Perturbation::nominal()],
     };
     let rows = eval::evaluate(&cfg.env, &cfg.terrain, robot, &suite, |obs, actions| {
         runner

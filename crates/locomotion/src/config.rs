@@ -160,6 +160,22 @@ impl EnvConfig {
                 "env.domain_rand.push_interval_s",
                 self.domain_rand.push_interval_s,
             ),
+            (
+                "env.domain_rand.com_offset[0]",
+                self.domain_rand.com_offset[0],
+            ),
+            (
+                "env.domain_rand.com_offset[1]",
+                self.domain_rand.com_offset[1],
+            ),
+            (
+                "env.domain_rand.com_offset[2]",
+                self.domain_rand.com_offset[2],
+            ),
+            (
+                "env.domain_rand.pd_gain_scale",
+                self.domain_rand.pd_gain_scale,
+            ),
         ];
         for (name, [lo, hi]) in ranges {
             if !(lo <= hi && lo.is_finite() && hi.is_finite()) {
@@ -198,8 +214,34 @@ impl EnvConfig {
         if self.gait.phase_rate_per_swing && self.gait.phase_rate_action.is_none() {
             return Err("env.gait.phase_rate_per_swing needs env.gait.phase_rate_action".into());
         }
-        if self.domain_rand.friction[0] < 0.0 || self.domain_rand.motor_strength[0] < 0.0 {
-            return Err("env.domain_rand.friction and motor_strength must be ≥ 0".into());
+        let dr = &self.domain_rand;
+        for (name, lo) in [
+            ("env.domain_rand.friction", dr.friction[0]),
+            ("env.domain_rand.motor_strength", dr.motor_strength[0]),
+        ] {
+            if lo < 0.0 {
+                return Err(format!("{name} must be ≥ 0 (got a lower end of {lo})"));
+            }
+        }
+        if dr.pd_gain_scale[0] <= 0.0 {
+            return Err(format!(
+                "env.domain_rand.pd_gain_scale must be > 0 (got a lower end of {})",
+                dr.pd_gain_scale[0]
+            ));
+        }
+        if !(dr.push_vel_xy >= 0.0 && dr.push_vel_xy.is_finite()) {
+            return Err(format!(
+                "env.domain_rand.push_vel_xy must be ≥ 0 (got {})",
+                dr.push_vel_xy
+            ));
+        }
+        let [lo, hi] = dr.action_latency_steps;
+        let most = MAX_LATENCY_POLICY_STEPS * self.decimation;
+        if lo > hi || hi > most {
+            return Err(format!(
+                "env.domain_rand.action_latency_steps must be [lo, hi] with lo ≤ hi ≤ {most} \
+                 physics steps ({MAX_LATENCY_POLICY_STEPS} policy steps, the action buffer; got [{lo}, {hi}])"
+            ));
         }
         if self.domain_rand.num_variants == 0 {
             return Err("env.domain_rand.num_variants must be ≥ 1".into());
@@ -510,8 +552,14 @@ pub struct DomainRandConfig {
     pub friction: Range,
     /// Mass added to the base (kg).
     pub added_mass: Range,
-    /// Friction and added mass live in the MuJoCo model, which the envs share; we build this many
-    /// model variants (legged_gym's friction buckets) and each env draws one at reset.
+    /// Offset of the base's centre of mass along its body x, y and z (m), each drawn from its
+    /// range (Isaac Lab: ±5 cm); `[0, 0]` leaves an axis alone.
+    pub com_offset: [Range; 3],
+    /// Scale of the PD gains, stiffness and damping together (1 is the robot's gains).
+    pub pd_gain_scale: Range,
+    /// Friction, added mass, centre of mass and PD gains live in the MuJoCo model, which the
+    /// envs share; we build this many model variants (legged_gym's friction buckets) and each
+    /// env draws one at reset.
     pub num_variants: usize,
     /// Scale of every PD torque (motor strength; also scales the gains).
     pub motor_strength: Range,
@@ -519,8 +567,32 @@ pub struct DomainRandConfig {
     pub push_interval_s: Range,
     /// Largest planar velocity change of a push (m/s).
     pub push_vel_xy: f64,
-    /// Action latency, in physics steps, drawn per episode (inclusive).
+    /// Which way a push goes: `random` (each planar axis uniform in ±`push_vel_xy`, as
+    /// legged_gym), or exactly `push_vel_xy` along the robot's heading (`forward`) or to its
+    /// left (`sideways`).
+    pub push_direction: PushDirection,
+    /// Pushes per episode at most (0: no limit).
+    pub max_pushes: usize,
+    /// Action latency, in physics steps, drawn per episode (inclusive): a new action reaches
+    /// the motors this many physics steps after the policy gave it. At most
+    /// [`MAX_LATENCY_POLICY_STEPS`] policy steps.
     pub action_latency_steps: [usize; 2],
+}
+
+/// The longest action latency the drives buffer, in policy steps.
+pub const MAX_LATENCY_POLICY_STEPS: usize = 4;
+
+/// The direction of a push (`env.domain_rand.push_direction`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum PushDirection {
+    /// Each planar axis uniform in ±`push_vel_xy` (world frame).
+    #[default]
+    Random,
+    /// `push_vel_xy` along the robot's heading.
+    Forward,
+    /// `push_vel_xy` to the robot's left.
+    Sideways,
 }
 
 impl Default for DomainRandConfig {
@@ -529,10 +601,14 @@ impl Default for DomainRandConfig {
             enabled: true,
             friction: [0.5, 1.25],
             added_mass: [-1.0, 1.0],
+            com_offset: [[0.0, 0.0]; 3],
+            pd_gain_scale: [1.0, 1.0],
             num_variants: 8,
             motor_strength: [0.9, 1.1],
             push_interval_s: [10.0, 15.0],
             push_vel_xy: 1.0,
+            push_direction: PushDirection::Random,
+            max_pushes: 0,
             action_latency_steps: [0, 2],
         }
     }

@@ -1,9 +1,10 @@
 //! Domain randomisation.
 //!
-//! Friction and base mass are parameters of the MuJoCo *model*, which all envs share, so they are
-//! randomised over a fixed set of model variants (legged_gym's "friction buckets"): each variant
-//! is a copy of the model with its own friction and added mass, and an env switches to a randomly
-//! drawn variant at every reset. Motor strength, pushes and action latency are per-env state.
+//! Friction, base mass, the base's centre of mass and the PD gains are parameters of the MuJoCo
+//! *model*, which all envs share, so they are randomised over a fixed set of model variants
+//! (legged_gym's "friction buckets"): each variant is a copy of the model with its own values,
+//! and an env switches to a randomly drawn variant at every reset. Motor strength, pushes and
+//! action latency are per-env state.
 
 use std::sync::Arc;
 
@@ -12,8 +13,9 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 use crate::commands::uniform;
-use crate::config::DomainRandConfig;
+use crate::config::{DomainRandConfig, PushDirection};
 use crate::error::Result;
+use crate::robot::{Drive, RobotIndex};
 
 /// One physics variant of the model.
 pub struct Variant {
@@ -23,12 +25,29 @@ pub struct Variant {
     pub friction: f64,
     /// Mass added to the base (kg).
     pub added_mass: f64,
+    /// Offset of the base's centre of mass in its body frame (m).
+    pub com_offset: [f64; 3],
+    /// Scale of every joint's PD gains. Position actuators carry it in the model; for motors
+    /// and applied torques the env's PD law multiplies its stiffness by it
+    /// ([`Variant::stiffness_scale`]), the damping is in the model.
+    pub pd_gain_scale: f64,
+}
+
+impl Variant {
+    /// The factor the env's own PD law applies to a joint's stiffness under this variant (the
+    /// model's gains already carry it for a position actuator).
+    pub fn stiffness_scale(&self, drive: Drive) -> f64 {
+        match drive {
+            Drive::Position { .. } => 1.0,
+            Drive::Motor { .. } | Drive::Applied => self.pd_gain_scale,
+        }
+    }
 }
 
 /// Builds the variants. Without randomisation there is one, the model as it is.
 pub fn build_variants(
     base: MjModel,
-    base_body: usize,
+    index: &RobotIndex,
     cfg: &DomainRandConfig,
     seed: u64,
 ) -> Result<Vec<Variant>> {
@@ -37,26 +56,61 @@ pub fn build_variants(
             model: Arc::new(base),
             friction: 1.0,
             added_mass: 0.0,
+            com_offset: [0.0; 3],
+            pd_gain_scale: 1.0,
         }]);
     }
     let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x5eed_d0a1);
+    // The centre of mass and the gains came later: their own stream, so that the friction and
+    // mass of every variant are what they were before them.
+    let mut later = ChaCha8Rng::seed_from_u64(seed ^ 0xc0ff_5ca1);
     let mut out = Vec::with_capacity(cfg.num_variants);
     for _ in 0..cfg.num_variants {
         let mut m = base.clone();
         let friction = uniform(&mut rng, cfg.friction);
         let added_mass = uniform(&mut rng, cfg.added_mass);
+        let com_offset = cfg.com_offset.map(|r| uniform(&mut later, r));
+        let pd_gain_scale = uniform(&mut later, cfg.pd_gain_scale);
         // A contact's friction is the larger of its two geoms'; setting all makes it exact.
         for f in m.geom_friction_mut() {
             f[0] = friction;
         }
-        m.body_mass_mut()[base_body] += added_mass;
+        let b = index.base_body;
+        m.body_mass_mut()[b] += added_mass;
+        for (p, o) in m.body_ipos_mut()[b].iter_mut().zip(com_offset) {
+            *p += o;
+        }
+        if pd_gain_scale != 1.0 {
+            scale_gains(&mut m, index, pd_gain_scale);
+        }
         out.push(Variant {
             model: Arc::new(m),
             friction,
             added_mass,
+            com_offset,
+            pd_gain_scale,
         });
     }
     Ok(out)
+}
+
+/// Scales the stiffness and damping the model holds for the driven joints: a position
+/// actuator's gain and bias, a motor's or applied torque's joint damping.
+fn scale_gains(m: &mut MjModel, index: &RobotIndex, s: f64) {
+    for j in &index.joints {
+        match j.drive {
+            Drive::Position { actuator: a } => {
+                // SAFETY: plain numeric parameters of an existing actuator; no sizes change.
+                unsafe {
+                    m.actuator_gainprm_mut()[a][0] *= s;
+                }
+                let b = &mut m.actuator_biasprm_mut()[a];
+                b[1] *= s;
+                b[2] *= s;
+            }
+            Drive::Motor { .. } | Drive::Applied => m.dof_damping_mut()[j.dof] *= s,
+        }
+    }
 }
 
 /// Per-episode draws of one env.
@@ -88,12 +142,23 @@ pub fn draw<R: Rng>(
             steps_to_push: usize::MAX,
         };
     }
+    // A range of one value draws nothing (as `uniform`), so that a fixed perturbation leaves
+    // the env's stream, and with it spawn points, headings and commands, as without it.
+    let [lo, hi] = cfg.action_latency_steps;
     EpisodeDraw {
-        variant: rng.random_range(0..num_variants),
+        variant: if num_variants > 1 {
+            rng.random_range(0..num_variants)
+        } else {
+            0
+        },
         motor_strength: (0..num_joints)
             .map(|_| uniform(rng, cfg.motor_strength))
             .collect(),
-        latency_steps: rng.random_range(cfg.action_latency_steps[0]..=cfg.action_latency_steps[1]),
+        latency_steps: if hi > lo {
+            rng.random_range(lo..=hi)
+        } else {
+            lo
+        },
         steps_to_push: push_interval(cfg, step_dt, rng),
     }
 }
@@ -103,12 +168,15 @@ pub fn push_interval<R: Rng>(cfg: &DomainRandConfig, step_dt: f64, rng: &mut R) 
     ((uniform(rng, cfg.push_interval_s) / step_dt).round() as usize).max(1)
 }
 
-/// A push: a random planar velocity change of the base (m/s).
-pub fn push<R: Rng>(cfg: &DomainRandConfig, rng: &mut R) -> [f64; 2] {
-    [
-        uniform(rng, [-cfg.push_vel_xy, cfg.push_vel_xy]),
-        uniform(rng, [-cfg.push_vel_xy, cfg.push_vel_xy]),
-    ]
+/// A push: a planar velocity change of the base (m/s, world frame) for a robot heading `yaw`.
+pub fn push<R: Rng>(cfg: &DomainRandConfig, yaw: f64, rng: &mut R) -> [f64; 2] {
+    let v = cfg.push_vel_xy;
+    let (s, c) = yaw.sin_cos();
+    match cfg.push_direction {
+        PushDirection::Random => [uniform(rng, [-v, v]), uniform(rng, [-v, v])],
+        PushDirection::Forward => [v * c, v * s],
+        PushDirection::Sideways => [-v * s, v * c],
+    }
 }
 
 #[cfg(test)]
@@ -133,7 +201,7 @@ mod tests {
             );
             let secs = d.steps_to_push as f64 * 0.02;
             assert!(secs >= cfg.push_interval_s[0] - 0.01 && secs <= cfg.push_interval_s[1] + 0.01);
-            let p = push(&cfg, &mut rng);
+            let p = push(&cfg, 0.3, &mut rng);
             assert!(p.iter().all(|v| v.abs() <= cfg.push_vel_xy));
         }
     }

@@ -14,6 +14,7 @@ use serde::Serialize;
 use crate::config::EnvConfig;
 use crate::env::{LocomotionEnv, TRACKING_ERROR_NAMES};
 use crate::error::{Error, Result};
+use crate::perturbation::{PUSH_WINDOW_S, Perturbation};
 use crate::robot::RobotDescription;
 
 /// One row of the suite: a terrain type on one level.
@@ -38,6 +39,9 @@ pub struct SuiteConfig {
     pub noise_scale: f64,
     /// Seed of the env (spawn points, headings, noise).
     pub seed: u64,
+    /// The perturbations each case runs under, one row per case and perturbation
+    /// (perturbation-major); `[nominal]` for the plain suite.
+    pub perturbations: Vec<Perturbation>,
 }
 
 /// The default commands: straight ahead at three speeds, all fast enough to leave the tile.
@@ -79,6 +83,10 @@ pub struct TrackingError {
 /// The summary of one row.
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct EvalRow {
+    /// The perturbation the row ran under (`nominal`, `friction`, …; docs/EVALUATION.md).
+    pub perturbation: String,
+    /// Its value (`null` for `nominal`).
+    pub value: Option<f64>,
     /// Terrain type, as the config names it (`stairs_up`, …).
     pub terrain: String,
     /// Level.
@@ -202,6 +210,37 @@ pub fn evaluate_with_env<P>(
 where
     P: FnMut(&mut LocomotionEnv, &mut [f32]) -> std::result::Result<(), String>,
 {
+    if suite.perturbations.is_empty() {
+        return Err(Error::Config(
+            "evaluation needs at least one perturbation (`nominal` for none)".into(),
+        ));
+    }
+    let mut rows = Vec::new();
+    for p in &suite.perturbations {
+        rows.extend(evaluate_perturbed(
+            env_cfg,
+            terrain,
+            robot,
+            suite,
+            p,
+            &mut policy,
+        )?);
+    }
+    Ok(rows)
+}
+
+/// The suite's cases under one perturbation.
+fn evaluate_perturbed<P>(
+    env_cfg: &EnvConfig,
+    terrain: &TerrainConfig,
+    robot: &RobotDescription,
+    suite: &SuiteConfig,
+    perturbation: &Perturbation,
+    policy: &mut P,
+) -> Result<Vec<EvalRow>>
+where
+    P: FnMut(&mut LocomotionEnv, &mut [f32]) -> std::result::Result<(), String>,
+{
     if suite.cases.is_empty() || suite.episodes == 0 || suite.commands.is_empty() {
         return Err(Error::Config(
             "evaluation needs at least one case, one episode and one command".into(),
@@ -243,7 +282,10 @@ where
         tiles.extend(std::iter::repeat_n((case.level, column), suite.episodes));
     }
     let n = tiles.len();
-    let cfg = eval_env_config(env_cfg, n, suite.noise_scale);
+    let mut cfg = eval_env_config(env_cfg, n, suite.noise_scale);
+    perturbation
+        .apply(&mut cfg)
+        .map_err(|e| Error::Config(format!("--perturb {}: {e}", perturbation.label())))?;
     let curriculum_cfg = CurriculumConfig {
         enabled: false,
         max_init_level: 0,
@@ -285,7 +327,10 @@ where
         .zip(first.chunks(suite.episodes))
         .map(|(case, eps)| {
             let eps: Vec<&EpisodeInfo> = eps.iter().flatten().collect();
-            summarise(case, terrain, &eps, step_dt, success_distance)
+            let mut row = summarise(case, terrain, &eps, step_dt, success_distance, perturbation);
+            row.perturbation = perturbation.kind.name.to_string();
+            row.value = perturbation.value;
+            row
         })
         .collect())
 }
@@ -303,6 +348,7 @@ fn summarise(
     eps: &[&EpisodeInfo],
     step_dt: f64,
     success_distance: f64,
+    perturbation: &Perturbation,
 ) -> EvalRow {
     let n = eps.len();
     let mean = |f: &dyn Fn(&EpisodeInfo) -> f64| {
@@ -329,13 +375,20 @@ fn summarise(
     let count = |p: &dyn Fn(&EpisodeInfo) -> bool| eps.iter().filter(|e| p(e)).count();
     let stable = |e: &EpisodeInfo| e.end != EpisodeEnd::Unstable;
     let fell = |e: &EpisodeInfo| e.end == EpisodeEnd::Terminated;
-    let successes = count(&|e| stable(e) && left_tile(e));
+    // A push row also asks for no fall in the window after the push, on the tile or past it.
+    let survived_push = |e: &EpisodeInfo| match perturbation.push_time_s() {
+        Some(t) => !(fell(e) && (e.length as f64 * step_dt) < t + PUSH_WINDOW_S),
+        None => true,
+    };
+    let successes = count(&|e| stable(e) && left_tile(e) && survived_push(e));
     let falls = count(&|e| fell(e) && !left_tile(e));
     let falls_after = count(&|e| fell(e) && left_tile(e));
-    let strict_successes = count(&|e| stable(e) && left_tile_strictly(e));
+    let strict_successes = count(&|e| stable(e) && left_tile_strictly(e) && survived_push(e));
     let touches = count(&|e| extra(e, "excused_touch") > 0.0 && !left_tile_strictly(e));
     let [vx, vy, yaw] = TRACKING_ERROR_NAMES.map(|name| mean(&|e| extra(e, name)));
     EvalRow {
+        perturbation: String::new(),
+        value: None,
         terrain: type_name(case.terrain).to_string(),
         level: case.level,
         parameter: parameter(terrain.tile_params(case.terrain, case.level)),
@@ -435,7 +488,14 @@ mod tests {
             episode(EpisodeEnd::Unstable, 5.0, 5.0),
         ];
         let eps: Vec<&EpisodeInfo> = eps.iter().collect();
-        let row = summarise(&case, &t, &eps, 0.02, 0.5 * t.tile_length);
+        let row = summarise(
+            &case,
+            &t,
+            &eps,
+            0.02,
+            0.5 * t.tile_length,
+            &Perturbation::nominal(),
+        );
         assert_eq!(row.episodes, 6);
         assert!((row.success_rate - 3.0 / 6.0).abs() < 1e-12, "{row:?}");
         assert!((row.fall_rate - 1.0 / 6.0).abs() < 1e-12, "{row:?}");
@@ -444,6 +504,43 @@ mod tests {
         assert!((row.mean_distance_m - 26.0 / 6.0).abs() < 1e-12, "{row:?}");
         assert_eq!(row.strict_success_rate, row.success_rate);
         assert_eq!(row.excused_touches_on_tile, 0);
+    }
+
+    /// A push row (pushed at 5 s) counts a crossing only if the robot did not fall in the 5 s
+    /// after the push, wherever it was; a fall later is a crossing as in any row.
+    #[test]
+    fn a_push_row_fails_a_fall_within_five_seconds_of_the_push() {
+        let t = TerrainConfig::default();
+        let case = EvalCase {
+            terrain: TerrainType::Flat,
+            level: 0,
+        };
+        let at = |end: EpisodeEnd, seconds: f64| {
+            let mut e = episode(end, 9.0, 9.0);
+            e.length = (seconds / 0.02) as usize;
+            e
+        };
+        let eps = [
+            // Crossed, fell 2 s after the push.
+            at(EpisodeEnd::Terminated, 7.0),
+            // Crossed, fell 6 s after the push.
+            at(EpisodeEnd::Terminated, 11.0),
+            // Crossed and caught the push.
+            at(EpisodeEnd::TimeOut, 20.0),
+        ];
+        let eps: Vec<&EpisodeInfo> = eps.iter().collect();
+        let push = Perturbation::parse("push_forward=1.0").unwrap();
+        let row = summarise(&case, &t, &eps, 0.02, 0.5 * t.tile_length, &push);
+        assert!((row.success_rate - 2.0 / 3.0).abs() < 1e-12, "{row:?}");
+        let row = summarise(
+            &case,
+            &t,
+            &eps,
+            0.02,
+            0.5 * t.tile_length,
+            &Perturbation::nominal(),
+        );
+        assert_eq!(row.success_rate, 1.0);
     }
 
     #[test]
@@ -474,7 +571,14 @@ mod tests {
             },
         ];
         let eps: Vec<&EpisodeInfo> = eps.iter().collect();
-        let row = summarise(&case, &t, &eps, 0.02, 0.5 * t.tile_length);
+        let row = summarise(
+            &case,
+            &t,
+            &eps,
+            0.02,
+            0.5 * t.tile_length,
+            &Perturbation::nominal(),
+        );
         assert!((row.success_rate - 3.0 / 4.0).abs() < 1e-12, "{row:?}");
         assert!(
             (row.strict_success_rate - 2.0 / 4.0).abs() < 1e-12,

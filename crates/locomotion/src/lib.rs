@@ -16,6 +16,7 @@ pub mod domain_rand;
 pub mod env;
 pub mod eval;
 pub mod mirror;
+pub mod perturbation;
 pub mod render;
 pub mod rewards;
 

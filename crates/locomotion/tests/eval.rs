@@ -21,6 +21,7 @@ fn suite() -> SuiteConfig {
         commands: eval::DEFAULT_COMMANDS.to_vec(),
         noise_scale: 0.0,
         seed: 3,
+        perturbations: vec![dppo_locomotion::perturbation::Perturbation::nominal()],
     }
 }
 

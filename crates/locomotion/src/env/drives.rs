@@ -6,6 +6,8 @@ use std::sync::Arc;
 
 use mujoco_rs::prelude::*;
 
+use crate::config::MAX_LATENCY_POLICY_STEPS;
+use crate::domain_rand::Variant;
 use crate::robot::{Drive, JointIndex, RobotIndex};
 
 /// Actions, targets and the torques commanded for the actuated joints (policy order).
@@ -17,8 +19,9 @@ pub struct Drives {
     pub last_action: Vec<f64>,
     /// PD targets of this step's action.
     pub target: Vec<f64>,
-    /// PD targets of the previous action (what a delayed sub-step still tracks).
-    pub prev_target: Vec<f64>,
+    /// PD targets of the previous actions, newest first (`earlier[0]` is the last step's):
+    /// what a sub-step still tracks while a new action is delayed.
+    earlier: Vec<Vec<f64>>,
     /// Torque the last sub-step commanded per joint (0 for MuJoCo position actuators, whose
     /// force MuJoCo computes).
     pub applied: Vec<f64>,
@@ -32,7 +35,7 @@ impl Drives {
             action: vec![0.0; n],
             last_action: vec![0.0; n],
             target: q_default.to_vec(),
-            prev_target: q_default.to_vec(),
+            earlier: vec![q_default.to_vec(); MAX_LATENCY_POLICY_STEPS],
             applied: vec![0.0; n],
         }
     }
@@ -40,7 +43,9 @@ impl Drives {
     /// Back to rest at the default pose (a reset).
     pub fn reset(&mut self, q_default: &[f64]) {
         self.target.copy_from_slice(q_default);
-        self.prev_target.copy_from_slice(q_default);
+        for t in &mut self.earlier {
+            t.copy_from_slice(q_default);
+        }
         self.action.iter_mut().for_each(|a| *a = 0.0);
         self.last_action.iter_mut().for_each(|a| *a = 0.0);
         self.applied.iter_mut().for_each(|a| *a = 0.0);
@@ -50,7 +55,10 @@ impl Drives {
     /// targets kept as the previous ones.
     pub fn set_action(&mut self, action: &[f32], clip: f64, q_default: &[f64], scale: f64) {
         std::mem::swap(&mut self.last_action, &mut self.action);
-        std::mem::swap(&mut self.prev_target, &mut self.target);
+        // The oldest buffered targets become this step's buffer; this step's become the newest
+        // earlier ones.
+        self.earlier.rotate_right(1);
+        std::mem::swap(&mut self.earlier[0], &mut self.target);
         debug_assert_eq!(action.len(), self.action.len());
         for (i, (&raw, a)) in action.iter().zip(self.action.iter_mut()).enumerate() {
             let clipped = (raw as f64).clamp(-clip, clip);
@@ -59,27 +67,50 @@ impl Drives {
         }
     }
 
-    /// PD control of every driven joint for one physics sub-step: `delayed` sub-steps (the
-    /// episode's latency) still track the previous targets; held joints track their defaults.
+    /// The targets that physics sub-step `sub` of this policy step tracks when a new action
+    /// reaches the motors `latency` physics steps after it was given (`decimation` sub-steps
+    /// per policy step): the newest action that has arrived by then ([`Self::apply`]'s rule).
+    #[cfg(test)]
+    fn target_at(&self, sub: usize, latency: usize, decimation: usize) -> &[f64] {
+        match actions_behind(sub, latency, decimation) {
+            0 => &self.target,
+            k => &self.earlier[(k - 1).min(self.earlier.len() - 1)],
+        }
+    }
+
+    /// PD control of every driven joint for physics sub-step `sub` of a policy step of
+    /// `decimation`: each tracks [`Self::target_at`] under the episode's `latency`, with its
+    /// motor's strength and the model variant's stiffness scale; held joints track their
+    /// defaults.
+    #[allow(clippy::too_many_arguments)]
     pub fn apply(
         &mut self,
         data: &mut MjData<Arc<MjModel>>,
         index: &RobotIndex,
-        delayed: bool,
+        sub: usize,
+        latency: usize,
+        decimation: usize,
         motor_strength: &[f64],
+        variant: &Variant,
     ) {
+        let targets = match actions_behind(sub, latency, decimation) {
+            0 => &self.target,
+            k => &self.earlier[(k - 1).min(self.earlier.len() - 1)],
+        };
         for (i, j) in index.joints.iter().enumerate() {
-            let target = if delayed {
-                self.prev_target[i]
-            } else {
-                self.target[i]
-            };
-            self.applied[i] = drive(data, j, target, motor_strength[i]);
+            let strength = motor_strength[i] * variant.stiffness_scale(j.drive);
+            self.applied[i] = drive(data, j, targets[i], strength);
         }
         for j in &index.held {
             drive(data, j, j.default, 1.0);
         }
     }
+}
+
+/// How many actions behind the newest one sub-step `sub` is under `latency` physics steps: the
+/// newest action `a_t` arrives at physics step `t · decimation + latency`.
+fn actions_behind(sub: usize, latency: usize, decimation: usize) -> usize {
+    latency.saturating_sub(sub).div_ceil(decimation.max(1))
 }
 
 /// Drives joint `j` towards `target` with the motor's `strength`; the torque it commanded.
@@ -119,12 +150,46 @@ mod tests {
         assert_eq!(d.target, vec![0.1 + 0.375, -0.5]);
         d.set_action(&[-1.0, 0.4], 1.5, &q0, 0.25);
         assert_eq!(d.last_action, vec![1.5, 0.0]);
-        assert_eq!(d.prev_target, vec![0.1 + 0.375, -0.5]);
+        assert_eq!(d.earlier[0], vec![0.1 + 0.375, -0.5]);
         assert!((d.target[1] - (-0.5 + 0.1)).abs() < 1e-6);
         d.reset(&q0);
         assert_eq!(
             (d.action.clone(), d.target.clone()),
             (vec![0.0; 2], q0.to_vec())
         );
+    }
+}
+
+#[cfg(test)]
+mod latency_tests {
+    use super::*;
+
+    /// A sub-step tracks the newest action that has reached the motors: with 4 sub-steps a
+    /// policy step, a latency of 2 physics steps delays the first two sub-steps by one action,
+    /// a latency of 8 (two policy steps) every sub-step by two, 6 the first two by two and the
+    /// last two by one.
+    #[test]
+    fn a_delayed_sub_step_tracks_the_action_that_has_arrived() {
+        let q0 = [0.0];
+        let mut d = Drives::new(&q0);
+        for a in [1.0, 2.0, 3.0] {
+            d.set_action(&[a], 10.0, &q0, 1.0);
+        }
+        let at = |d: &Drives, sub, latency| d.target_at(sub, latency, 4)[0];
+        assert_eq!((0..4).map(|s| at(&d, s, 0)).collect::<Vec<_>>(), [3.0; 4]);
+        assert_eq!(
+            (0..4).map(|s| at(&d, s, 2)).collect::<Vec<_>>(),
+            [2.0, 2.0, 3.0, 3.0]
+        );
+        assert_eq!((0..4).map(|s| at(&d, s, 4)).collect::<Vec<_>>(), [2.0; 4]);
+        assert_eq!(
+            (0..4).map(|s| at(&d, s, 6)).collect::<Vec<_>>(),
+            [1.0, 1.0, 2.0, 2.0]
+        );
+        assert_eq!((0..4).map(|s| at(&d, s, 8)).collect::<Vec<_>>(), [1.0; 4]);
+        // Before any action arrived, the default pose.
+        assert_eq!(at(&d, 0, 16), 0.0);
+        d.reset(&q0);
+        assert_eq!(at(&d, 0, 8), 0.0);
     }
 }

@@ -121,7 +121,7 @@ impl LocomotionEnv {
                     .map_or_else(|| format!("body{b}"), str::to_string)
             })
             .collect();
-        let variants = build_variants(model, index.base_body, &cfg.domain_rand, seed)?;
+        let variants = build_variants(model, &index, &cfg.domain_rand, seed)?;
         let layout = ObsLayout {
             joints: index.joints.len(),
             feet: index.feet.len(),

@@ -137,6 +137,8 @@ pub struct EnvState {
     velocity_window: VelocityWindow,
     last_push: [f64; 2],
     since_push: f64,
+    /// Pushes this episode.
+    pushes: usize,
     scan_noise: ScanNoise,
     /// The camera and elevation map behind `scan` (with `env.perception.source =
     /// "elevation-map"`).
@@ -207,6 +209,7 @@ impl EnvState {
             velocity_window: VelocityWindow::new(world.max_cycle_steps),
             last_push: [0.0; 2],
             since_push: 1e3,
+            pushes: 0,
             scan_noise: ScanNoise::default(),
             map_scan: (world.cfg.perception.source == ScanSource::ElevationMap).then(|| {
                 MapScan::new(
@@ -380,8 +383,11 @@ impl EnvState {
         self.drives.apply(
             &mut self.data,
             &world.index,
-            0 < self.draw.latency_steps,
+            0,
+            self.draw.latency_steps,
+            cfg.decimation,
             &self.draw.motor_strength,
+            &world.variants[self.draw.variant],
         );
         self.drives.applied.iter_mut().for_each(|a| *a = 0.0);
         self.data.forward();
@@ -402,6 +408,7 @@ impl EnvState {
         self.last_qd.iter_mut().for_each(|a| *a = 0.0);
         self.last_push = [0.0; 2];
         self.since_push = 1e3;
+        self.pushes = 0;
         self.scan_noise.reset(&cfg.scan_noise, &mut self.rng);
         if let Some(m) = &mut self.map_scan {
             m.reset(self.spawn[0], self.spawn[1]);
@@ -473,8 +480,11 @@ impl EnvState {
             self.drives.apply(
                 &mut self.data,
                 &world.index,
-                sub < self.draw.latency_steps,
+                sub,
+                self.draw.latency_steps,
+                cfg.decimation,
                 &self.draw.motor_strength,
+                &world.variants[self.draw.variant],
             );
             self.data.step();
         }
@@ -661,7 +671,15 @@ impl EnvState {
             return;
         }
         let dr = &world.cfg.domain_rand;
-        let p = domain_rand::push(dr, &mut self.rng);
+        if dr.max_pushes > 0 && self.pushes >= dr.max_pushes {
+            self.draw.steps_to_push = usize::MAX;
+            return;
+        }
+        let a = world.index.base_qpos + 3;
+        let [w, x, y, z] = [0, 1, 2, 3].map(|k| self.data.qpos()[a + k]);
+        let yaw = (2.0 * (w * z + x * y)).atan2(1.0 - 2.0 * (y * y + z * z));
+        let p = domain_rand::push(dr, yaw, &mut self.rng);
+        self.pushes += 1;
         let d = world.index.base_dof;
         let qvel = self.data.qvel_mut();
         qvel[d] += p[0];
