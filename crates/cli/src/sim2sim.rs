@@ -43,6 +43,12 @@ pub struct DeployArgs {
     /// Episodes per row.
     #[arg(long, default_value_t = 4)]
     pub episodes: usize,
+    /// The suite: `default` (the terrain rows) or `robustness` (as `dppo eval --suite`).
+    #[arg(long, value_enum, default_value_t = crate::eval::Suite::Default)]
+    pub suite: crate::eval::Suite,
+    /// Run every row under a perturbation, `NAME=VALUE` (as `dppo eval --perturb`).
+    #[arg(long = "perturb", value_name = "NAME=VALUE")]
+    pub perturb: Vec<String>,
     /// Physics step (s); the PD loop runs at this rate, the controller at the policy rate.
     #[arg(long, default_value_t = 0.001)]
     pub physics_dt: f64,
@@ -61,14 +67,15 @@ pub fn run(args: &DeployArgs) -> Result<()> {
     let runner = load_policy(&cfg, &robot, &stem)?;
     let bundle = crate::deploy::bundle(&cfg, &robot, &runner, &stem)?;
     let sim = sim_config(&cfg, bundle.deploy(), args.physics_dt)?;
-    let cases = crate::eval::parse_cases(&args.terrains, &cfg)?;
+    let (cases, perturbations) =
+        crate::eval::suite_rows(args.suite, &args.terrains, &args.perturb, &cfg)?;
     let suite = SuiteConfig {
         cases,
         episodes: args.episodes.max(1),
         commands: eval::DEFAULT_COMMANDS.to_vec(),
         noise_scale: 1.0,
         seed: cfg.seed,
-        perturbations: vec![dppo_locomotion::perturbation::Perturbation::nominal()],
+        perturbations,
     };
     let mut robots = Sim2Sim::new(bundle, cfg.env.perception.camera.clone());
     let t0 = std::time::Instant::now();
@@ -101,11 +108,17 @@ pub fn run(args: &DeployArgs) -> Result<()> {
             args.physics_dt,
             sim.env.decimation
         );
-        println!("| terrain | level | episodes | success | falls | distance (m) | err vx |");
-        println!("| --- | ---: | ---: | ---: | ---: | ---: | ---: |");
+        println!(
+            "| perturbation | terrain | level | episodes | success | falls | distance (m) | err vx |"
+        );
+        println!("| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: |");
         for r in &rows {
             println!(
-                "| {} | {} | {} | {:.2} | {:.2} | {:.2} | {:.3} |",
+                "| {} | {} | {} | {} | {:.2} | {:.2} | {:.2} | {:.3} |",
+                match r.value {
+                    Some(v) => format!("{}={v}", r.perturbation),
+                    None => r.perturbation.clone(),
+                },
                 r.terrain,
                 r.level,
                 r.episodes,

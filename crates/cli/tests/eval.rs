@@ -203,3 +203,113 @@ fn training_logs_the_suite_every_eval_interval_and_plot_draws_the_curves() {
         "{err}"
     );
 }
+
+/// `--perturb` runs every row under a perturbation, and the JSON rows name it; the robustness
+/// suite runs its rows on flat:0 and stairs_up:6 plus the `--terrain` given; an unknown
+/// perturbation, a value out of range or one the env cannot apply is a one-line error.
+#[test]
+fn perturbed_rows_name_their_perturbation_and_bad_ones_are_one_line_errors() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = dir.path().join("run");
+    tiny_run(&run);
+    let run_s = run.to_str().unwrap();
+    let o = eval(&[
+        "--checkpoint",
+        run_s,
+        "--terrain",
+        "flat:0",
+        "--episodes",
+        "1",
+        "--json",
+        "--perturb",
+        "friction=0.3",
+        "--perturb",
+        "latency_ms=40",
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let report: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let rows = report["rows"].as_array().unwrap();
+    let named: Vec<(String, f64)> = rows
+        .iter()
+        .map(|r| {
+            (
+                r["perturbation"].as_str().unwrap().to_string(),
+                r["value"].as_f64().unwrap(),
+            )
+        })
+        .collect();
+    assert_eq!(
+        named,
+        [
+            ("friction".to_string(), 0.3),
+            ("latency_ms".to_string(), 40.0)
+        ]
+    );
+
+    let o = eval(&[
+        "--checkpoint",
+        run_s,
+        "--suite",
+        "robustness",
+        "--terrain",
+        "gap:9",
+        "--episodes",
+        "1",
+        "--json",
+        "--set",
+        "terrain.num_levels=10",
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let report: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let rows = report["rows"].as_array().unwrap();
+    assert_eq!(rows.len(), 17 * 3);
+    assert_eq!(rows[0]["perturbation"], "nominal");
+    assert!(rows[0]["value"].is_null());
+    let terrains: Vec<&str> = rows[..3]
+        .iter()
+        .map(|r| r["terrain"].as_str().unwrap())
+        .collect();
+    assert_eq!(terrains, ["flat", "stairs_up", "gap"]);
+
+    for (perturb, says) in [
+        ("gravity=2", "unknown perturbation `gravity`"),
+        ("friction=-1", "out of range"),
+        ("payload", "needs a value"),
+        ("latency_ms=12", "whole number of physics steps"),
+    ] {
+        let o = eval(&[
+            "--checkpoint",
+            run_s,
+            "--terrain",
+            "flat:0",
+            "--perturb",
+            perturb,
+        ]);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(
+            !o.status.success() && err.contains(says),
+            "{perturb}: {err}"
+        );
+        assert_eq!(err.trim().lines().count(), 1, "{err}");
+    }
+    // A randomisation range the robot cannot take names its key.
+    for (set, key) in [
+        (
+            "env.domain_rand.friction=[-0.5, 1.0]",
+            "env.domain_rand.friction",
+        ),
+        (
+            "env.domain_rand.action_latency_steps=[0, 40]",
+            "env.domain_rand.action_latency_steps",
+        ),
+        (
+            "env.domain_rand.pd_gain_scale=[0.0, 1.0]",
+            "env.domain_rand.pd_gain_scale",
+        ),
+    ] {
+        let o = eval(&["--checkpoint", run_s, "--terrain", "flat:0", "--set", set]);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(!o.status.success() && err.contains(key), "{set}: {err}");
+        assert_eq!(err.trim().lines().count(), 1, "{err}");
+    }
+}
