@@ -218,16 +218,34 @@ impl EnvConfig {
         for (name, lo) in [
             ("env.domain_rand.friction", dr.friction[0]),
             ("env.domain_rand.motor_strength", dr.motor_strength[0]),
+            (
+                "env.domain_rand.joint_friction_loss",
+                dr.joint_friction_loss[0],
+            ),
+            ("env.domain_rand.joint_damping", dr.joint_damping[0]),
+            ("env.domain_rand.armature_scale", dr.armature_scale[0]),
+            ("env.domain_rand.encoder_offset", dr.encoder_offset),
+            ("env.domain_rand.init_joint_noise", dr.init_joint_noise),
         ] {
             if lo < 0.0 {
                 return Err(format!("{name} must be ≥ 0 (got a lower end of {lo})"));
             }
         }
-        if dr.pd_gain_scale[0] <= 0.0 {
-            return Err(format!(
-                "env.domain_rand.pd_gain_scale must be > 0 (got a lower end of {})",
-                dr.pd_gain_scale[0]
-            ));
+        for (name, lo) in [
+            ("env.domain_rand.pd_gain_scale", dr.pd_gain_scale[0]),
+            ("env.domain_rand.link_mass_scale", dr.link_mass_scale[0]),
+        ] {
+            if lo <= 0.0 {
+                return Err(format!("{name} must be > 0 (got a lower end of {lo})"));
+            }
+        }
+        for (name, v) in [
+            ("env.domain_rand.encoder_offset", dr.encoder_offset),
+            ("env.domain_rand.init_joint_noise", dr.init_joint_noise),
+        ] {
+            if !v.is_finite() {
+                return Err(format!("{name} must be finite (got {v})"));
+            }
         }
         if !(dr.push_vel_xy >= 0.0 && dr.push_vel_xy.is_finite()) {
             return Err(format!(
@@ -557,6 +575,23 @@ pub struct DomainRandConfig {
     pub com_offset: [Range; 3],
     /// Scale of the PD gains, stiffness and damping together (1 is the robot's gains).
     pub pd_gain_scale: Range,
+    /// Dry friction added to every driven joint (N·m, MuJoCo `frictionloss`), drawn per
+    /// joint; the robot's own is 0.
+    pub joint_friction_loss: Range,
+    /// Viscous damping added to every driven joint (N·m·s/rad, MuJoCo joint `damping`, on top
+    /// of the PD's), drawn per joint.
+    pub joint_damping: Range,
+    /// Scale of every driven joint's armature (rotor inertia), drawn per joint (MuJoCo
+    /// Playground: 1–1.05).
+    pub armature_scale: Range,
+    /// Scale of every body's mass and inertia, drawn per body (MuJoCo Playground: 0.9–1.1).
+    pub link_mass_scale: Range,
+    /// Largest constant offset of each joint's position reading (rad), drawn per joint and
+    /// episode: an encoder zeroed a little off. It enters the observations, not the physics.
+    pub encoder_offset: f64,
+    /// Largest extra offset of each joint's initial position (rad), drawn per joint and
+    /// episode, on top of the default pose's ±10 % jitter.
+    pub init_joint_noise: f64,
     /// Friction, added mass, centre of mass and PD gains live in the MuJoCo model, which the
     /// envs share; we build this many model variants (legged_gym's friction buckets) and each
     /// env draws one at reset.
@@ -603,6 +638,12 @@ impl Default for DomainRandConfig {
             added_mass: [-1.0, 1.0],
             com_offset: [[0.0, 0.0]; 3],
             pd_gain_scale: [1.0, 1.0],
+            joint_friction_loss: [0.0, 0.0],
+            joint_damping: [0.0, 0.0],
+            armature_scale: [1.0, 1.0],
+            link_mass_scale: [1.0, 1.0],
+            encoder_offset: 0.0,
+            init_joint_noise: 0.0,
             num_variants: 8,
             motor_strength: [0.9, 1.1],
             push_interval_s: [10.0, 15.0],

@@ -83,6 +83,17 @@ pub fn build_variants(
         if pd_gain_scale != 1.0 {
             scale_gains(&mut m, index, pd_gain_scale);
         }
+        randomise_joints(&mut m, index, cfg, &mut later);
+        if cfg.link_mass_scale != [1.0, 1.0] {
+            let n = m.body_mass().len();
+            for b in 1..n {
+                let s = uniform(&mut later, cfg.link_mass_scale);
+                m.body_mass_mut()[b] *= s;
+                for i in &mut m.body_inertia_mut()[b] {
+                    *i *= s;
+                }
+            }
+        }
         out.push(Variant {
             model: Arc::new(m),
             friction,
@@ -92,6 +103,21 @@ pub fn build_variants(
         });
     }
     Ok(out)
+}
+
+/// Joint friction loss, damping and armature of every driven joint, each drawn per joint
+/// (ranges of one value draw nothing).
+fn randomise_joints<R: Rng>(
+    m: &mut MjModel,
+    index: &RobotIndex,
+    cfg: &DomainRandConfig,
+    rng: &mut R,
+) {
+    for j in &index.joints {
+        m.dof_frictionloss_mut()[j.dof] += uniform(rng, cfg.joint_friction_loss);
+        m.dof_damping_mut()[j.dof] += uniform(rng, cfg.joint_damping);
+        m.dof_armature_mut()[j.dof] *= uniform(rng, cfg.armature_scale);
+    }
 }
 
 /// Scales the stiffness and damping the model holds for the driven joints: a position

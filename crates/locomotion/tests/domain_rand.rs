@@ -155,3 +155,141 @@ fn a_forward_push_changes_the_velocity_along_the_heading_once() {
     );
     assert!(((x * x + y * y).sqrt() - 1.0).abs() < 1e-5, "{pushes:?}");
 }
+
+/// An env config with randomisation on but every range at its nominal value, so a test
+/// changes one thing.
+fn fixed_config(num_envs: usize) -> EnvConfig {
+    let mut cfg = common::quiet_config(num_envs);
+    let dr = &mut cfg.domain_rand;
+    dr.enabled = true;
+    dr.friction = [1.0, 1.0];
+    dr.added_mass = [0.0, 0.0];
+    dr.motor_strength = [1.0, 1.0];
+    dr.action_latency_steps = [0, 0];
+    dr.push_interval_s = [1e6, 1e6];
+    cfg
+}
+
+/// Joint friction loss, joint damping and armature (per driven joint) and link masses (per
+/// body) are model variants: each differs from the robot's as its range asks, and an env
+/// simulates with the variant it drew at reset.
+#[test]
+fn model_variants_carry_joint_friction_damping_armature_and_link_masses() {
+    let mut cfg = fixed_config(6);
+    cfg.domain_rand.num_variants = 4;
+    cfg.domain_rand.joint_friction_loss = [0.1, 0.5];
+    cfg.domain_rand.joint_damping = [0.2, 1.0];
+    cfg.domain_rand.armature_scale = [1.0, 1.05];
+    cfg.domain_rand.link_mass_scale = [0.9, 1.1];
+    let nominal = common::env(common::quiet_config(1), &common::flat_terrain(), 9);
+    let m0 = nominal.world().variants[0].model.clone();
+    let mut env = common::env(cfg, &common::flat_terrain(), 9);
+    env.reset();
+    let world = env.world();
+    for v in &world.variants {
+        let m = &v.model;
+        for j in &world.index.joints {
+            let d = j.dof;
+            let fl = m.dof_frictionloss()[d] - m0.dof_frictionloss()[d];
+            assert!(
+                (0.1 - 1e-12..=0.5 + 1e-12).contains(&fl),
+                "friction loss {fl}"
+            );
+            let damping = m.dof_damping()[d] - m0.dof_damping()[d];
+            assert!(
+                (0.2 - 1e-12..=1.0 + 1e-12).contains(&damping),
+                "damping {damping}"
+            );
+            let armature = m.dof_armature()[d] / m0.dof_armature()[d];
+            assert!(
+                (1.0 - 1e-12..=1.05 + 1e-12).contains(&armature),
+                "armature ×{armature}"
+            );
+        }
+        for b in 1..m.body_mass().len() {
+            if m0.body_mass()[b] == 0.0 {
+                continue;
+            }
+            let s = m.body_mass()[b] / m0.body_mass()[b];
+            assert!(
+                (0.9 - 1e-12..=1.1 + 1e-12).contains(&s),
+                "body {b} mass ×{s}"
+            );
+            let si = m.body_inertia()[b][0] / m0.body_inertia()[b][0];
+            assert!((si - s).abs() < 1e-9, "inertia scales with the mass");
+        }
+    }
+    for e in env.envs() {
+        let v = &world.variants[e.draw().variant];
+        assert_eq!(
+            e.data().model().dof_frictionloss(),
+            v.model.dof_frictionloss()
+        );
+        assert_eq!(e.data().model().body_mass(), v.model.body_mass());
+    }
+}
+
+/// An encoder offset is constant through an episode, shifts the observed joint positions (not
+/// the simulated ones) by the drawn amount within its bound, and is drawn anew at reset.
+#[test]
+fn an_encoder_offset_shifts_the_joint_readings_for_an_episode() {
+    let mut cfg = fixed_config(1);
+    cfg.domain_rand.encoder_offset = 0.05;
+    let scale = cfg.observations.dof_pos_scale as f32;
+    let mut env = common::env(cfg, &common::flat_terrain(), 3);
+    env.reset();
+    let q_default = env.world().q_default.clone();
+    let index = env.world().index.clone();
+    let read = |env: &dppo_locomotion::LocomotionEnv| {
+        let e = &env.envs()[0];
+        let m = dppo_locomotion::env::measured_state(e.data(), &index);
+        let p = env.observations().row("proprio", 0).unwrap();
+        (0..q_default.len())
+            .map(|i| p[9 + i] / scale - (m.q[i] - q_default[i]) as f32)
+            .collect::<Vec<f32>>()
+    };
+    let first = env.envs()[0].encoder_offset().to_vec();
+    assert_eq!(first.len(), q_default.len());
+    assert!(first.iter().all(|o| o.abs() <= 0.05) && first.iter().any(|o| o.abs() > 0.005));
+    let zero = vec![0.0f32; env.spec().action_dim];
+    for _ in 0..3 {
+        let seen = read(&env);
+        for (s, o) in seen.iter().zip(&first) {
+            assert!((*s as f64 - o).abs() < 1e-5, "{s} vs {o}");
+        }
+        env.step(&zero);
+    }
+    env.reset();
+    let second = env.envs()[0].encoder_offset().to_vec();
+    assert_ne!(first, second);
+}
+
+/// The initial joint noise moves the joints the default pose's relative jitter cannot: those
+/// whose default is 0, within the bound.
+#[test]
+fn initial_joint_noise_moves_the_starting_pose_within_its_bound() {
+    let start = |noise: f64| {
+        let mut cfg = fixed_config(4);
+        cfg.domain_rand.init_joint_noise = noise;
+        let mut env = common::env(cfg, &common::flat_terrain(), 5);
+        env.reset();
+        let index = env.world().index.clone();
+        let q0 = env.world().q_default.clone();
+        env.envs()
+            .iter()
+            .flat_map(|e| {
+                let m = dppo_locomotion::env::measured_state(e.data(), &index);
+                m.q.iter()
+                    .zip(&q0)
+                    .filter(|&(_, &d)| d == 0.0)
+                    .map(|(&q, _)| q)
+                    .collect::<Vec<f64>>()
+            })
+            .collect::<Vec<f64>>()
+    };
+    let still = start(0.0);
+    assert!(!still.is_empty() && still.iter().all(|&q| q == 0.0));
+    let moved = start(0.05);
+    assert!(moved.iter().all(|q| q.abs() <= 0.05 + 1e-12));
+    assert!(moved.iter().any(|q| q.abs() > 0.005), "{moved:?}");
+}

@@ -139,6 +139,9 @@ pub struct EnvState {
     since_push: f64,
     /// Pushes this episode.
     pushes: usize,
+    /// This episode's offset of each joint's position reading (rad; empty without
+    /// `env.domain_rand.encoder_offset`).
+    encoder_offset: Vec<f64>,
     scan_noise: ScanNoise,
     /// The camera and elevation map behind `scan` (with `env.perception.source =
     /// "elevation-map"`).
@@ -210,6 +213,7 @@ impl EnvState {
             last_push: [0.0; 2],
             since_push: 1e3,
             pushes: 0,
+            encoder_offset: Vec::new(),
             scan_noise: ScanNoise::default(),
             map_scan: (world.cfg.perception.source == ScanSource::ElevationMap).then(|| {
                 MapScan::new(
@@ -365,8 +369,13 @@ impl EnvState {
                 ground + world.base_init_height.unwrap_or(1.0),
             ]);
             qpos[a + 3..a + 7].copy_from_slice(&yaw_quat(yaw));
+            let dr = &cfg.domain_rand;
+            let extra = if dr.enabled { dr.init_joint_noise } else { 0.0 };
             for (i, j) in idx.joints.iter().enumerate() {
-                let q = world.q_default[i] * uniform(&mut self.rng, [0.9, 1.1]);
+                let mut q = world.q_default[i] * uniform(&mut self.rng, [0.9, 1.1]);
+                if extra > 0.0 {
+                    q += uniform(&mut self.rng, [-extra, extra]);
+                }
                 qpos[j.qpos] = q.clamp(j.range[0], j.range[1]);
             }
             for j in &idx.held {
@@ -409,6 +418,13 @@ impl EnvState {
         self.last_push = [0.0; 2];
         self.since_push = 1e3;
         self.pushes = 0;
+        let dr = &cfg.domain_rand;
+        self.encoder_offset.clear();
+        if dr.enabled && dr.encoder_offset > 0.0 {
+            let e = dr.encoder_offset;
+            self.encoder_offset
+                .extend((0..nj).map(|_| uniform(&mut self.rng, [-e, e])));
+        }
         self.scan_noise.reset(&cfg.scan_noise, &mut self.rng);
         if let Some(m) = &mut self.map_scan {
             m.reset(self.spawn[0], self.spawn[1]);
@@ -423,6 +439,12 @@ impl EnvState {
     /// Planar distance walked from the spawn point this episode (for the curriculum).
     pub fn walked(&self) -> f64 {
         self.tally.distance_walked
+    }
+
+    /// This episode's offset of each joint's position reading (rad, policy order; empty
+    /// without `env.domain_rand.encoder_offset`).
+    pub fn encoder_offset(&self) -> &[f64] {
+        &self.encoder_offset
     }
 
     /// Env steps taken in the current episode (0 right after a reset): how a runtime that
@@ -711,6 +733,9 @@ impl EnvState {
         for i in 0..self.q.len() {
             self.dq[i] = self.q[i] - world.q_default[i]
                 + n * cfg.noise_dof_pos * uniform(&mut self.rng, [-1.0, 1.0]);
+        }
+        for (dq, off) in self.dq.iter_mut().zip(&self.encoder_offset) {
+            *dq += off;
         }
         // Noisy q̇ goes into its own buffer: the clean q̇ is needed for the next step's rewards.
         for i in 0..self.qd.len() {
