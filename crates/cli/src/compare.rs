@@ -4,7 +4,8 @@
 //! × envs × steps per env) and how much of it ran (the newest checkpoint), its learning curve
 //! (`Eval/mean_return` against `Train/total_env_steps` in `progress.csv`), and its final policy
 //! evaluated at 0, 0.5, 1, 2 and 3 × the nominal noise and, on the humanoid, through the
-//! elevation-map pipeline (cached in the run's `robustness.json`,
+//! elevation-map pipeline and on the robustness suite (one column per perturbation family;
+//! all cached in the run's `robustness.json`,
 //! keyed by checkpoint and episodes). The teacher all runs name is evaluated once at nominal
 //! noise for the reference return. Out come `comparison.md` (the table), `comparison.json`,
 //! `learning_curves.png` and `noise_robustness.png`.
@@ -52,6 +53,9 @@ struct Cached {
     /// The `--robot` file evaluated with (none: the built-in humanoid).
     #[serde(default)]
     robot: Option<String>,
+    /// `(family, mean success)` over the robustness suite's rows (humanoid runs).
+    #[serde(default)]
+    families: Option<Vec<(String, f64)>>,
 }
 
 const CACHE_FILE: &str = "robustness.json";
@@ -92,7 +96,8 @@ pub fn run(args: &CompareArgs) -> Result<()> {
         let meta = checkpoint::read_meta(&stem)?;
         let budget =
             cfg.runner.iterations * (cfg.env.num_envs * cfg.train.num_steps_per_env) as u64;
-        let (rows, map_success) = robustness(dir, &cfg, &stem, &robot, robot_name.as_deref())?;
+        let (rows, map_success, families) =
+            robustness(dir, &cfg, &stem, &robot, robot_name.as_deref())?;
         runs.push((
             dir.display().to_string(),
             RunResult {
@@ -106,6 +111,7 @@ pub fn run(args: &CompareArgs) -> Result<()> {
                     .then(|| rows.iter().find(|r| r.0 == 1.0).map(|r| r.3))
                     .flatten(),
                 map_success,
+                family_success: families.unwrap_or_default(),
             },
         ));
         eprintln!(
@@ -204,15 +210,15 @@ fn evaluate(
 /// Rows of [`Cached`]: `(noise scale, success, mean return, tracking error vx)`.
 type Rows = Vec<(f64, f64, f64, f64)>;
 
-/// The final policy at every noise scale and (humanoid runs) through the elevation map, from
-/// the run's cache when it holds this checkpoint.
+/// The final policy at every noise scale and (humanoid runs) through the elevation map and on
+/// the robustness suite, from the run's cache when it holds this checkpoint.
 fn robustness(
     dir: &Path,
     cfg: &Config,
     stem: &Path,
     robot: &RobotDescription,
     robot_name: Option<&str>,
-) -> Result<(Rows, Option<f64>)> {
+) -> Result<(Rows, Option<f64>, Option<Vec<(String, f64)>>)> {
     let name = stem
         .file_name()
         .map(|n| n.to_string_lossy().into_owned())
@@ -225,20 +231,24 @@ fn robustness(
         && c.rows.iter().map(|r| r.0).eq(NOISE_SCALES)
         && c.map_success.is_some() == (cfg.task == Task::Humanoid)
         && c.robot.as_deref() == robot_name
+        && c.families.is_some() == (cfg.task == Task::Humanoid)
     {
-        return Ok((c.rows, c.map_success));
+        return Ok((c.rows, c.map_success, c.families));
     }
     let runner = load(cfg, stem, robot)?;
     let rows = NOISE_SCALES
         .iter()
         .map(|&k| evaluate(cfg, &runner, k, robot).map(|(s, r, t)| (k, s, r, t)))
         .collect::<Result<Vec<_>>>()?;
-    let map_success = match cfg.task {
-        Task::PitJumper => None,
+    let (map_success, families) = match cfg.task {
+        Task::PitJumper => (None, None),
         Task::Humanoid => {
             let mut map = cfg.clone();
             map.env.perception.source = dppo_locomotion::config::ScanSource::ElevationMap;
-            Some(evaluate(&map, &runner, 1.0, robot)?.0)
+            (
+                Some(evaluate(&map, &runner, 1.0, robot)?.0),
+                Some(family_success(cfg, &runner, robot)?),
+            )
         }
     };
     let c = Cached {
@@ -247,9 +257,53 @@ fn robustness(
         rows: rows.clone(),
         map_success,
         robot: robot_name.map(str::to_owned),
+        families: families.clone(),
     };
     train::write_atomic(&cache, &serde_json::to_vec_pretty(&c)?)?;
-    Ok((rows, map_success))
+    Ok((rows, map_success, families))
+}
+
+/// The robustness suite (`dppo eval --suite robustness`, `runner.eval_episodes` episodes a
+/// row) as the mean success of each perturbation family, in the suite's order.
+fn family_success(
+    cfg: &Config,
+    runner: &OnPolicyRunner,
+    robot: &RobotDescription,
+) -> Result<Vec<(String, f64)>> {
+    use dppo_locomotion::eval;
+    let (cases, perturbations) =
+        crate::eval::suite_rows(crate::eval::Suite::Robustness, &[], &[], cfg)?;
+    let suite = eval::SuiteConfig {
+        cases,
+        episodes: cfg.runner.eval_episodes.max(1),
+        commands: eval::DEFAULT_COMMANDS.to_vec(),
+        noise_scale: 1.0,
+        seed: cfg.seed,
+        perturbations: perturbations.clone(),
+    };
+    let rows = eval::evaluate(&cfg.env, &cfg.terrain, robot, &suite, |obs, actions| {
+        runner
+            .act_deterministic(obs, actions)
+            .map_err(|e| e.to_string())
+    })?;
+    let mut families: Vec<(String, f64, usize)> = Vec::new();
+    for (row, p) in rows.iter().zip(
+        perturbations
+            .iter()
+            .flat_map(|p| std::iter::repeat_n(p, suite.cases.len())),
+    ) {
+        match families.iter_mut().find(|f| f.0 == p.kind.family) {
+            Some(f) => {
+                f.1 += row.success_rate;
+                f.2 += 1;
+            }
+            None => families.push((p.kind.family.to_string(), row.success_rate, 1)),
+        }
+    }
+    Ok(families
+        .into_iter()
+        .map(|(f, sum, n)| (f, sum / n as f64))
+        .collect())
 }
 
 fn plots(out: &Path, runs: &[(String, RunResult)], table: &Comparison) -> Result<()> {

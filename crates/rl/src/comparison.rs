@@ -2,7 +2,8 @@
 //! over its seeds, **training difficulty** (env steps from which the evaluation return stays at ≥ 90 % of the teacher's
 //! return at nominal noise), **control performance** (success and tracking error at nominal
 //! noise) and **noise robustness** (success at 0, 0.5, 1, 2 and 3 × nominal noise and the area
-//! under that curve).
+//! under that curve); where measured, the mean success over each family of the robustness
+//! suite's perturbations (friction, payload, motor, latency, noise, push).
 //!
 //! The measurements of each run come in as a [`RunResult`]; [`Comparison::new`] checks that the
 //! runs are complete and comparable (one budget, the same noise scales) and aggregates them per
@@ -42,6 +43,10 @@ pub struct RunResult {
     /// (depth camera → map) instead of the noise model, where the task has one.
     #[serde(default)]
     pub map_success: Option<f64>,
+    /// `(perturbation family, mean success over its rows)` of the robustness suite, where
+    /// the task has one (`nominal` first, then the families in the suite's order).
+    #[serde(default)]
+    pub family_success: Vec<(String, f64)>,
 }
 
 impl RunResult {
@@ -129,6 +134,10 @@ pub struct MethodRow {
     pub success_by_scale: Vec<Spread>,
     /// Area under the success-vs-noise curve.
     pub robustness_auc: Spread,
+    /// Success per perturbation family of the robustness suite (empty unless every run of
+    /// the table measured the same families).
+    #[serde(default)]
+    pub success_by_family: Vec<(String, Spread)>,
 }
 
 /// The measured comparison.
@@ -182,6 +191,16 @@ impl Comparison {
                 ));
             }
         }
+        // The robustness families, when every run has the same ones.
+        let families: Vec<String> = first.family_success.iter().map(|f| f.0.clone()).collect();
+        let families = if runs
+            .iter()
+            .all(|(_, r)| r.family_success.iter().map(|f| &f.0).eq(families.iter()))
+        {
+            families
+        } else {
+            Vec::new()
+        };
         let target = REACH_FRACTION * teacher_return;
         let mut rows = Vec::new();
         for method in StudentMethod::ALL {
@@ -221,6 +240,14 @@ impl Comparison {
                 robustness_auc: Spread::of(
                     &mine.iter().map(|r| r.robustness_auc()).collect::<Vec<_>>(),
                 ),
+                success_by_family: families
+                    .iter()
+                    .enumerate()
+                    .map(|(k, f)| {
+                        let v: Vec<f64> = mine.iter().map(|r| r.family_success[k].1).collect();
+                        (f.clone(), Spread::of(&v))
+                    })
+                    .collect(),
             });
         }
         Ok(Self {
@@ -257,6 +284,15 @@ impl Comparison {
             let _ = write!(head, " success ×{s} |");
             rule.push_str("---|");
         }
+        let families: Vec<&str> = self
+            .rows
+            .first()
+            .map(|r| r.success_by_family.iter().map(|f| f.0.as_str()).collect())
+            .unwrap_or_default();
+        for f in &families {
+            let _ = write!(head, " robustness: {f} |");
+            rule.push_str("---|");
+        }
         let _ = writeln!(out, "{head}\n{rule}");
         for r in &self.rows {
             let difficulty = match &r.steps_to_reach {
@@ -284,6 +320,9 @@ impl Comparison {
             for s in &r.success_by_scale {
                 let _ = write!(out, " {} |", pm(s, 2));
             }
+            for (_, s) in &r.success_by_family {
+                let _ = write!(out, " {} |", pm(s, 2));
+            }
             out.push('\n');
         }
         out
@@ -308,6 +347,7 @@ mod tests {
                 .collect(),
             tracking_error: None,
             map_success: None,
+            family_success: Vec::new(),
         }
     }
 
@@ -346,6 +386,34 @@ mod tests {
             "{md}"
         );
         assert!(md.contains("success ×3 |"), "{md}");
+    }
+
+    /// The robustness suite's families become columns, one spread over the seeds each.
+    #[test]
+    fn robustness_families_are_columns_of_the_table() {
+        let with = |seed, push: f64| {
+            let mut r = run(StudentMethod::Dppo, seed, &[], [1.0; 5]);
+            r.family_success = vec![("nominal".into(), 1.0), ("push".into(), push)];
+            r
+        };
+        let runs = vec![("a".into(), with(1, 0.5)), ("b".into(), with(2, 0.7))];
+        let t = Comparison::new(&runs, 1.0).unwrap();
+        let fam = &t.row(StudentMethod::Dppo).unwrap().success_by_family;
+        assert_eq!(fam.len(), 2);
+        assert_eq!(fam[1].0, "push");
+        assert!((fam[1].1.mean - 0.6).abs() < 1e-12);
+        let md = t.to_markdown();
+        assert!(
+            md.contains("robustness: push |") && md.contains("0.60 ± 0.14 |"),
+            "{md}"
+        );
+        // A run without the suite drops the columns rather than mixing runs.
+        let runs = vec![
+            ("a".into(), with(1, 0.5)),
+            ("b".into(), run(StudentMethod::Dppo, 2, &[], [1.0; 5])),
+        ];
+        let t = Comparison::new(&runs, 1.0).unwrap();
+        assert!(t.rows[0].success_by_family.is_empty());
     }
 
     #[test]
