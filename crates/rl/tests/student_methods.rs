@@ -103,6 +103,7 @@ fn train_student(method: StudentMethod, teacher: &OnPolicyRunner, seed: u64) -> 
             .collect(),
         tracking_error: None,
         map_success: None,
+        family_success: Vec::new(),
     }
 }
 
