@@ -55,7 +55,7 @@ struct Cached {
     robot: Option<String>,
     /// `(family, mean success)` over the robustness suite's rows (humanoid runs).
     #[serde(default)]
-    families: Option<Vec<(String, f64)>>,
+    families: Option<Families>,
 }
 
 const CACHE_FILE: &str = "robustness.json";
@@ -210,6 +210,9 @@ fn evaluate(
 /// Rows of [`Cached`]: `(noise scale, success, mean return, tracking error vx)`.
 type Rows = Vec<(f64, f64, f64, f64)>;
 
+/// `(perturbation family, mean success)` over the robustness suite's rows.
+type Families = Vec<(String, f64)>;
+
 /// The final policy at every noise scale and (humanoid runs) through the elevation map and on
 /// the robustness suite, from the run's cache when it holds this checkpoint.
 fn robustness(
@@ -218,7 +221,7 @@ fn robustness(
     stem: &Path,
     robot: &RobotDescription,
     robot_name: Option<&str>,
-) -> Result<(Rows, Option<f64>, Option<Vec<(String, f64)>>)> {
+) -> Result<(Rows, Option<f64>, Option<Families>)> {
     let name = stem
         .file_name()
         .map(|n| n.to_string_lossy().into_owned())
@@ -269,7 +272,7 @@ fn family_success(
     cfg: &Config,
     runner: &OnPolicyRunner,
     robot: &RobotDescription,
-) -> Result<Vec<(String, f64)>> {
+) -> Result<Families> {
     use dppo_locomotion::eval;
     let (cases, perturbations) =
         crate::eval::suite_rows(crate::eval::Suite::Robustness, &[], &[], cfg)?;
