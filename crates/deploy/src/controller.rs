@@ -15,6 +15,7 @@
 use candle_core::{Device, Tensor};
 use dppo_nn::kernels::no_backward;
 use dppo_nn::util::copy_to_slice;
+use dppo_obs::action::ActionDecoder;
 use dppo_obs::gait::{GaitClock, GaitParams};
 use dppo_obs::math::{planar_to_yaw_frame, quat_to_mat, roll_pitch_yaw, to_body, to_world};
 use dppo_obs::observations::{self, HISTORY_LEN, ProprioInputs};
@@ -85,6 +86,8 @@ pub struct Controller {
     /// `(index into the policy's inputs, source)` of each actor group, in actor order.
     actor: Vec<(usize, Source)>,
     gait: GaitClock,
+    /// Training's decoding of an action row.
+    decoder: ActionDecoder,
     window: VelocityWindow,
     grid: ScanGrid,
     map: Option<ElevationMap>,
@@ -113,7 +116,14 @@ impl Controller {
                 "joint_names, q_default, kp and kd must have one entry per joint".into(),
             ));
         }
-        let actions = n + d.phase_rate_action.is_some() as usize;
+        let decoder = ActionDecoder {
+            q_default: d.q_default.clone(),
+            action_scale: d.action_scale,
+            action_clip: d.action_clip,
+            phase_rate_action: d.phase_rate_action,
+            phase_rate_per_swing: d.phase_rate_per_swing,
+        };
+        let actions = decoder.width();
         if bundle.policy.action_dim() != actions {
             return Err(Error::Input(format!(
                 "the policy has {} actions for {n} joints{}",
@@ -167,6 +177,7 @@ impl Controller {
                 cycle_time: d.cycle_time,
                 swing_ratio: d.swing_ratio,
             }),
+            decoder,
             window,
             map: None,
             frame: vec![0.0; proprio],
@@ -336,17 +347,15 @@ impl Controller {
         }
         let mean = no_backward(|| self.bundle.policy.actor().forward(&inputs))?;
         copy_to_slice(&mean, &mut self.raw_action)?;
+        // As in training: the joints' targets, and the rate the clock runs at from the next
+        // step on.
+        self.decoder.decode(
+            &self.raw_action,
+            &mut self.action,
+            &mut self.targets,
+            &mut self.gait,
+        );
         let d = &self.bundle.file.deploy;
-        for i in 0..n {
-            let a = (self.raw_action[i] as f64).clamp(-d.action_clip, d.action_clip);
-            self.action[i] = if a.is_finite() { a } else { 0.0 };
-            self.targets[i] = d.q_default[i] + d.action_scale * self.action[i];
-        }
-        if let Some(range) = d.phase_rate_action {
-            // As in training: the rate the clock runs at from the next step on.
-            self.gait
-                .set_rate(self.raw_action[n] as f64, range, d.phase_rate_per_swing);
-        }
         Ok(Output {
             targets: &self.targets,
             kp: &d.kp,

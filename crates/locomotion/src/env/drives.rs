@@ -6,6 +6,9 @@ use std::sync::Arc;
 
 use mujoco_rs::prelude::*;
 
+use dppo_obs::action::ActionDecoder;
+use dppo_obs::gait::GaitClock;
+
 use crate::config::MAX_LATENCY_POLICY_STEPS;
 use crate::domain_rand::Variant;
 use crate::robot::{Drive, JointIndex, RobotIndex};
@@ -51,20 +54,21 @@ impl Drives {
         self.applied.iter_mut().for_each(|a| *a = 0.0);
     }
 
-    /// Takes a new action: `q_target = q_default + scale · clip(action)`, the old action and
-    /// targets kept as the previous ones.
-    pub fn set_action(&mut self, action: &[f32], clip: f64, q_default: &[f64], scale: f64) {
+    /// Takes a new action row, decoded by `decoder` (the joints' clipped actions and PD
+    /// targets, the clock's rate into `clock`), the old action and targets kept as the
+    /// previous ones. Returns whether the clock took a rate.
+    pub fn set_action(
+        &mut self,
+        raw: &[f32],
+        decoder: &ActionDecoder,
+        clock: &mut GaitClock,
+    ) -> bool {
         std::mem::swap(&mut self.last_action, &mut self.action);
         // The oldest buffered targets become this step's buffer; this step's become the newest
         // earlier ones.
         self.earlier.rotate_right(1);
         std::mem::swap(&mut self.earlier[0], &mut self.target);
-        debug_assert_eq!(action.len(), self.action.len());
-        for (i, (&raw, a)) in action.iter().zip(self.action.iter_mut()).enumerate() {
-            let clipped = (raw as f64).clamp(-clip, clip);
-            *a = if clipped.is_finite() { clipped } else { 0.0 };
-            self.target[i] = q_default[i] + scale * *a;
-        }
+        decoder.decode(raw, &mut self.action, &mut self.target, clock)
     }
 
     /// The targets that physics sub-step `sub` of this policy step tracks when a new action
@@ -141,14 +145,34 @@ fn drive(data: &mut MjData<Arc<MjModel>>, j: &JointIndex, target: f64, strength:
 mod tests {
     use super::*;
 
+    use dppo_obs::gait::GaitParams;
+
+    pub(super) fn decoder(q0: &[f64], clip: f64, scale: f64) -> ActionDecoder {
+        ActionDecoder {
+            q_default: q0.to_vec(),
+            action_scale: scale,
+            action_clip: clip,
+            phase_rate_action: None,
+            phase_rate_per_swing: false,
+        }
+    }
+
+    pub(super) fn clock() -> GaitClock {
+        GaitClock::new(GaitParams {
+            cycle_time: 0.8,
+            swing_ratio: 0.4,
+        })
+    }
+
     #[test]
     fn actions_become_clipped_targets_and_keep_the_previous_ones() {
         let q0 = [0.1, -0.5];
         let mut d = Drives::new(&q0);
-        d.set_action(&[2.0, f32::NAN], 1.5, &q0, 0.25);
+        let dec = decoder(&q0, 1.5, 0.25);
+        d.set_action(&[2.0, f32::NAN], &dec, &mut clock());
         assert_eq!(d.action, vec![1.5, 0.0]);
         assert_eq!(d.target, vec![0.1 + 0.375, -0.5]);
-        d.set_action(&[-1.0, 0.4], 1.5, &q0, 0.25);
+        d.set_action(&[-1.0, 0.4], &dec, &mut clock());
         assert_eq!(d.last_action, vec![1.5, 0.0]);
         assert_eq!(d.earlier[0], vec![0.1 + 0.375, -0.5]);
         assert!((d.target[1] - (-0.5 + 0.1)).abs() < 1e-6);
@@ -172,8 +196,9 @@ mod latency_tests {
     fn a_delayed_sub_step_tracks_the_action_that_has_arrived() {
         let q0 = [0.0];
         let mut d = Drives::new(&q0);
+        let dec = super::tests::decoder(&q0, 10.0, 1.0);
         for a in [1.0, 2.0, 3.0] {
-            d.set_action(&[a], 10.0, &q0, 1.0);
+            d.set_action(&[a], &dec, &mut super::tests::clock());
         }
         let at = |d: &Drives, sub, latency| d.target_at(sub, latency, 4)[0];
         assert_eq!((0..4).map(|s| at(&d, s, 0)).collect::<Vec<_>>(), [3.0; 4]);

@@ -31,6 +31,7 @@ use crate::gait::VonMisesCdf;
 use crate::mirror::env_mirror;
 use crate::observations::ObsLayout;
 use crate::robot::{HeightfieldInput, RobotDescription, SimSettings, build_model};
+use dppo_obs::action::ActionDecoder;
 
 /// Counters of unusual events since construction.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
@@ -128,13 +129,22 @@ impl LocomotionEnv {
             dots: cfg.scan.num_x * cfg.scan.num_y,
         };
         let dt = cfg.step_dt();
+        let q_default: Vec<f64> = index.joints.iter().map(|j| j.default).collect();
+        let decoder = ActionDecoder {
+            q_default: q_default.clone(),
+            action_scale: robot.config.action_scale,
+            action_clip: cfg.action_clip,
+            phase_rate_action: cfg.gait.phase_rate_action,
+            phase_rate_per_swing: cfg.gait.phase_rate_per_swing,
+        };
         let world = World {
             grid: ScanGrid::new(&cfg.scan),
             vm: VonMisesCdf::new(cfg.gait.kappa),
             layout,
             soft_limits: World::soft_limits(&index, cfg.rewards.soft_dof_limit),
-            q_default: index.joints.iter().map(|j| j.default).collect(),
+            q_default,
             action_scale: robot.config.action_scale,
+            decoder,
             base_init_height: robot.config.base_init_height,
             body_weight: index.total_mass * 9.81,
             max_steps: cfg.max_episode_steps(),
@@ -151,8 +161,7 @@ impl LocomotionEnv {
         let mirror = env_mirror(&world.variants[0].model, &world.index, &world.cfg);
         let spec = EnvSpec {
             num_envs: n,
-            action_dim: world.index.joints.len()
-                + world.cfg.gait.phase_rate_action.is_some() as usize,
+            action_dim: world.decoder.width(),
             obs_groups: layout.groups(),
             step_dt: dt,
             max_episode_steps: world.max_steps,

@@ -485,18 +485,9 @@ impl EnvState {
     /// Applies `action` (one row, policy order) for one env step.
     pub fn step(&mut self, world: &World, action: &[f32], rows: Rows<'_>) -> StepFlags {
         let cfg = &world.cfg;
-        let (joint_action, phase_action) = action.split_at(world.index.joints.len());
-        self.drives.set_action(
-            joint_action,
-            cfg.action_clip,
-            &world.q_default,
-            world.action_scale,
-        );
-        if let (Some(range), Some(&a)) = (cfg.gait.phase_rate_action, phase_action.first()) {
-            self.rate_taken = self
-                .gait
-                .set_rate(a as f64, range, cfg.gait.phase_rate_per_swing);
-        }
+        self.rate_taken = self
+            .drives
+            .set_action(action, &world.decoder, &mut self.gait);
         self.maybe_push(world);
         for sub in 0..cfg.decimation {
             self.drives.apply(

@@ -10,6 +10,7 @@ use crate::domain_rand::Variant;
 use crate::gait::VonMisesCdf;
 use crate::observations::ObsLayout;
 use crate::robot::RobotIndex;
+use dppo_obs::action::ActionDecoder;
 
 /// Read-only context of a batch of envs.
 pub struct World {
@@ -35,6 +36,9 @@ pub struct World {
     pub q_default: Vec<f64>,
     /// `q_target = q_default + action_scale · a`.
     pub action_scale: f64,
+    /// What an action row means (joint targets, the clock's rate): the code the robot-side
+    /// controller decodes with too.
+    pub decoder: ActionDecoder,
     /// Base height at reset, above the terrain.
     pub base_init_height: Option<f64>,
     /// Total mass times gravity (N), the unit of foot forces.
