@@ -12,9 +12,7 @@
 //! IMU's body-frame rate, `position` and `lin_vel` the state estimator's world-frame base
 //! position and velocity (the map and the point clouds are in that world frame).
 
-use candle_core::{Device, Tensor};
-use dppo_nn::kernels::no_backward;
-use dppo_nn::util::copy_to_slice;
+use dppo_nn::modules::Inference;
 use dppo_obs::action::ActionDecoder;
 use dppo_obs::gait::{GaitClock, GaitParams};
 use dppo_obs::math::{planar_to_yaw_frame, quat_to_mat, roll_pitch_yaw, to_body, to_world};
@@ -97,7 +95,7 @@ pub struct Controller {
     points: Vec<[f64; 2]>,
     heights: Vec<f32>,
     variances: Vec<f32>,
-    normalized: Vec<Vec<f32>>,
+    inference: Inference,
     dq: Vec<f64>,
     action: Vec<f64>,
     raw_action: Vec<f32>,
@@ -186,7 +184,7 @@ impl Controller {
             points: vec![[0.0; 2]; dots],
             heights: vec![0.0; dots],
             variances: Vec::new(),
-            normalized: actor.iter().map(|_| Vec::new()).collect(),
+            inference: Inference::default(),
             dq: vec![0.0; n],
             action: vec![0.0; n],
             raw_action: vec![0.0; actions],
@@ -328,25 +326,21 @@ impl Controller {
         observations::write_scan(&d.observations, z, &self.heights, &mut self.scan);
         self.first = false;
 
-        let mut inputs = Vec::with_capacity(self.actor.len());
-        for (k, &(g, source)) in self.actor.iter().enumerate() {
-            let raw: &[f32] = match source {
-                Source::Proprio => &self.frame,
-                Source::History => &self.history,
-                Source::Scan => &self.scan,
-            };
-            self.normalized[k].resize(raw.len(), 0.0);
-            self.bundle
-                .normalizer
-                .normalize(g, raw, &mut self.normalized[k]);
-            inputs.push(Tensor::from_slice(
-                &self.normalized[k],
-                (1, raw.len()),
-                &Device::Cpu,
-            )?);
-        }
-        let mean = no_backward(|| self.bundle.policy.actor().forward(&inputs))?;
-        copy_to_slice(&mean, &mut self.raw_action)?;
+        let rows: Vec<&[f32]> = self
+            .actor
+            .iter()
+            .map(|&(_, source)| match source {
+                Source::Proprio => self.frame.as_slice(),
+                Source::History => self.history.as_slice(),
+                Source::Scan => self.scan.as_slice(),
+            })
+            .collect();
+        self.inference.act(
+            &self.bundle.policy,
+            &self.bundle.normalizer,
+            &rows,
+            &mut self.raw_action,
+        )?;
         // As in training: the joints' targets, and the rate the clock runs at from the next
         // step on.
         self.decoder.decode(

@@ -39,7 +39,7 @@ use crate::teacher::Teacher;
 use crate::{Error, Result};
 use dppo_nn::kernels::no_backward;
 use dppo_nn::modules::actor_critic::sample_gaussian;
-use dppo_nn::modules::{ActorCritic, ObsNormalizer};
+use dppo_nn::modules::{ActorCritic, Inference, ObsNormalizer};
 use dppo_nn::util::{copy_to_slice, with_f32_slice};
 
 /// Episodes kept for the running mean return / length (rsl_rl's window).
@@ -656,15 +656,12 @@ impl OnPolicyRunner {
     pub fn act_deterministic(&self, obs: &Observations, actions: &mut [f32]) -> Result<()> {
         let a_n = self.policy.action_dim();
         let n = actions.len() / a_n.max(1);
-        let mut inputs = Vec::with_capacity(self.policy.inputs().len());
-        for (g, (name, d)) in self.policy.inputs().iter().enumerate() {
-            let src = read_group(obs, name, n, *d, "the observations")?;
-            let mut buf = vec![0.0; n * d];
-            self.normalizer.normalize(g, src, &mut buf);
-            inputs.push(Tensor::from_vec(buf, (n, *d), &Device::Cpu)?);
+        let mut rows = Vec::with_capacity(self.policy.actor_inputs().len());
+        for &g in self.policy.actor_inputs() {
+            let (name, d) = &self.policy.inputs()[g];
+            rows.push(read_group(obs, name, n, *d, "the observations")?);
         }
-        let mean = no_backward(|| self.policy.action_mean(&inputs))?;
-        Ok(copy_to_slice(&mean, actions)?)
+        Ok(Inference::default().act(&self.policy, &self.normalizer, &rows, actions)?)
     }
 
     /// Runs the deterministic policy in `env` (reset first) until every env has finished one

@@ -14,15 +14,13 @@
 
 use std::path::Path;
 
-use candle_core::{DType, Device, Tensor};
+use candle_core::DType;
 use dppo_vecenv::{EnvSpec, Observations};
 
 use crate::checkpoint;
 use crate::runner::OnPolicyRunner;
 use crate::{Error, Result};
-use dppo_nn::kernels::no_backward;
-use dppo_nn::modules::{ActorCritic, NormalizerState, ObsNormalizer};
-use dppo_nn::util::copy_to_slice;
+use dppo_nn::modules::{ActorCritic, Inference, NormalizerState, ObsNormalizer};
 
 /// A frozen policy and its observation statistics.
 #[derive(Debug)]
@@ -31,8 +29,8 @@ pub struct Teacher {
     normalizer: ObsNormalizer,
     /// Raw rows of each actor group (actor order) for the states to label, `[n × dim]`.
     rows: Vec<Vec<f32>>,
-    /// Their normalised copies.
-    normalized: Vec<Vec<f32>>,
+    /// Inference's buffers.
+    inference: Inference,
     /// The optimiser state the teacher ended with.
     optimizer: OptimizerState,
 }
@@ -90,7 +88,7 @@ impl Teacher {
             policy,
             normalizer,
             rows: vec![Vec::new(); n],
-            normalized: vec![Vec::new(); n],
+            inference: Inference::default(),
             optimizer,
         }
     }
@@ -149,21 +147,10 @@ impl Teacher {
     /// The teacher's mean actions `[n × action_dim]` on the states last
     /// [`observe`](Self::observe)d, into `out`.
     pub fn label(&mut self, out: &mut [f32]) -> Result<()> {
-        let mut inputs = Vec::with_capacity(self.rows.len());
-        for (k, &g) in self.policy.actor_inputs().iter().enumerate() {
-            let d = self.policy.inputs()[g].1;
-            let n = self.rows[k].len() / d.max(1);
-            self.normalized[k].resize(n * d, 0.0);
-            self.normalizer
-                .normalize(g, &self.rows[k], &mut self.normalized[k]);
-            inputs.push(Tensor::from_slice(
-                &self.normalized[k],
-                (n, d),
-                &Device::Cpu,
-            )?);
-        }
-        let mean = no_backward(|| self.policy.actor().forward(&inputs))?;
-        Ok(copy_to_slice(&mean, out)?)
+        let rows: Vec<&[f32]> = self.rows.iter().map(Vec::as_slice).collect();
+        Ok(self
+            .inference
+            .act(&self.policy, &self.normalizer, &rows, out)?)
     }
 
     /// Copies the teacher's weights into `student` (same architecture; the student's actor

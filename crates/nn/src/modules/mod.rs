@@ -7,6 +7,7 @@
 pub mod actor_critic;
 pub mod encoders;
 pub mod group_batch;
+pub mod inference;
 pub mod layers;
 pub mod normalizer;
 pub mod params;
@@ -20,6 +21,7 @@ pub use encoders::{
     ConvLayerConfig, HistoryEncoder, HistoryEncoderConfig, ScanEncoder, ScanEncoderConfig,
 };
 pub use group_batch::GroupBatch;
+pub use inference::Inference;
 pub use layers::{Activation, Conv1d, Linear, Mlp};
 pub use normalizer::{NormalizerConfig, NormalizerState, ObsNormalizer, RunningMeanStd};
 pub use params::ParamStore;
