@@ -58,6 +58,13 @@ pub struct PlayArgs {
     /// Write the trajectory and charts only.
     #[arg(long)]
     pub no_video: bool,
+    /// Play under a perturbation of the robustness suite, `NAME=VALUE` (e.g.
+    /// `push_sideways=1.0`: a push at 5 s; docs/EVALUATION.md).
+    #[arg(long = "perturb", value_name = "NAME=VALUE")]
+    pub perturb: Option<String>,
+    /// When `still.png` is taken (s into the episode); default: halfway.
+    #[arg(long, value_name = "SECONDS")]
+    pub still_at: Option<f64>,
 }
 
 pub fn run(args: &PlayArgs) -> Result<()> {
@@ -98,7 +105,14 @@ pub fn run(args: &PlayArgs) -> Result<()> {
             cfg.terrain.num_levels - 1
         );
     }
-    let env_cfg = eval_env_config(&cfg.env, 1, args.noise_scale);
+    let mut env_cfg = eval_env_config(&cfg.env, 1, args.noise_scale);
+    if let Some(p) = &args.perturb {
+        let perturbation = dppo_locomotion::perturbation::Perturbation::parse(p)
+            .map_err(|e| anyhow::anyhow!("--perturb {p}: {e}"))?;
+        perturbation
+            .apply(&mut env_cfg)
+            .map_err(|e| anyhow::anyhow!("--perturb {p}: {e}"))?;
+    }
     let curriculum_cfg = CurriculumConfig {
         enabled: false,
         max_init_level: 0,
@@ -137,8 +151,13 @@ pub fn run(args: &PlayArgs) -> Result<()> {
     let mut probes = vec![env.envs()[0].probe(env.world())];
     let mut actions = vec![0.0f32; env.spec().action_dim];
     let mut end: Option<EpisodeInfo> = None;
-    // The still is the frame halfway through the episode (the last one if it ends sooner).
-    let still_step = env.spec().max_episode_steps / 2;
+    // The still is the frame halfway through the episode, or at `--still-at` (the last one if
+    // the episode ends sooner).
+    let still_step = match args.still_at {
+        Some(t) if t >= 0.0 && t.is_finite() => (t / env.spec().step_dt).round() as usize,
+        Some(t) => bail!("--still-at {t}: must be a time ≥ 0 in seconds"),
+        None => env.spec().max_episode_steps / 2,
+    };
     let mut still: Option<Vec<u8>> = None;
     for step in 0..=env.spec().max_episode_steps {
         if let Some((renderer, gif)) = video.as_mut()

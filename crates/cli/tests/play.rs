@@ -95,3 +95,76 @@ fn play_writes_a_trajectory_charts_and_a_video_of_the_robot() {
         .count();
     assert!(robot_px > 500, "{robot_px} robot pixels");
 }
+
+/// `--perturb` plays under a perturbation of the robustness suite: a sideways push at 5 s shows
+/// in the trajectory as a jump of the lateral velocity; a bad one is a one-line error.
+#[test]
+fn play_under_a_push_shows_the_push_in_the_trajectory() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("play");
+    let o = dppo()
+        .args([
+            "play",
+            "--checkpoint",
+            "teacher",
+            "--threads",
+            "1",
+            "--no-video",
+        ])
+        .args([
+            "--seconds",
+            "6",
+            "--command",
+            "0.5,0,0",
+            "--perturb",
+            "push_sideways=1.0",
+        ])
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let csv = std::fs::read_to_string(out.join("trajectory.csv")).unwrap();
+    let mut lines = csv.lines();
+    let head: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let (t, vy) = (
+        head.iter().position(|c| *c == "t").unwrap(),
+        head.iter().position(|c| *c == "vy").unwrap(),
+    );
+    let rows: Vec<(f64, f64)> = lines
+        .map(|l| {
+            let v: Vec<f64> = l
+                .split(',')
+                .map(|x| x.parse().unwrap_or(f64::NAN))
+                .collect();
+            (v[t], v[vy])
+        })
+        .collect();
+    let peak = |from: f64, to: f64| {
+        rows.iter()
+            .filter(|r| r.0 >= from && r.0 < to)
+            .map(|r| r.1.abs())
+            .fold(0.0, f64::max)
+    };
+    assert!(peak(5.0, 5.3) > 0.5, "after the push {}", peak(5.0, 5.3));
+    assert!(peak(1.0, 4.9) < 0.4, "before it {}", peak(1.0, 4.9));
+    let o = dppo()
+        .args([
+            "play",
+            "--checkpoint",
+            "teacher",
+            "--no-video",
+            "--perturb",
+            "wind=3",
+        ])
+        .arg("--out")
+        .arg(dir.path().join("bad"))
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !o.status.success() && err.contains("unknown perturbation `wind`"),
+        "{err}"
+    );
+    assert_eq!(err.trim().lines().count(), 1, "{err}");
+}
