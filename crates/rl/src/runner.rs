@@ -233,7 +233,7 @@ impl OnPolicyRunner {
     pub fn set_teacher(&mut self, teacher: Teacher) -> Result<()> {
         if self.storage.teacher_actions.is_empty() {
             return Err(Error::Config(
-                "a teacher labels only a student whose method learns from it (student.method                  dppo or distill)"
+                "a teacher labels only a student whose method learns from it (student.method dppo or distill)"
                     .into(),
             ));
         }

@@ -815,8 +815,8 @@ pub fn row_dims(layout: &ObsLayout) -> [usize; 5] {
     ]
 }
 
-/// Sets the actuator input for joint `j` to track `target`; returns the torque written by the env
-/// (0 for position actuators, whose torque MuJoCo computes).
+/// MuJoCo's count of each warning so far: a count that grows during a step means the
+/// simulation went wrong (the step is then marked unstable).
 fn warning_counts(data: &Data) -> [i32; mjtWarning::mjNWARNING as usize] {
     data.ffi().warning.each_ref().map(|w| w.number)
 }
