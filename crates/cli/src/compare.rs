@@ -174,7 +174,8 @@ fn load(cfg: &Config, stem: &Path, robot: &RobotDescription) -> Result<OnPolicyR
         Task::PitJumper => {
             use dppo_vecenv::VecEnv;
             let spec = dppo_rl::tasks::PitJumper::new(1, 0, 1.0).spec().clone();
-            checkpoint::load(stem, &spec).with_context(|| format!("cannot load {}", stem.display()))
+            OnPolicyRunner::load_checkpoint(stem, &spec)
+                .with_context(|| format!("cannot load {}", stem.display()))
         }
         Task::Humanoid => {
             crate::runtime::check_mujoco()?;

@@ -60,7 +60,10 @@ pub fn train(
         (false, false) => match &args.init_from {
             Some(path) => {
                 let stem = crate::policy::resolve_checkpoint(path)?;
-                checkpoint::load_with_config(&stem, &spec, Some(cfg.train.clone()))?
+                OnPolicyRunner::from_state(
+                    &spec,
+                    checkpoint::LearnerState::read(&stem, &spec, Some(cfg.train.clone()))?,
+                )?
             }
             None => OnPolicyRunner::new(&spec, cfg.train.clone())?,
         },
@@ -172,7 +175,7 @@ impl IterationHooks<PitJumper> for Hooks<'_> {
             || stats.iteration == self.total
         {
             let stem = self.out.join(format!("model_{}", stats.iteration));
-            checkpoint::save(runner, &stem)?;
+            runner.save_checkpoint(&stem)?;
         }
         Ok(true)
     }

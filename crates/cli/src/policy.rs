@@ -53,5 +53,6 @@ pub fn load_policy(
     let mut one = cfg.clone();
     one.env.num_envs = 1;
     let spec = runtime::env(&one, robot)?.spec().clone();
-    checkpoint::load(stem, &spec).with_context(|| format!("cannot load {}", stem.display()))
+    OnPolicyRunner::load_checkpoint(stem, &spec)
+        .with_context(|| format!("cannot load {}", stem.display()))
 }

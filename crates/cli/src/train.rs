@@ -13,6 +13,7 @@ use anyhow::{Context, Result, bail};
 use clap::{Args, ValueEnum};
 use dppo_locomotion::LocomotionEnv;
 use dppo_metrics::{CsvWriter, TensorBoardWriter};
+use dppo_rl::checkpoint::LearnerState;
 use dppo_rl::{IterationHooks, IterationStats, OnPolicyRunner, TrainConfig, checkpoint};
 use dppo_terrain::Curriculum;
 use dppo_vecenv::{EnvSpec, VecEnv};
@@ -579,7 +580,8 @@ fn save(out: &Path, runner: &OnPolicyRunner, curriculum: &Curriculum) -> Result<
     let stem = out.join(format!("model_{}", runner.iteration()));
     let json = serde_json::to_vec(curriculum).context("serialising the curriculum")?;
     write_atomic(&curriculum_path(&stem), &json)?;
-    checkpoint::save(runner, &stem)
+    runner
+        .save_checkpoint(&stem)
         .with_context(|| format!("cannot write checkpoint {}", stem.display()))?;
     Ok(())
 }
@@ -680,7 +682,7 @@ fn adds_phase_action(cfg: &crate::config::Config) -> bool {
 
 /// The learner of checkpoint `stem`, trained with `train`. With `adds_actions`, a checkpoint
 /// saved with fewer actions than the env's gets the missing ones added at mean 0
-/// ([`checkpoint::load_adding_actions`]), and says so.
+/// ([`LearnerState::read_adding_actions`]), and says so.
 pub(crate) fn load_learner(
     stem: &Path,
     spec: &EnvSpec,
@@ -693,17 +695,11 @@ pub(crate) fn load_learner(
             "{}: adding the gait's phase-rate action to its {saved} actions (it starts at rate 1)",
             stem.display()
         );
-        return Ok(checkpoint::load_adding_actions(
-            stem,
-            spec,
-            Some(train.clone()),
-        )?);
+        let state = LearnerState::read_adding_actions(stem, spec, Some(train.clone()))?;
+        return Ok(OnPolicyRunner::from_state(spec, state)?);
     }
-    Ok(checkpoint::load_with_config(
-        stem,
-        spec,
-        Some(train.clone()),
-    )?)
+    let state = LearnerState::read(stem, spec, Some(train.clone()))?;
+    Ok(OnPolicyRunner::from_state(spec, state)?)
 }
 
 /// The config of this invocation. A resumed run starts from its folder's saved `config.toml`

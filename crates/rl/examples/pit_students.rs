@@ -3,10 +3,10 @@
 //!
 //! `cargo run --release -p dppo-rl --example pit_students -- [TEACHER_IT] [STUDENT_IT] [SEED] [TRAIN_NOISE]`
 //! (defaults 100, 50, 1, 1). Prints `success/mean return` per noise scale.
+use dppo_rl::OnPolicyRunner;
 use dppo_rl::algorithms::{StudentConfig, StudentMethod};
 use dppo_rl::comparison::NOISE_SCALES;
 use dppo_rl::tasks::pit_jumper::{self, PitJumper};
-use dppo_rl::{OnPolicyRunner, Teacher};
 use dppo_vecenv::VecEnv;
 
 fn eval(r: &OnPolicyRunner, scale: f64) -> String {
@@ -45,7 +45,7 @@ fn main() {
             },
         );
         let mut student = OnPolicyRunner::new(env.spec(), cfg).unwrap();
-        let t = Teacher::from_runner(&teacher, env.spec()).unwrap();
+        let t = teacher.to_teacher().unwrap();
         if method.starts_from_teacher() {
             student.start_from(&t).unwrap();
         }

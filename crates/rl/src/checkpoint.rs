@@ -1,5 +1,11 @@
 //! Checkpoints: weights PyTorch can open, plus everything needed to resume bit for bit.
 //!
+//! What a checkpoint holds is one plain [`LearnerState`] — policy, observation statistics,
+//! optimiser, counters, RNG streams, episode window — that a runner
+//! ([`OnPolicyRunner::from_state`](crate::OnPolicyRunner::from_state)) or a frozen teacher
+//! ([`Teacher::from_state`](crate::Teacher::from_state)) is built from; this module knows
+//! neither.
+//!
 //! A checkpoint `STEM` is three files:
 //!
 //! * `STEM.safetensors` — the actor-critic's weights under their module names
@@ -24,7 +30,8 @@ use dppo_vecenv::EnvSpec;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
-use dppo_nn::modules::NormalizerState;
+use candle_core::DType;
+use dppo_nn::modules::{ActorCritic, NormalizerState, ObsNormalizer};
 use dppo_nn::util::with_f32_slice;
 use dppo_nn::weights::write_atomic;
 pub use dppo_nn::weights::{
@@ -32,7 +39,6 @@ pub use dppo_nn::weights::{
 };
 
 use crate::config::TrainConfig;
-use crate::runner::OnPolicyRunner;
 use crate::{Error, Result};
 
 /// Value of [`CheckpointMeta::format`].
@@ -119,68 +125,364 @@ pub struct CheckpointMeta {
     pub episode_lengths: Vec<f64>,
 }
 
-/// Writes the checkpoint of `runner` to the files of `stem`.
-pub fn save(runner: &OnPolicyRunner, stem: impl AsRef<Path>) -> Result<CheckpointPaths> {
-    let paths = CheckpointPaths::new(stem);
-    let store = runner.policy.params();
-    save_params(store, &paths.weights)?;
-    let adam = runner.ppo.optimizer();
-    let mut moments = Vec::with_capacity(2 * store.len());
-    for (i, (name, var)) in store.iter().enumerate() {
-        let shape = var.dims();
-        moments.push((
-            format!("exp_avg.{name}"),
-            Tensor::from_slice(&adam.first_moments()[i], shape, &Device::Cpu)?,
-        ));
-        moments.push((
-            format!("exp_avg_sq.{name}"),
-            Tensor::from_slice(&adam.second_moments()[i], shape, &Device::Cpu)?,
-        ));
-    }
-    write_safetensors(&paths.optimizer, &moments)?;
-    let file = |p: &Path| {
-        p.file_name()
-            .map(|n| n.to_string_lossy().into_owned())
-            .unwrap_or_default()
-    };
-    let meta = CheckpointMeta {
-        format: FORMAT.into(),
-        version: VERSION,
-        iteration: runner.iteration,
-        total_env_steps: runner.total_env_steps,
-        config: runner.cfg.clone(),
-        inputs: runner.policy.inputs().to_vec(),
-        action_dim: runner.policy.action_dim(),
-        weights_file: file(&paths.weights),
-        optimizer_file: file(&paths.optimizer),
-        parameters: store
-            .iter()
-            .map(|(n, v)| ParamMeta {
-                name: n.into(),
-                shape: v.dims().to_vec(),
-            })
-            .collect(),
-        adam_steps: adam.steps().to_vec(),
-        learning_rate: runner.ppo.learning_rate(),
-        normalizer: runner.normalizer.state(),
-        sample_rng: runner.sample_rng.clone(),
-        shuffle_rng: runner.shuffle_rng.clone(),
-        episode_returns: runner.episode_returns.iter().copied().collect(),
-        episode_lengths: runner.episode_lengths.iter().copied().collect(),
-    };
-    if !meta.learning_rate.is_finite() {
-        return Err(dppo_nn::Error::NonFinite {
-            path: paths.sidecar.clone(),
-            name: "learning_rate".into(),
+/// Adam's moments and step counts and PPO's learning rate, in parameter order.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct OptimizerState {
+    /// First moments.
+    pub first: Vec<Vec<f32>>,
+    /// Second moments.
+    pub second: Vec<Vec<f32>>,
+    /// Step count per parameter.
+    pub steps: Vec<u64>,
+    /// PPO's (adaptive) learning rate.
+    pub learning_rate: f64,
+}
+
+/// Everything a learner is and a checkpoint holds: what a runner resumes from, a teacher
+/// labels with, and [`LearnerState::write`] saves.
+#[derive(Clone, Debug)]
+pub struct LearnerState {
+    /// The config the learner trains with.
+    pub config: TrainConfig,
+    /// Actor and critic.
+    pub policy: ActorCritic,
+    /// Observation statistics.
+    pub normalizer: ObsNormalizer,
+    /// The optimiser's state; `None` for a fresh learner (zero moments, the config's rate).
+    pub optimizer: Option<OptimizerState>,
+    /// Iterations completed.
+    pub iteration: u64,
+    /// Env steps collected.
+    pub total_env_steps: u64,
+    /// Action-sampling RNG.
+    pub sample_rng: ChaCha8Rng,
+    /// Minibatch-shuffle RNG.
+    pub shuffle_rng: ChaCha8Rng,
+    /// Returns of the last finished episodes.
+    pub episode_returns: Vec<f64>,
+    /// Lengths of the last finished episodes.
+    pub episode_lengths: Vec<f64>,
+}
+
+impl LearnerState {
+    /// A fresh learner for envs laid out as `spec`: weights initialised from `config.seed`,
+    /// empty statistics, counters at 0.
+    pub fn new(spec: &EnvSpec, config: TrainConfig) -> Result<Self> {
+        config.validate()?;
+        let policy = ActorCritic::new(
+            &config.policy,
+            spec,
+            DType::F32,
+            &mut seeded(config.seed, 0),
+        )?;
+        if policy.action_dim() != spec.action_dim {
+            return Err(Error::Config(
+                "actor output width differs from the action width".into(),
+            ));
         }
-        .into());
+        let normalizer = ObsNormalizer::new(config.normalizer.clone(), policy.inputs());
+        Ok(Self {
+            sample_rng: seeded(config.seed, 1),
+            shuffle_rng: seeded(config.seed, 2),
+            config,
+            policy,
+            normalizer,
+            optimizer: None,
+            iteration: 0,
+            total_env_steps: 0,
+            episode_returns: Vec::new(),
+            episode_lengths: Vec::new(),
+        })
     }
-    let json = serde_json::to_vec_pretty(&meta).map_err(|source| Error::Json {
-        path: paths.sidecar.clone(),
-        source,
-    })?;
-    write_atomic(&paths.sidecar, &json)?;
-    Ok(paths)
+
+    /// Writes this state to the files of `stem` (weights, optimiser, sidecar last), each
+    /// written whole or not at all. A fresh learner's optimiser is saved as zero moments.
+    pub fn write(&self, stem: impl AsRef<Path>) -> Result<CheckpointPaths> {
+        let paths = CheckpointPaths::new(stem);
+        let store = self.policy.params();
+        save_params(store, &paths.weights)?;
+        let fresh;
+        let optimizer = match &self.optimizer {
+            Some(o) => o,
+            None => {
+                fresh = OptimizerState {
+                    first: store
+                        .iter()
+                        .map(|(_, v)| vec![0.0; v.elem_count()])
+                        .collect(),
+                    second: store
+                        .iter()
+                        .map(|(_, v)| vec![0.0; v.elem_count()])
+                        .collect(),
+                    steps: vec![0; store.len()],
+                    learning_rate: self.config.ppo.learning_rate,
+                };
+                &fresh
+            }
+        };
+        let mut moments = Vec::with_capacity(2 * store.len());
+        for (i, (name, var)) in store.iter().enumerate() {
+            let shape = var.dims();
+            moments.push((
+                format!("exp_avg.{name}"),
+                Tensor::from_slice(&optimizer.first[i], shape, &Device::Cpu)?,
+            ));
+            moments.push((
+                format!("exp_avg_sq.{name}"),
+                Tensor::from_slice(&optimizer.second[i], shape, &Device::Cpu)?,
+            ));
+        }
+        write_safetensors(&paths.optimizer, &moments)?;
+        let file = |p: &Path| {
+            p.file_name()
+                .map(|n| n.to_string_lossy().into_owned())
+                .unwrap_or_default()
+        };
+        let meta = CheckpointMeta {
+            format: FORMAT.into(),
+            version: VERSION,
+            iteration: self.iteration,
+            total_env_steps: self.total_env_steps,
+            config: self.config.clone(),
+            inputs: self.policy.inputs().to_vec(),
+            action_dim: self.policy.action_dim(),
+            weights_file: file(&paths.weights),
+            optimizer_file: file(&paths.optimizer),
+            parameters: store
+                .iter()
+                .map(|(n, v)| ParamMeta {
+                    name: n.into(),
+                    shape: v.dims().to_vec(),
+                })
+                .collect(),
+            adam_steps: optimizer.steps.clone(),
+            learning_rate: optimizer.learning_rate,
+            normalizer: self.normalizer.state(),
+            sample_rng: self.sample_rng.clone(),
+            shuffle_rng: self.shuffle_rng.clone(),
+            episode_returns: self.episode_returns.clone(),
+            episode_lengths: self.episode_lengths.clone(),
+        };
+        if !meta.learning_rate.is_finite() {
+            return Err(dppo_nn::Error::NonFinite {
+                path: paths.sidecar.clone(),
+                name: "learning_rate".into(),
+            }
+            .into());
+        }
+        let json = serde_json::to_vec_pretty(&meta).map_err(|source| Error::Json {
+            path: paths.sidecar.clone(),
+            source,
+        })?;
+        write_atomic(&paths.sidecar, &json)?;
+        Ok(paths)
+    }
+
+    /// Reads the checkpoint `stem` for envs laid out as `spec`. With `config` the learner
+    /// goes on with it (e.g. the run's edited `config.toml`) instead of the config saved with
+    /// it; its networks must be those the checkpoint holds. Every name and shape is checked
+    /// against the network the config builds and the first mismatch is named.
+    pub fn read(
+        stem: impl AsRef<Path>,
+        spec: &EnvSpec,
+        config: Option<TrainConfig>,
+    ) -> Result<Self> {
+        let paths = CheckpointPaths::new(stem);
+        let meta = read_meta(&paths.sidecar)?;
+        let dir = paths.sidecar.parent().unwrap_or(Path::new(""));
+        let weights = dir.join(&meta.weights_file);
+        let optim = dir.join(&meta.optimizer_file);
+        let mut state = Self::new(spec, config.unwrap_or_else(|| meta.config.clone()))?;
+        let mismatch = |p: &Path, reason: String| {
+            Error::from(dppo_nn::Error::CheckpointMismatch {
+                path: p.to_path_buf(),
+                reason,
+            })
+        };
+        if state.policy.inputs() != meta.inputs.as_slice()
+            || state.policy.action_dim() != meta.action_dim
+        {
+            return Err(mismatch(
+                &paths.sidecar,
+                format!(
+                    "saved for observation groups {:?} and {} actions, the env gives {:?} and {}",
+                    meta.inputs,
+                    meta.action_dim,
+                    state.policy.inputs(),
+                    state.policy.action_dim()
+                ),
+            ));
+        }
+        let expected: Vec<(String, Vec<usize>)> = state
+            .policy
+            .params()
+            .iter()
+            .map(|(n, v)| (n.to_string(), v.dims().to_vec()))
+            .collect();
+        let listed: Vec<(String, Vec<usize>)> = meta
+            .parameters
+            .iter()
+            .map(|p| (p.name.clone(), p.shape.clone()))
+            .collect();
+        if listed != expected {
+            return Err(mismatch(
+                &paths.sidecar,
+                "parameter list differs from the network its config builds".into(),
+            ));
+        }
+        load_params(state.policy.params(), &weights)?;
+
+        let moments = read_safetensors(&optim)?;
+        let mut mexp = Vec::with_capacity(2 * expected.len());
+        for (n, s) in &expected {
+            mexp.push((format!("exp_avg.{n}"), s.clone()));
+            mexp.push((format!("exp_avg_sq.{n}"), s.clone()));
+        }
+        validate_tensors(&optim, &mexp, &moments)?;
+        let to_vec = |name: &str| with_f32_slice(&moments[name], |s| s.to_vec());
+        let mut first = Vec::with_capacity(expected.len());
+        let mut second = Vec::with_capacity(expected.len());
+        for (n, _) in &expected {
+            first.push(to_vec(&format!("exp_avg.{n}"))?);
+            second.push(to_vec(&format!("exp_avg_sq.{n}"))?);
+        }
+        if meta.adam_steps.len() != expected.len() {
+            return Err(mismatch(
+                &paths.sidecar,
+                format!(
+                    "{} Adam step counts for {} parameters",
+                    meta.adam_steps.len(),
+                    expected.len()
+                ),
+            ));
+        }
+        if !meta.learning_rate.is_finite() {
+            return Err(dppo_nn::Error::NonFinite {
+                path: paths.sidecar.clone(),
+                name: "learning_rate".into(),
+            }
+            .into());
+        }
+        state.optimizer = Some(OptimizerState {
+            first,
+            second,
+            steps: meta.adam_steps.clone(),
+            learning_rate: meta.learning_rate,
+        });
+        state
+            .normalizer
+            .set_state(meta.normalizer.clone())
+            .map_err(|r| mismatch(&paths.sidecar, r))?;
+        state.sample_rng = meta.sample_rng.clone();
+        state.shuffle_rng = meta.shuffle_rng.clone();
+        state.iteration = meta.iteration;
+        state.total_env_steps = meta.total_env_steps;
+        state.episode_returns = meta.episode_returns.clone();
+        state.episode_lengths = meta.episode_lengths.clone();
+        Ok(state)
+    }
+
+    /// As [`Self::read`], for envs with more actions than the checkpoint `stem` was saved
+    /// with: the actions added after the saved ones (e.g. the gait's phase rate,
+    /// `env.gait.phase_rate_action`) start at mean 0 (zero output weights and bias) with the
+    /// config's `init_noise_std` and no optimiser history, and every saved value — weights,
+    /// moments, normaliser, RNGs, counters — is kept, so the saved actions stay what they
+    /// were.
+    pub fn read_adding_actions(
+        stem: impl AsRef<Path>,
+        spec: &EnvSpec,
+        config: Option<TrainConfig>,
+    ) -> Result<Self> {
+        let stem = stem.as_ref();
+        let paths = CheckpointPaths::new(stem);
+        let meta = read_meta(&paths.sidecar)?;
+        if meta.action_dim >= spec.action_dim {
+            return Err(dppo_nn::Error::CheckpointMismatch {
+                path: paths.sidecar,
+                reason: format!(
+                    "saved with {} actions, the env gives {}: there is no action to add",
+                    meta.action_dim, spec.action_dim
+                ),
+            }
+            .into());
+        }
+        let mut narrow = spec.clone();
+        narrow.action_dim = meta.action_dim;
+        if let Some(m) = &mut narrow.mirror {
+            // The added actions come last and map onto themselves; the saved ones keep their map.
+            m.actions.src.truncate(meta.action_dim);
+            m.actions.sign.truncate(meta.action_dim);
+        }
+        let saved = Self::read(stem, &narrow, config.clone())?;
+        let saved_optimizer = saved.optimizer.clone().unwrap_or_default();
+        let mut wide = Self::new(spec, config.unwrap_or_else(|| meta.config.clone()))?;
+        let widened = |name: &str, dims: &[usize], from: &[usize]| {
+            Error::from(dppo_nn::Error::CheckpointMismatch {
+                path: paths.sidecar.clone(),
+                reason: format!(
+                    "`{name}` is {from:?} in the checkpoint and {dims:?} with the added actions; \
+                     only the actor's output rows may grow"
+                ),
+            })
+        };
+        let (mut first, mut second) = (Vec::new(), Vec::new());
+        for (i, ((name, new), (_, old))) in wide
+            .policy
+            .params()
+            .iter()
+            .zip(saved.policy.params().iter())
+            .enumerate()
+        {
+            let (dims, from) = (new.dims().to_vec(), old.dims().to_vec());
+            let (mut mi, mut vi) = (
+                saved_optimizer.first[i].clone(),
+                saved_optimizer.second[i].clone(),
+            );
+            if dims != from {
+                if dims.len() != from.len() || dims[1..] != from[1..] || dims[0] < from[0] {
+                    return Err(widened(name, &dims, &from));
+                }
+                let fresh = with_f32_slice(&new.as_tensor().flatten_all()?, |s| s.to_vec())?;
+                let mut values = with_f32_slice(&old.as_tensor().flatten_all()?, |s| s.to_vec())?;
+                // σ of an added action is the fresh network's (init_noise_std); its mean
+                // starts at 0.
+                let added = if name.ends_with("log_std") {
+                    fresh[values.len()..].to_vec()
+                } else {
+                    vec![0.0; fresh.len() - values.len()]
+                };
+                values.extend_from_slice(&added);
+                mi.resize(values.len(), 0.0);
+                vi.resize(values.len(), 0.0);
+                new.set(&Tensor::from_vec(values, dims.as_slice(), &Device::Cpu)?)?;
+            } else {
+                new.set(old.as_tensor())?;
+            }
+            first.push(mi);
+            second.push(vi);
+        }
+        wide.optimizer = Some(OptimizerState {
+            first,
+            second,
+            steps: saved_optimizer.steps.clone(),
+            learning_rate: saved_optimizer.learning_rate,
+        });
+        wide.normalizer
+            .set_state(saved.normalizer.state())
+            .map_err(|r| {
+                Error::from(dppo_nn::Error::CheckpointMismatch {
+                    path: paths.sidecar.clone(),
+                    reason: r,
+                })
+            })?;
+        wide.sample_rng = saved.sample_rng;
+        wide.shuffle_rng = saved.shuffle_rng;
+        wide.iteration = saved.iteration;
+        wide.total_env_steps = saved.total_env_steps;
+        wide.episode_returns = saved.episode_returns;
+        wide.episode_lengths = saved.episode_lengths;
+        Ok(wide)
+    }
 }
 
 /// Reads a checkpoint's sidecar.
@@ -204,221 +506,18 @@ pub fn read_meta(stem: impl AsRef<Path>) -> Result<CheckpointMeta> {
     Ok(meta)
 }
 
-/// Rebuilds a runner for envs laid out as `spec` from the checkpoint `stem`: same config,
-/// weights, optimiser, normaliser, RNGs and counters. The next collect resets the env (or call
-/// [`OnPolicyRunner::set_observations`] to continue a running one).
-pub fn load(stem: impl AsRef<Path>, spec: &EnvSpec) -> Result<OnPolicyRunner> {
-    load_with_config(stem, spec, None)
-}
-
 /// The training config saved in the checkpoint `stem`.
 pub fn saved_config(stem: impl AsRef<Path>) -> Result<TrainConfig> {
     Ok(read_meta(&CheckpointPaths::new(stem).sidecar)?.config)
 }
 
-/// As [`load`], but the runner learns with `config` (e.g. the run's edited `config.toml`, to go
-/// on from a checkpoint with other PPO settings) instead of the config saved with it; its
-/// networks must be those the checkpoint holds.
-pub fn load_with_config(
-    stem: impl AsRef<Path>,
-    spec: &EnvSpec,
-    config: Option<TrainConfig>,
-) -> Result<OnPolicyRunner> {
-    let paths = CheckpointPaths::new(stem);
-    let meta = read_meta(&paths.sidecar)?;
-    let dir = paths.sidecar.parent().unwrap_or(Path::new(""));
-    let weights = dir.join(&meta.weights_file);
-    let optim = dir.join(&meta.optimizer_file);
-    let mut runner = OnPolicyRunner::new(spec, config.unwrap_or_else(|| meta.config.clone()))?;
-    let mismatch = |p: &Path, reason: String| {
-        Error::from(dppo_nn::Error::CheckpointMismatch {
-            path: p.to_path_buf(),
-            reason,
-        })
-    };
-    if runner.policy.inputs() != meta.inputs.as_slice()
-        || runner.policy.action_dim() != meta.action_dim
-    {
-        return Err(mismatch(
-            &paths.sidecar,
-            format!(
-                "saved for observation groups {:?} and {} actions, the env gives {:?} and {}",
-                meta.inputs,
-                meta.action_dim,
-                runner.policy.inputs(),
-                runner.policy.action_dim()
-            ),
-        ));
-    }
-    let expected: Vec<(String, Vec<usize>)> = runner
-        .policy
-        .params()
-        .iter()
-        .map(|(n, v)| (n.to_string(), v.dims().to_vec()))
-        .collect();
-    let listed: Vec<(String, Vec<usize>)> = meta
-        .parameters
-        .iter()
-        .map(|p| (p.name.clone(), p.shape.clone()))
-        .collect();
-    if listed != expected {
-        return Err(mismatch(
-            &paths.sidecar,
-            "parameter list differs from the network its config builds".into(),
-        ));
-    }
-    load_params(runner.policy.params(), &weights)?;
-
-    let moments = read_safetensors(&optim)?;
-    let mut mexp = Vec::with_capacity(2 * expected.len());
-    for (n, s) in &expected {
-        mexp.push((format!("exp_avg.{n}"), s.clone()));
-        mexp.push((format!("exp_avg_sq.{n}"), s.clone()));
-    }
-    validate_tensors(&optim, &mexp, &moments)?;
-    let to_vec = |name: &str| with_f32_slice(&moments[name], |s| s.to_vec());
-    let mut m = Vec::with_capacity(expected.len());
-    let mut v = Vec::with_capacity(expected.len());
-    for (n, _) in &expected {
-        m.push(to_vec(&format!("exp_avg.{n}"))?);
-        v.push(to_vec(&format!("exp_avg_sq.{n}"))?);
-    }
-    runner
-        .ppo
-        .optimizer_mut()
-        .set_state(m, v, meta.adam_steps.clone())
-        .map_err(|e| mismatch(&paths.sidecar, e.to_string()))?;
-    if !meta.learning_rate.is_finite() {
-        return Err(dppo_nn::Error::NonFinite {
-            path: paths.sidecar.clone(),
-            name: "learning_rate".into(),
-        }
-        .into());
-    }
-    runner.ppo.set_learning_rate(meta.learning_rate);
-    runner
-        .normalizer
-        .set_state(meta.normalizer.clone())
-        .map_err(|r| mismatch(&paths.sidecar, r))?;
-    runner.sample_rng = meta.sample_rng.clone();
-    runner.shuffle_rng = meta.shuffle_rng.clone();
-    runner.iteration = meta.iteration;
-    runner.total_env_steps = meta.total_env_steps;
-    runner.episode_returns = meta.episode_returns.iter().copied().collect();
-    runner.episode_lengths = meta.episode_lengths.iter().copied().collect();
-    Ok(runner)
-}
-
-/// As [`load_with_config`], for envs with more actions than the checkpoint `stem` was saved
-/// with: the actions added after the saved ones (e.g. the gait's phase rate,
-/// `env.gait.phase_rate_action`) start at mean 0 (zero output weights and bias) with the config's
-/// `init_noise_std` and no optimiser history, and every saved value — weights, moments,
-/// normaliser, RNGs, counters — is kept, so the saved actions stay what they were.
-pub fn load_adding_actions(
-    stem: impl AsRef<Path>,
-    spec: &EnvSpec,
-    config: Option<TrainConfig>,
-) -> Result<OnPolicyRunner> {
-    let stem = stem.as_ref();
-    let paths = CheckpointPaths::new(stem);
-    let meta = read_meta(&paths.sidecar)?;
-    if meta.action_dim >= spec.action_dim {
-        return Err(dppo_nn::Error::CheckpointMismatch {
-            path: paths.sidecar,
-            reason: format!(
-                "saved with {} actions, the env gives {}: there is no action to add",
-                meta.action_dim, spec.action_dim
-            ),
-        }
-        .into());
-    }
-    let mut narrow = spec.clone();
-    narrow.action_dim = meta.action_dim;
-    if let Some(m) = &mut narrow.mirror {
-        // The added actions come last and map onto themselves; the saved ones keep their map.
-        m.actions.src.truncate(meta.action_dim);
-        m.actions.sign.truncate(meta.action_dim);
-    }
-    let saved = load_with_config(stem, &narrow, config.clone())?;
-    let mut runner = OnPolicyRunner::new(spec, config.unwrap_or_else(|| meta.config.clone()))?;
-    let widened = |name: &str, dims: &[usize], from: &[usize]| {
-        Error::from(dppo_nn::Error::CheckpointMismatch {
-            path: paths.sidecar.clone(),
-            reason: format!(
-                "`{name}` is {from:?} in the checkpoint and {dims:?} with the added actions; only \
-                 the actor's output rows may grow"
-            ),
-        })
-    };
-    let adam = saved.ppo.optimizer();
-    let (mut m, mut v) = (Vec::new(), Vec::new());
-    for (i, ((name, new), (_, old))) in runner
-        .policy
-        .params()
-        .iter()
-        .zip(saved.policy.params().iter())
-        .enumerate()
-    {
-        let (dims, from) = (new.dims().to_vec(), old.dims().to_vec());
-        let (mut mi, mut vi) = (
-            adam.first_moments()[i].clone(),
-            adam.second_moments()[i].clone(),
-        );
-        if dims != from {
-            if dims.len() != from.len() || dims[1..] != from[1..] || dims[0] < from[0] {
-                return Err(widened(name, &dims, &from));
-            }
-            let fresh = with_f32_slice(&new.as_tensor().flatten_all()?, |s| s.to_vec())?;
-            let mut values = with_f32_slice(&old.as_tensor().flatten_all()?, |s| s.to_vec())?;
-            // σ of an added action is the fresh network's (init_noise_std); its mean starts at 0.
-            let added = if name.ends_with("log_std") {
-                fresh[values.len()..].to_vec()
-            } else {
-                vec![0.0; fresh.len() - values.len()]
-            };
-            values.extend_from_slice(&added);
-            mi.resize(values.len(), 0.0);
-            vi.resize(values.len(), 0.0);
-            new.set(&Tensor::from_vec(values, dims.as_slice(), &Device::Cpu)?)?;
-        } else {
-            new.set(old.as_tensor())?;
-        }
-        m.push(mi);
-        v.push(vi);
-    }
-    runner
-        .ppo
-        .optimizer_mut()
-        .set_state(m, v, adam.steps().to_vec())?;
-    runner.ppo.set_learning_rate(saved.ppo.learning_rate());
-    runner
-        .normalizer
-        .set_state(saved.normalizer.state())
-        .map_err(|r| {
-            Error::from(dppo_nn::Error::CheckpointMismatch {
-                path: paths.sidecar.clone(),
-                reason: r,
-            })
-        })?;
-    runner.sample_rng = saved.sample_rng.clone();
-    runner.shuffle_rng = saved.shuffle_rng.clone();
-    runner.iteration = saved.iteration;
-    runner.total_env_steps = saved.total_env_steps;
-    runner.episode_returns = saved.episode_returns.clone();
-    runner.episode_lengths = saved.episode_lengths.clone();
-    Ok(runner)
-}
-
-impl OnPolicyRunner {
-    /// Writes a checkpoint (see [`save`]).
-    pub fn save_checkpoint(&self, stem: impl AsRef<Path>) -> Result<CheckpointPaths> {
-        save(self, stem)
-    }
-
-    /// Loads a checkpoint (see [`load`]).
-    pub fn load_checkpoint(stem: impl AsRef<Path>, spec: &EnvSpec) -> Result<Self> {
-        load(stem, spec)
-    }
+/// A ChaCha8 stream for `seed`: stream 0 initialises weights, 1 samples actions, 2 shuffles
+/// minibatches.
+pub(crate) fn seeded(seed: u64, stream: u64) -> ChaCha8Rng {
+    use rand::SeedableRng;
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    rng.set_stream(stream);
+    rng
 }
 
 #[cfg(test)]

@@ -28,11 +28,11 @@ use std::time::Instant;
 
 use candle_core::{DType, Device, Tensor};
 use dppo_vecenv::{EnvSpec, EpisodeEnd, Observations, StepOut, VecEnv};
-use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use crate::algorithms::{PolicyMirror, Ppo, UpdateStats};
+use crate::checkpoint::{CheckpointPaths, LearnerState, OptimizerState, seeded};
 use crate::config::TrainConfig;
 use crate::storage::{RolloutStorage, StepFlags};
 use crate::teacher::Teacher;
@@ -166,15 +166,47 @@ pub struct OnPolicyRunner {
 impl OnPolicyRunner {
     /// A runner for envs laid out as `spec`, weights initialised from `cfg.seed`.
     pub fn new(spec: &EnvSpec, cfg: TrainConfig) -> Result<Self> {
+        Self::from_state(spec, LearnerState::new(spec, cfg)?)
+    }
+
+    /// A runner for envs laid out as `spec` that goes on from `state` (a checkpoint's, or a
+    /// fresh one): its networks, statistics, optimiser, counters and RNG streams.
+    pub fn from_state(spec: &EnvSpec, state: LearnerState) -> Result<Self> {
+        let LearnerState {
+            config: cfg,
+            policy,
+            normalizer,
+            optimizer,
+            iteration,
+            total_env_steps,
+            sample_rng,
+            shuffle_rng,
+            episode_returns,
+            episode_lengths,
+        } = state;
         cfg.validate()?;
-        let mut init_rng = seeded(cfg.seed, 0);
-        let policy = ActorCritic::new(&cfg.policy, spec, DType::F32, &mut init_rng)?;
-        if policy.action_dim() != spec.action_dim {
-            return Err(Error::Config(
-                "actor output width differs from the action width".into(),
-            ));
+        let fits = policy.inputs().iter().all(|(name, d)| {
+            spec.obs_groups
+                .iter()
+                .any(|g| &g.name == name && g.dim == *d)
+        });
+        if policy.action_dim() != spec.action_dim || !fits {
+            return Err(Error::Config(format!(
+                "the learner's networks read {:?} and write {} actions; the env gives {:?} and {}",
+                policy.inputs(),
+                policy.action_dim(),
+                spec.obs_groups
+                    .iter()
+                    .map(|g| (&g.name, g.dim))
+                    .collect::<Vec<_>>(),
+                spec.action_dim
+            )));
         }
         let mut ppo = Ppo::new(cfg.ppo.clone(), &policy)?;
+        if let Some(o) = optimizer {
+            ppo.optimizer_mut().set_state(o.first, o.second, o.steps)?;
+            ppo.set_learning_rate(o.learning_rate);
+        }
         if cfg.ppo.mirror_augmentation {
             ppo.set_mirror(Some(policy_mirror(spec, &policy)?));
         }
@@ -185,7 +217,6 @@ impl OnPolicyRunner {
         if let Some(s) = &cfg.student {
             ppo.set_loss_weights(s.loss_weights());
         }
-        let normalizer = ObsNormalizer::new(cfg.normalizer.clone(), policy.inputs());
         let dims: Vec<usize> = policy.inputs().iter().map(|g| g.1).collect();
         let storage =
             RolloutStorage::new(cfg.num_steps_per_env, spec.num_envs, spec.action_dim, &dims)
@@ -207,24 +238,79 @@ impl OnPolicyRunner {
             values: vec![0.0; spec.num_envs],
             last_values: vec![0.0; spec.num_envs],
         };
+        let window = |v: Vec<f64>| {
+            let mut w = VecDeque::with_capacity(EPISODE_WINDOW);
+            w.extend(v);
+            w
+        };
         Ok(Self {
-            sample_rng: seeded(cfg.seed, 1),
-            shuffle_rng: seeded(cfg.seed, 2),
+            sample_rng,
+            shuffle_rng,
             cfg,
             spec: spec.clone(),
             policy,
             ppo,
             normalizer,
-            iteration: 0,
-            total_env_steps: 0,
-            episode_returns: VecDeque::with_capacity(EPISODE_WINDOW),
-            episode_lengths: VecDeque::with_capacity(EPISODE_WINDOW),
+            iteration,
+            total_env_steps,
+            episode_returns: window(episode_returns),
+            episode_lengths: window(episode_lengths),
             storage,
             current: None,
             scratch,
             pending: None,
             teacher: None,
         })
+    }
+
+    /// The learner's state as a checkpoint holds it. Its policy shares the runner's weights
+    /// (a handle, not a copy: write it before training on).
+    pub fn learner_state(&self) -> LearnerState {
+        let adam = self.ppo.optimizer();
+        LearnerState {
+            config: self.cfg.clone(),
+            policy: self.policy.clone(),
+            normalizer: self.normalizer.clone(),
+            optimizer: Some(OptimizerState {
+                first: adam.first_moments().to_vec(),
+                second: adam.second_moments().to_vec(),
+                steps: adam.steps().to_vec(),
+                learning_rate: self.ppo.learning_rate(),
+            }),
+            iteration: self.iteration,
+            total_env_steps: self.total_env_steps,
+            sample_rng: self.sample_rng.clone(),
+            shuffle_rng: self.shuffle_rng.clone(),
+            episode_returns: self.episode_returns.iter().copied().collect(),
+            episode_lengths: self.episode_lengths.iter().copied().collect(),
+        }
+    }
+
+    /// Writes a checkpoint (see [`crate::checkpoint`]).
+    pub fn save_checkpoint(&self, stem: impl AsRef<std::path::Path>) -> Result<CheckpointPaths> {
+        self.learner_state().write(stem)
+    }
+
+    /// A runner from the checkpoint `stem` for envs laid out as `spec`, with the config saved
+    /// in it. The next collect resets the env (or call [`Self::set_observations`] to continue
+    /// a running one).
+    pub fn load_checkpoint(stem: impl AsRef<std::path::Path>, spec: &EnvSpec) -> Result<Self> {
+        Self::from_state(spec, LearnerState::read(stem, spec, None)?)
+    }
+
+    /// A frozen teacher with a copy of this runner's policy, statistics and optimiser state
+    /// (copied, so training the runner further does not change the teacher).
+    pub fn to_teacher(&self) -> Result<Teacher> {
+        let mut state = self.learner_state();
+        let copy = ActorCritic::new(
+            self.policy.config(),
+            &self.spec,
+            DType::F32,
+            &mut seeded(0, 0),
+        )?;
+        copy.params().copy_from(self.policy.params())?;
+        state.policy = copy;
+        Ok(Teacher::from_state(state))
     }
 
     /// Attaches the teacher that labels the states of a student whose method learns from it
@@ -724,13 +810,6 @@ fn read_group<'a>(
         )));
     }
     Ok(src)
-}
-
-/// A `ChaCha8Rng` on stream `stream` of `seed`.
-pub(crate) fn seeded(seed: u64, stream: u64) -> ChaCha8Rng {
-    let mut r = ChaCha8Rng::seed_from_u64(seed);
-    r.set_stream(stream);
-    r
 }
 
 fn copy_groups(

@@ -14,11 +14,9 @@
 
 use std::path::Path;
 
-use candle_core::DType;
 use dppo_vecenv::{EnvSpec, Observations};
 
-use crate::checkpoint;
-use crate::runner::OnPolicyRunner;
+use crate::checkpoint::{LearnerState, OptimizerState};
 use crate::{Error, Result};
 use dppo_nn::modules::{ActorCritic, Inference, NormalizerState, ObsNormalizer};
 
@@ -35,51 +33,19 @@ pub struct Teacher {
     optimizer: OptimizerState,
 }
 
-/// Adam's moments and step counts and PPO's learning rate, in parameter order.
-#[derive(Clone, Debug, Default)]
-struct OptimizerState {
-    first: Vec<Vec<f32>>,
-    second: Vec<Vec<f32>>,
-    steps: Vec<u64>,
-    learning_rate: f64,
-}
-
-impl OptimizerState {
-    fn of(runner: &OnPolicyRunner) -> Self {
-        let adam = runner.ppo().optimizer();
-        Self {
-            first: adam.first_moments().to_vec(),
-            second: adam.second_moments().to_vec(),
-            steps: adam.steps().to_vec(),
-            learning_rate: runner.ppo().learning_rate(),
-        }
-    }
-}
-
 impl Teacher {
     /// The policy of the checkpoint `stem`, built for envs laid out as `spec`.
     pub fn from_checkpoint(stem: impl AsRef<Path>, spec: &EnvSpec) -> Result<Self> {
-        let runner = checkpoint::load(stem, spec)?;
-        let optimizer = OptimizerState::of(&runner);
-        Ok(Self::new(runner.policy, runner.normalizer, optimizer))
+        Ok(Self::from_state(LearnerState::read(stem, spec, None)?))
     }
 
-    /// A frozen copy of `runner`'s policy, statistics and optimiser state (copied, so training
-    /// `runner` further does not change the teacher).
-    pub fn from_runner(runner: &OnPolicyRunner, spec: &EnvSpec) -> Result<Self> {
-        let policy = runner.policy();
-        let copy = ActorCritic::new(
-            policy.config(),
-            spec,
-            DType::F32,
-            &mut crate::runner::seeded(0, 0),
-        )?;
-        copy.params().copy_from(policy.params())?;
-        Ok(Self::new(
-            copy,
-            runner.normalizer().clone(),
-            OptimizerState::of(runner),
-        ))
+    /// The teacher of a learner's state: its policy, statistics and optimiser.
+    pub fn from_state(state: LearnerState) -> Self {
+        Self::new(
+            state.policy,
+            state.normalizer,
+            state.optimizer.unwrap_or_default(),
+        )
     }
 
     fn new(policy: ActorCritic, normalizer: ObsNormalizer, optimizer: OptimizerState) -> Self {

@@ -286,7 +286,12 @@ fn an_added_action_starts_at_zero_and_keeps_everything_saved() {
 
     let mut wide = env.spec().clone();
     wide.action_dim += 1;
-    let b = dppo_rl::checkpoint::load_adding_actions(dir.join("model_3"), &wide, None).unwrap();
+    let b = OnPolicyRunner::from_state(
+        &wide,
+        dppo_rl::checkpoint::LearnerState::read_adding_actions(dir.join("model_3"), &wide, None)
+            .unwrap(),
+    )
+    .unwrap();
     assert_eq!(b.policy().action_dim(), 2);
     assert_eq!(b.iteration(), a.iteration());
     assert_eq!(b.total_env_steps(), a.total_env_steps());
@@ -311,8 +316,11 @@ fn an_added_action_starts_at_zero_and_keeps_everything_saved() {
         "some parameter must have grown"
     );
 
-    let Err(err) = dppo_rl::checkpoint::load_adding_actions(dir.join("model_3"), env.spec(), None)
-    else {
+    let Err(err) = dppo_rl::checkpoint::LearnerState::read_adding_actions(
+        dir.join("model_3"),
+        env.spec(),
+        None,
+    ) else {
         panic!("nothing to add is refused");
     };
     assert!(err.to_string().contains("no action to add"), "{err}");

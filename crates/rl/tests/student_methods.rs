@@ -17,10 +17,10 @@ mod common;
 
 use std::sync::Once;
 
+use dppo_rl::OnPolicyRunner;
 use dppo_rl::algorithms::{StudentConfig, StudentMethod};
 use dppo_rl::comparison::{Comparison, NOISE_SCALES, RunResult};
 use dppo_rl::tasks::pit_jumper::{self, PitJumper};
-use dppo_rl::{OnPolicyRunner, Teacher};
 use dppo_vecenv::VecEnv;
 
 const TEACHER_ITERATIONS: usize = 100;
@@ -59,7 +59,7 @@ fn train_student(method: StudentMethod, teacher: &OnPolicyRunner, seed: u64) -> 
         },
     );
     let mut student = OnPolicyRunner::new(env.spec(), cfg).unwrap();
-    let t = Teacher::from_runner(teacher, env.spec()).unwrap();
+    let t = teacher.to_teacher().unwrap();
     if method.starts_from_teacher() {
         student.start_from(&t).unwrap();
     }
