@@ -3,6 +3,8 @@
 
 mod bench;
 mod builtin;
+#[cfg(test)]
+mod cli_doc;
 mod compare;
 mod config;
 mod demo;
