@@ -10,37 +10,159 @@
 use crate::config::{RewardConfig, Term};
 use crate::gait::{GaitClock, VonMisesCdf};
 
-/// Names of the reward terms, in the order of [`RewardTerms::values`].
-pub const TERM_NAMES: [&str; 21] = [
-    "tracking_x",
-    "tracking_y",
-    "tracking_yaw",
-    "periodic_swing_force",
-    "periodic_stance_speed",
-    "action_rate",
-    "dof_limits",
-    "dof_vel",
-    "dof_acc",
-    "arm_dof",
-    "orientation",
-    "torso_yaw",
-    "torques",
-    "lin_vel_z",
-    "ang_vel_xy",
-    "base_height",
-    "collision",
-    "contact_schedule",
-    "swing_reference",
-    "swing_clearance",
-    "feet_edge",
-];
-
 /// How far around a foot's contact geoms the terrain is read for [`feet_on_edges`] (m): half
 /// the default foot's width, so the samples cover the sole.
 pub const EDGE_REACH: f64 = 0.05;
 
+/// What a reward term reads that the env measures only when a term of nonzero weight asks.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Needs {
+    /// Only what every step measures.
+    Nothing,
+    /// Each foot's height above the terrain under it ([`RewardState::foot_clearance`]).
+    FootClearance,
+    /// The height range of the terrain under each foot ([`RewardState::foot_terrain_range`]).
+    FootTerrainRange,
+}
+
+/// One reward term: legged_gym's `_reward_NAME` with its scale, registered by name.
+pub struct RewardTerm {
+    /// Its name: the log column `rew_NAME` (and `Episode/rew_NAME`).
+    pub name: &'static str,
+    /// Its weight in the config; a term of weight 0 is not computed.
+    pub weight: fn(&RewardConfig) -> f64,
+    /// Its weighted value for one step (before the `dt` factor).
+    pub value: fn(&RewardConfig, &VonMisesCdf, &RewardState<'_>) -> f64,
+    /// What it reads that the env measures only on request.
+    pub needs: Needs,
+}
+
+impl std::fmt::Debug for RewardTerm {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("RewardTerm")
+            .field("name", &self.name)
+            .field("needs", &self.needs)
+            .finish()
+    }
+}
+
+const fn term(
+    name: &'static str,
+    weight: fn(&RewardConfig) -> f64,
+    value: fn(&RewardConfig, &VonMisesCdf, &RewardState<'_>) -> f64,
+) -> RewardTerm {
+    RewardTerm {
+        name,
+        weight,
+        value,
+        needs: Needs::Nothing,
+    }
+}
+
+/// A term of the form `Term::eval(x)` over one raw quantity of the state.
+macro_rules! shaped {
+    ($name:literal, $field:ident, |$cfg:ident, $s:ident| $x:expr) => {
+        term(
+            $name,
+            |c| c.$field.weight,
+            |$cfg, _, $s| $cfg.$field.eval($x),
+        )
+    };
+}
+
+/// Every reward term, in the order of [`RewardTerms::values`] and of the log columns.
+pub const TERMS: [RewardTerm; 21] = [
+    term(
+        "tracking_x",
+        |c| c.tracking_weights[0],
+        |c, _, s| tracking_of(c, s, 0),
+    ),
+    term(
+        "tracking_y",
+        |c| c.tracking_weights[1],
+        |c, _, s| tracking_of(c, s, 1),
+    ),
+    term(
+        "tracking_yaw",
+        |c| c.tracking_weights[2],
+        |c, _, s| tracking_of(c, s, 2),
+    ),
+    term(
+        "periodic_swing_force",
+        |c| c.swing_force_weight,
+        |c, vm, s| periodic(c, vm, s).0,
+    ),
+    term(
+        "periodic_stance_speed",
+        |c| c.stance_speed_weight,
+        |c, vm, s| periodic(c, vm, s).1,
+    ),
+    shaped!("action_rate", action_rate, |c, s| norm_diff(
+        s.action,
+        s.last_action
+    )),
+    shaped!("dof_limits", dof_limits, |c, s| limit_violation(
+        s.q,
+        s.soft_limits
+    )),
+    shaped!("dof_vel", dof_vel, |c, s| sq_norm(s.qd)),
+    shaped!("dof_acc", dof_acc, |c, s| dof_acc_sq(s.qd, s.last_qd, s.dt)),
+    shaped!("arm_dof", arm_dof, |c, s| s
+        .arm_joints
+        .iter()
+        .map(|&j| (s.q[j] - s.q_default[j]).abs())
+        .sum()),
+    shaped!("orientation", orientation, |c, s| s.roll_pitch[0].powi(2)
+        + s.roll_pitch[1].powi(2)),
+    shaped!("torso_yaw", torso_yaw, |c, s| s.torso_yaw.abs()),
+    shaped!("torques", torques, |c, s| sq_norm(s.torques).sqrt()),
+    shaped!("lin_vel_z", lin_vel_z, |c, s| s.lin_vel_z.powi(2)),
+    shaped!("ang_vel_xy", ang_vel_xy, |c, s| s.ang_vel_xy[0].powi(2)
+        + s.ang_vel_xy[1].powi(2)),
+    shaped!("base_height", base_height, |c, s| (s.base_height
+        - c.base_height_target)
+        .powi(2)),
+    shaped!("collision", collision, |c, s| s.collisions as f64),
+    term(
+        "contact_schedule",
+        |c| c.contact_schedule,
+        |c, vm, s| c.contact_schedule * contact_schedule(c, vm, s),
+    ),
+    shaped!("swing_reference", swing_reference, |c, s| {
+        swing_reference_error(c, s)
+    }),
+    RewardTerm {
+        needs: Needs::FootClearance,
+        ..shaped!("swing_clearance", swing_clearance, |c, s| {
+            swing_clearance_deficit(c, s)
+        })
+    },
+    RewardTerm {
+        needs: Needs::FootTerrainRange,
+        ..shaped!("feet_edge", feet_edge, |c, s| feet_on_edges(c, s) as f64)
+    },
+];
+
 /// Number of reward terms.
-pub const NUM_TERMS: usize = TERM_NAMES.len();
+pub const NUM_TERMS: usize = TERMS.len();
+
+/// Names of the reward terms, in the order of [`RewardTerms::values`] (from [`TERMS`]).
+pub const TERM_NAMES: [&str; NUM_TERMS] = {
+    let mut names = [""; NUM_TERMS];
+    let mut i = 0;
+    while i < NUM_TERMS {
+        names[i] = TERMS[i].name;
+        i += 1;
+    }
+    names
+};
+
+/// Whether a term of nonzero weight in `cfg` reads what `what` names (so the env measures it).
+pub fn needs(cfg: &RewardConfig, what: Needs) -> bool {
+    TERMS
+        .iter()
+        .any(|t| t.needs == what && (t.weight)(cfg) != 0.0)
+}
 
 /// What the reward needs to know about one env after a step. Slices are in policy joint order
 /// or foot order.
@@ -126,60 +248,25 @@ impl Term {
     }
 }
 
-/// Computes every term for one env.
+/// Computes every term of nonzero weight for one env (the others are 0).
 pub fn compute(cfg: &RewardConfig, vm: &VonMisesCdf, s: &RewardState<'_>) -> RewardTerms {
     let mut v = [0.0; NUM_TERMS];
-    for (i, term) in v.iter_mut().take(3).enumerate() {
-        *term = tracking(
-            cfg.tracking_weights[i],
-            cfg.tracking_sharpness[i],
-            s.command[i],
-            s.velocity[i],
-        );
+    for (out, t) in v.iter_mut().zip(&TERMS) {
+        if (t.weight)(cfg) != 0.0 {
+            *out = (t.value)(cfg, vm, s);
+        }
     }
-    let (swing, stance) = periodic(cfg, vm, s);
-    v[3] = swing;
-    v[4] = stance;
-    v[5] = cfg.action_rate.eval(norm_diff(s.action, s.last_action));
-    v[6] = cfg.dof_limits.eval(limit_violation(s.q, s.soft_limits));
-    v[7] = cfg.dof_vel.eval(sq_norm(s.qd));
-    v[8] = cfg.dof_acc.eval(dof_acc_sq(s.qd, s.last_qd, s.dt));
-    v[9] = cfg.arm_dof.eval(
-        s.arm_joints
-            .iter()
-            .map(|&j| (s.q[j] - s.q_default[j]).abs())
-            .sum(),
-    );
-    v[10] = cfg
-        .orientation
-        .eval(s.roll_pitch[0].powi(2) + s.roll_pitch[1].powi(2));
-    v[11] = cfg.torso_yaw.eval(s.torso_yaw.abs());
-    v[12] = cfg.torques.eval(sq_norm(s.torques).sqrt());
-    v[13] = cfg.lin_vel_z.eval(s.lin_vel_z.powi(2));
-    v[14] = cfg
-        .ang_vel_xy
-        .eval(s.ang_vel_xy[0].powi(2) + s.ang_vel_xy[1].powi(2));
-    v[15] = cfg
-        .base_height
-        .eval((s.base_height - cfg.base_height_target).powi(2));
-    v[16] = cfg.collision.eval(s.collisions as f64);
-    v[17] = cfg.contact_schedule * contact_schedule(cfg, vm, s);
-    v[18] = if cfg.swing_reference.weight == 0.0 {
-        0.0
-    } else {
-        cfg.swing_reference.eval(swing_reference_error(cfg, s))
-    };
-    v[19] = if cfg.swing_clearance.weight == 0.0 {
-        0.0
-    } else {
-        cfg.swing_clearance.eval(swing_clearance_deficit(cfg, s))
-    };
-    v[20] = if cfg.feet_edge.weight == 0.0 {
-        0.0
-    } else {
-        cfg.feet_edge.eval(feet_on_edges(cfg, s) as f64)
-    };
     RewardTerms { values: v }
+}
+
+/// Tracking of command component `i` (x, y, yaw).
+fn tracking_of(cfg: &RewardConfig, s: &RewardState<'_>, i: usize) -> f64 {
+    tracking(
+        cfg.tracking_weights[i],
+        cfg.tracking_sharpness[i],
+        s.command[i],
+        s.velocity[i],
+    )
 }
 
 /// `λ · exp(−ω |v_des − v|)`.
@@ -391,6 +478,38 @@ mod tests {
 
     fn idx(name: &str) -> usize {
         TERM_NAMES.iter().position(|n| *n == name).unwrap()
+    }
+
+    /// Terms are registered once each by name; a term of weight 0 is not computed (its
+    /// value is exactly 0 even where its raw quantity is not), and the env measures what a
+    /// term needs only while the term has weight.
+    #[test]
+    fn terms_are_registered_by_name_and_zero_weights_are_skipped() {
+        let mut names = TERM_NAMES.to_vec();
+        names.sort_unstable();
+        names.dedup();
+        assert_eq!(names.len(), NUM_TERMS);
+        let mut f = Fixture::new();
+        f.q[0] = 3.0; // far outside its soft limit
+        let vm = VonMisesCdf::new(50.0);
+        let mut cfg = RewardConfig {
+            dof_limits: term(-5.0, 0.0),
+            ..Default::default()
+        };
+        assert!(compute(&cfg, &vm, &f.state()).values[idx("dof_limits")] < 0.0);
+        cfg.dof_limits = term(0.0, 0.0);
+        assert_eq!(
+            compute(&cfg, &vm, &f.state()).values[idx("dof_limits")],
+            0.0
+        );
+        cfg.swing_clearance = term(0.0, 0.0);
+        assert!(!needs(&cfg, Needs::FootClearance));
+        cfg.swing_clearance = term(-10.0, 0.0);
+        assert!(needs(&cfg, Needs::FootClearance));
+        assert_eq!(
+            needs(&cfg, Needs::FootTerrainRange),
+            cfg.feet_edge.weight != 0.0
+        );
     }
 
     #[test]

@@ -512,7 +512,7 @@ impl EnvState {
         let idx = &world.index;
         let base = self.sense(world);
         sensing::feet(&self.data, idx, &mut self.foot_speed, &mut self.foot_yaw);
-        if cfg.rewards.swing_clearance.weight != 0.0 {
+        if rewards::needs(&cfg.rewards, rewards::Needs::FootClearance) {
             let field = world.terrain.field();
             self.foot_clearance.clear();
             self.foot_clearance.extend(
@@ -521,7 +521,7 @@ impl EnvState {
                     .map(|f| sensing::foot_clearance(&self.data, &f.geoms, field)),
             );
         }
-        if cfg.rewards.feet_edge.weight != 0.0 {
+        if rewards::needs(&cfg.rewards, rewards::Needs::FootTerrainRange) {
             let field = world.terrain.field();
             self.foot_terrain_range.clear();
             self.foot_terrain_range.extend(idx.feet.iter().map(|f| {
