@@ -62,9 +62,53 @@ pub struct PlayArgs {
     /// `push_sideways=1.0`: a push at 5 s; docs/EVALUATION.md).
     #[arg(long = "perturb", value_name = "NAME=VALUE")]
     pub perturb: Option<String>,
+    /// The video's format: `gif` (no encoder needed) or `mp4` (H.264 through `ffmpeg`, which
+    /// must be on the PATH).
+    #[arg(long, value_enum, default_value_t = VideoFormat::Gif)]
+    pub format: VideoFormat,
     /// When `still.png` is taken (s into the episode); default: halfway.
     #[arg(long, value_name = "SECONDS")]
     pub still_at: Option<f64>,
+}
+
+/// `--format`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum VideoFormat {
+    /// An animated GIF.
+    Gif,
+    /// An H.264 MP4 (needs `ffmpeg`).
+    Mp4,
+}
+
+/// The video being written.
+enum Video {
+    Gif(GifWriter),
+    Mp4(dppo_metrics::video::Mp4Writer),
+}
+
+impl Video {
+    fn push_rgb(&mut self, rgb: &[u8]) -> Result<()> {
+        match self {
+            Video::Gif(g) => g.push_rgb(rgb)?,
+            Video::Mp4(m) => m.push_rgb(rgb)?,
+        }
+        Ok(())
+    }
+
+    fn frames(&self) -> usize {
+        match self {
+            Video::Gif(g) => g.frames(),
+            Video::Mp4(m) => m.frames(),
+        }
+    }
+
+    fn finish(self) -> Result<()> {
+        match self {
+            Video::Gif(g) => g.finish()?,
+            Video::Mp4(m) => m.finish()?,
+        }
+        Ok(())
+    }
 }
 
 pub fn run(args: &PlayArgs) -> Result<()> {
@@ -139,12 +183,21 @@ pub fn run(args: &PlayArgs) -> Result<()> {
             args.height,
             CameraConfig::default(),
         )?;
-        let gif = GifWriter::create(
-            &args.out.join("video.gif"),
-            args.width,
-            args.height,
-            1.0 / (every as f64 * step_dt),
-        )?;
+        let fps = 1.0 / (every as f64 * step_dt);
+        let gif = match args.format {
+            VideoFormat::Gif => Video::Gif(GifWriter::create(
+                &args.out.join("video.gif"),
+                args.width,
+                args.height,
+                fps,
+            )?),
+            VideoFormat::Mp4 => Video::Mp4(dppo_metrics::video::Mp4Writer::create(
+                &args.out.join("video.mp4"),
+                args.width,
+                args.height,
+                fps,
+            )?),
+        };
         Some((renderer, gif))
     };
 
@@ -233,7 +286,13 @@ pub fn run(args: &PlayArgs) -> Result<()> {
         eyaw,
         args.out.display(),
         if frames > 0 {
-            format!(", video.gif of {frames} frames, still.png")
+            format!(
+                ", video.{} of {frames} frames, still.png",
+                match args.format {
+                    VideoFormat::Gif => "gif",
+                    VideoFormat::Mp4 => "mp4",
+                }
+            )
         } else {
             String::new()
         }

@@ -168,3 +168,42 @@ fn play_under_a_push_shows_the_push_in_the_trajectory() {
     );
     assert_eq!(err.trim().lines().count(), 1, "{err}");
 }
+
+/// `--format mp4` writes an H.264 MP4 through `ffmpeg` where it is installed (an `ftyp` box,
+/// no temporary file left), and otherwise refuses in one line naming what is missing.
+#[test]
+fn play_writes_an_mp4_where_ffmpeg_is_installed() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("play");
+    let has_ffmpeg = std::process::Command::new("ffmpeg")
+        .arg("-version")
+        .output()
+        .is_ok_and(|o| o.status.success());
+    let o = dppo()
+        .args([
+            "play",
+            "--checkpoint",
+            "teacher",
+            "--threads",
+            "1",
+            "--seconds",
+            "1",
+        ])
+        .args(["--format", "mp4", "--width", "160", "--height", "90"])
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    if has_ffmpeg {
+        assert!(o.status.success(), "{err}");
+        let bytes = std::fs::read(out.join("video.mp4")).unwrap();
+        assert_eq!(&bytes[4..8], b"ftyp", "not an MP4");
+        assert!(!out.join("video.tmp.mp4").exists());
+        assert!(!out.join("video.gif").exists());
+    } else {
+        eprintln!("ffmpeg is not installed here: only the refusal is checked");
+        assert!(!o.status.success() && err.contains("needs ffmpeg"), "{err}");
+        assert_eq!(err.trim().lines().count(), 1, "{err}");
+    }
+}

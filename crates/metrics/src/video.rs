@@ -1,4 +1,6 @@
-//! Animated GIFs from RGB frames (a video anyone can open, with no encoder to install).
+//! Videos from RGB frames: animated GIFs (anyone can open them, no encoder to install) and,
+//! where `ffmpeg` is on the PATH, H.264 MP4s (smaller, full colour). No Rust crate encodes
+//! H.264 without building a C codec of its own, so MP4 goes through the system's encoder.
 //!
 //! Frames are quantised to a 256-colour palette each (NeuQuant, the `gif` crate's); the file is
 //! written under a temporary name and renamed when finished, so a killed run leaves no
@@ -109,6 +111,132 @@ impl GifWriter {
             path: self.path.clone(),
             source,
         })
+    }
+}
+
+/// Writes RGB frames of one size to an H.264 MP4 through `ffmpeg` (frames piped in raw), under
+/// a temporary name that is renamed when the encoder finished cleanly.
+pub struct Mp4Writer {
+    child: Option<std::process::Child>,
+    path: PathBuf,
+    tmp: PathBuf,
+    frame_bytes: usize,
+    frames: usize,
+}
+
+impl Mp4Writer {
+    /// An MP4 of `width × height` frames at `fps`; an error says so when `ffmpeg` is missing.
+    pub fn create(path: &Path, width: usize, height: usize, fps: f64) -> Result<Self> {
+        use std::process::{Command, Stdio};
+        let corrupt = |why: String| Error::Corrupt {
+            path: path.to_path_buf(),
+            why,
+        };
+        if width % 2 != 0 || height % 2 != 0 || width == 0 || height == 0 {
+            return Err(corrupt(format!(
+                "{width}×{height}: H.264 in yuv420p needs even, nonzero sizes"
+            )));
+        }
+        if !(fps > 0.0 && fps.is_finite()) {
+            return Err(corrupt(format!("{fps} frames per second: must be > 0")));
+        }
+        let tmp = path.with_extension("tmp.mp4");
+        let child = Command::new("ffmpeg")
+            .args([
+                "-loglevel",
+                "error",
+                "-y",
+                "-f",
+                "rawvideo",
+                "-pix_fmt",
+                "rgb24",
+            ])
+            .args(["-s", &format!("{width}x{height}"), "-r", &format!("{fps}")])
+            .args(["-i", "-", "-an", "-c:v", "libx264", "-pix_fmt", "yuv420p"])
+            .args(["-movflags", "+faststart"])
+            .arg(&tmp)
+            .stdin(Stdio::piped())
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped())
+            .spawn()
+            .map_err(|e| {
+                corrupt(format!(
+                    "an MP4 needs ffmpeg on the PATH ({e}; Debian: apt-get install ffmpeg); \
+                     a GIF needs nothing"
+                ))
+            })?;
+        Ok(Self {
+            child: Some(child),
+            path: path.to_path_buf(),
+            tmp,
+            frame_bytes: width * height * 3,
+            frames: 0,
+        })
+    }
+
+    /// Appends one frame: `width × height × 3` bytes, RGB, top row first.
+    pub fn push_rgb(&mut self, rgb: &[u8]) -> Result<()> {
+        use std::io::Write;
+        if rgb.len() != self.frame_bytes {
+            return Err(Error::Corrupt {
+                path: self.path.clone(),
+                why: format!(
+                    "frame has {} bytes, expected {}",
+                    rgb.len(),
+                    self.frame_bytes
+                ),
+            });
+        }
+        let child = self.child.as_mut().expect("not finished");
+        let stdin = child.stdin.as_mut().expect("piped");
+        stdin.write_all(rgb).map_err(|source| Error::Io {
+            path: self.tmp.clone(),
+            source,
+        })?;
+        self.frames += 1;
+        Ok(())
+    }
+
+    /// Frames written so far.
+    pub fn frames(&self) -> usize {
+        self.frames
+    }
+
+    /// Closes the encoder's input, waits for it and moves the file to its name.
+    pub fn finish(mut self) -> Result<()> {
+        let mut child = self.child.take().expect("finished once");
+        drop(child.stdin.take());
+        let out = child.wait_with_output().map_err(|source| Error::Io {
+            path: self.tmp.clone(),
+            source,
+        })?;
+        if !out.status.success() {
+            let _ = std::fs::remove_file(&self.tmp);
+            let why = String::from_utf8_lossy(&out.stderr);
+            return Err(Error::Corrupt {
+                path: self.path.clone(),
+                why: format!(
+                    "ffmpeg failed ({}): {}",
+                    out.status,
+                    why.lines().next().unwrap_or("")
+                ),
+            });
+        }
+        std::fs::rename(&self.tmp, &self.path).map_err(|source| Error::Io {
+            path: self.path.clone(),
+            source,
+        })
+    }
+}
+
+impl Drop for Mp4Writer {
+    fn drop(&mut self) {
+        // Unfinished (an error on the way): stop the encoder and leave no partial file.
+        if let Some(mut child) = self.child.take() {
+            let _ = child.kill();
+            let _ = child.wait();
+            let _ = std::fs::remove_file(&self.tmp);
+        }
     }
 }
 

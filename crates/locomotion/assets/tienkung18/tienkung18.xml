@@ -15,7 +15,7 @@
 
   <default>
     <joint limited="true" damping="0" frictionloss="0"/>
-    <geom contype="0" conaffinity="1" friction="1.0 0.005 0.0001" density="0" rgba="0.7 0.7 0.75 1"/>
+    <geom contype="0" conaffinity="1" friction="1.0 0.005 0.0001" density="0" rgba="0.9 0.45 0.12 1"/>
     <position inheritrange="0"/>
     <default class="leg_big">
       <joint armature="0.05"/>

@@ -3,6 +3,7 @@
 
 use mujoco_rs::mujoco_c::{mjtBias, mjtGain, mjtJoint, mjtTrn};
 use mujoco_rs::prelude::*;
+use mujoco_rs::wrappers::mj_editing::MjtBuiltin;
 
 use super::config::{MjcfSource, RobotConfig, RobotDescription};
 use crate::error::{Error, Result};
@@ -223,6 +224,39 @@ fn add_terrain(spec: &mut MjSpec, t: &HeightfieldInput<'_>, plane: bool) {
     geom.set_contype(1);
     geom.set_conaffinity(1);
     geom.with_friction([1.0, 0.005, 0.0001]);
+    geom.with_material(TERRAIN_MATERIAL);
+    // White, so the material's colours show as they are (the robot's default colour would
+    // tint them).
+    geom.with_rgba([1.0, 1.0, 1.0, 1.0]);
+    add_scene_visuals(spec);
+}
+
+/// The terrain's material (a checker of 0.5 m squares).
+const TERRAIN_MATERIAL: &str = "terrain_checker";
+
+/// What only a video sees: a checker on the ground, so that foot placement and speed read at a
+/// glance, and a sun that casts the robot's shadow on it. Textures, materials and lights do
+/// not enter the dynamics or the depth camera's rays.
+fn add_scene_visuals(spec: &mut MjSpec) {
+    spec.add_texture()
+        .with_name(TERRAIN_MATERIAL)
+        .with_type(MjtTexture::mjTEXTURE_2D)
+        .with_builtin(MjtBuiltin::mjBUILTIN_CHECKER)
+        .with_rgb1([0.82, 0.84, 0.86])
+        .with_rgb2([0.55, 0.58, 0.62])
+        .with_width(64)
+        .with_height(64);
+    let material = spec.add_material().with_name(TERRAIN_MATERIAL);
+    material.set_texture(MjtTextureRoleBase::mjTEXROLE_RGB, TERRAIN_MATERIAL);
+    // One repeat of the builtin checker is two squares: a square every 0.5 m.
+    material.with_texrepeat([1.0, 1.0]);
+    material.set_texuniform(true);
+    let sun = spec.world_body_mut().add_light().with_name("sun");
+    sun.set_type(MjtLightType::mjLIGHT_DIRECTIONAL);
+    sun.with_dir([0.4, 0.3, -1.0]);
+    sun.with_pos([0.0, 0.0, 10.0]);
+    sun.with_diffuse([0.7, 0.7, 0.7]);
+    sun.set_castshadow(true);
 }
 
 /// True when every height is the same (and there is at least one).
