@@ -372,13 +372,14 @@ pub enum BaseHeightReference {
     /// The terrain straight under the base (legged_gym reads the terrain under the robot too).
     /// Over a 0.6 m deep ditch this reads the depth as height: −3.6 per second at the default
     /// weight, more than every positive term together, so a robot is paid nothing while its
-    /// base is over a ditch — which teaches it to hurry across (docs/TRAINING.md, stage 1q).
+    /// base is over a ditch — which teaches it to hurry across
+    /// (docs/history/TRAINING-stages.md, stage 1q).
     #[default]
     Terrain,
     /// The soles of the feet on the ground (their mean lowest point; the lowest foot when none
     /// is loaded), as humanoid-gym measures from the stance feet: a ditch or a rim under the
     /// base does not move it. Measured against `Terrain` from the same checkpoint, the gap
-    /// row fell (docs/TRAINING.md, stage 1q).
+    /// row fell (docs/history/TRAINING-stages.md, stage 1q).
     Feet,
 }
 
@@ -388,7 +389,7 @@ pub enum BaseHeightReference {
 pub enum TrackingVelocity {
     /// The velocity at this step (the paper's `v_t`). With `exp(−ω |e|)` the term is sharp at
     /// zero error, so the velocity's swing within a stride costs reward at every step: a long,
-    /// slow step swings it more than short quick ones (docs/TRAINING.md, stage 1x).
+    /// slow step swings it more than short quick ones (docs/history/TRAINING-stages.md, stage 1x).
     #[default]
     Instant,
     /// The mean over the last gait cycle (the `proprio` observation's average velocity): the
