@@ -132,7 +132,7 @@ impl Mp4Writer {
             path: path.to_path_buf(),
             why,
         };
-        if width % 2 != 0 || height % 2 != 0 || width == 0 || height == 0 {
+        if !width.is_multiple_of(2) || !height.is_multiple_of(2) || width == 0 || height == 0 {
             return Err(corrupt(format!(
                 "{width}×{height}: H.264 in yuv420p needs even, nonzero sizes"
             )));
