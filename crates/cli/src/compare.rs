@@ -21,7 +21,8 @@ use dppo_rl::{OnPolicyRunner, checkpoint};
 use serde::{Deserialize, Serialize};
 
 use crate::config::{Config, Task};
-use crate::train::{self, CONFIG_FILE};
+use crate::run_dir::{self, CONFIG_FILE};
+use crate::train;
 
 /// Options of `dppo compare`.
 #[derive(Args)]
@@ -90,7 +91,7 @@ pub fn run(args: &CompareArgs) -> Result<()> {
             ),
             Some(_) => {}
         }
-        let Some((_, stem)) = train::newest_checkpoint(dir)? else {
+        let Some((_, stem)) = run_dir::newest_checkpoint(dir)? else {
             bail!("{}: no checkpoint (model_N.json)", dir.display());
         };
         let meta = checkpoint::read_meta(&stem)?;
@@ -137,8 +138,8 @@ pub fn run(args: &CompareArgs) -> Result<()> {
             .join(", "),
         table.to_markdown()
     );
-    train::write_atomic(&args.out.join("comparison.md"), md.as_bytes())?;
-    train::write_atomic(
+    run_dir::write_atomic(&args.out.join("comparison.md"), md.as_bytes())?;
+    run_dir::write_atomic(
         &args.out.join("comparison.json"),
         &serde_json::to_vec_pretty(&table)?,
     )?;
@@ -263,7 +264,7 @@ fn robustness(
         robot: robot_name.map(str::to_owned),
         families: families.clone(),
     };
-    train::write_atomic(&cache, &serde_json::to_vec_pretty(&c)?)?;
+    run_dir::write_atomic(&cache, &serde_json::to_vec_pretty(&c)?)?;
     Ok((rows, map_success, families))
 }
 

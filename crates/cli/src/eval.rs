@@ -240,7 +240,7 @@ pub fn run(args: &EvalArgs) -> Result<()> {
         rows: &rows,
     };
     if let Some(path) = &args.save_json {
-        crate::train::write_atomic(path, serde_json::to_string_pretty(&report)?.as_bytes())?;
+        crate::run_dir::write_atomic(path, serde_json::to_string_pretty(&report)?.as_bytes())?;
     }
     if args.json {
         println!("{}", serde_json::to_string(&report)?);

@@ -17,6 +17,7 @@ mod pit_jumper;
 mod play;
 mod plot;
 mod policy;
+mod run_dir;
 mod runtime;
 mod sim2sim;
 mod student;

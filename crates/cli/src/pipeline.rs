@@ -177,7 +177,7 @@ pub fn run(args: &PipelineArgs) -> Result<()> {
             total,
         },
     );
-    crate::train::write_atomic(&out.join("README.md"), readme.as_bytes())?;
+    crate::run_dir::write_atomic(&out.join("README.md"), readme.as_bytes())?;
     println!(
         "pipeline done: success {succ:.2} over {eps} evaluation episodes; training {start}→{total}; \
          see {}",
@@ -258,7 +258,7 @@ impl Steps {
                 output.and_then(|o| {
                     print!("{}", String::from_utf8_lossy(&o.stdout));
                     if o.status.success() {
-                        crate::train::write_atomic(file, &o.stdout)
+                        crate::run_dir::write_atomic(file, &o.stdout)
                             .map_err(std::io::Error::other)?;
                     }
                     Ok(o.status)
@@ -290,16 +290,16 @@ fn shell_word(w: &str) -> String {
 fn seed_run(stem: &Path, dir: &Path) -> Result<u64> {
     let meta = dppo_rl::checkpoint::read_meta(stem)
         .with_context(|| format!("cannot read {}", stem.display()))?;
-    if crate::train::newest_checkpoint(dir)?.is_some() {
+    if crate::run_dir::newest_checkpoint(dir)?.is_some() {
         return Ok(meta.iteration);
     }
     let src = stem.parent().unwrap_or(Path::new("."));
-    let config = src.join(crate::train::CONFIG_FILE);
+    let config = src.join(crate::run_dir::CONFIG_FILE);
     if !config.is_file() {
         bail!(
             "{}: its run folder has no {} to continue the training with",
             stem.display(),
-            crate::train::CONFIG_FILE
+            crate::run_dir::CONFIG_FILE
         );
     }
     let name = stem
@@ -319,7 +319,7 @@ fn seed_run(stem: &Path, dir: &Path) -> Result<u64> {
             copied.push((tmp, dir.join(file)));
         }
     }
-    std::fs::copy(&config, dir.join(crate::train::CONFIG_FILE))
+    std::fs::copy(&config, dir.join(crate::run_dir::CONFIG_FILE))
         .with_context(|| format!("cannot copy {}", config.display()))?;
     // The sidecar (`model_N.json`) is what marks a checkpoint: rename it last.
     copied.sort_by_key(|(_, to)| to.extension().is_some_and(|e| e == "json") && !is_curriculum(to));
@@ -387,7 +387,7 @@ fn check_same_settings(args: &PipelineArgs, stem: &Path) -> Result<()> {
         }
         return Ok(());
     }
-    crate::train::write_atomic(&path, serde_json::to_string_pretty(&settings)?.as_bytes())
+    crate::run_dir::write_atomic(&path, serde_json::to_string_pretty(&settings)?.as_bytes())
 }
 
 fn read_report(path: &Path) -> Result<EvalReport> {

@@ -13,7 +13,8 @@ use dppo_rl::{IterationHooks, IterationStats, OnPolicyRunner, checkpoint};
 use dppo_vecenv::VecEnv;
 
 use crate::config::Config;
-use crate::train::{self, CONFIG_FILE, TrainArgs};
+use crate::run_dir::{self, CONFIG_FILE};
+use crate::train::{self, TrainArgs};
 
 /// Steps after which an evaluation gives up on unfinished episodes (episodes last 160).
 const EVAL_MAX_STEPS: usize = 1_000;
@@ -49,8 +50,8 @@ pub fn train(
     let spec = env.spec().clone();
     let mut runner = match (has_run, resume) {
         (true, true) => {
-            train::check_same_run(out, cfg)?;
-            train::load_newest_intact(out, &spec, &cfg.train, false, |_| Ok(()))?.0
+            run_dir::check_same_run(out, cfg)?;
+            run_dir::load_newest_intact(out, &spec, &cfg.train, false, |_| Ok(()))?.0
         }
         (false, true) => bail!("--resume: no checkpoint in {}", out.display()),
         (true, false) => bail!(
@@ -69,7 +70,7 @@ pub fn train(
         },
     };
     crate::student::attach_teacher(&mut runner, &spec, !resume)?;
-    train::write_atomic(&out.join(CONFIG_FILE), cfg.to_toml().as_bytes())?;
+    run_dir::write_atomic(&out.join(CONFIG_FILE), cfg.to_toml().as_bytes())?;
     let (start, total) = (runner.iteration(), cfg.runner.iterations);
     println!(
         "train --task pit-jumper --stage {}: {n} envs × {} steps, scan noise × {scale}, {threads} threads, iterations {start}→{total}, out {}",
@@ -81,7 +82,7 @@ pub fn train(
         out.display()
     );
     let csv_path = out.join("progress.csv");
-    train::drop_rows_after(&csv_path, start)?;
+    run_dir::drop_rows_after(&csv_path, start)?;
     let columns = columns();
     let refs: Vec<&str> = columns.iter().map(String::as_str).collect();
     let mut hooks = Hooks {

@@ -8,7 +8,8 @@ use dppo_rl::{OnPolicyRunner, checkpoint};
 use dppo_vecenv::VecEnv;
 
 use crate::config::Config;
-use crate::{CommonArgs, runtime, train};
+use crate::run_dir;
+use crate::{CommonArgs, runtime};
 
 /// A checkpoint stem from a path: a run folder gives its newest complete checkpoint; the bare
 /// names `teacher` and `student` give the built-in ones (unless a path of that name exists).
@@ -16,7 +17,7 @@ pub fn resolve_checkpoint(path: &Path) -> Result<PathBuf> {
     let builtin = crate::builtin::resolve(path)?;
     let path = builtin.as_deref().unwrap_or(path);
     if path.is_dir() {
-        return match train::newest_checkpoint(path)? {
+        return match run_dir::newest_checkpoint(path)? {
             Some((_, stem)) => Ok(stem),
             None => bail!("{} holds no checkpoint (model_N.json)", path.display()),
         };
@@ -36,7 +37,7 @@ pub fn resolve_checkpoint(path: &Path) -> Result<PathBuf> {
 /// The config a checkpoint was trained with: its run folder's `config.toml` unless `--config`
 /// names another, then `--set` and `--seed` on top.
 pub fn run_config(common: &CommonArgs, stem: &Path) -> Result<Config> {
-    let saved = stem.parent().map(|d| d.join(train::CONFIG_FILE));
+    let saved = stem.parent().map(|d| d.join(run_dir::CONFIG_FILE));
     let mut common = common.clone();
     if common.config.is_none() {
         common.config = saved.filter(|p| p.is_file());

@@ -105,7 +105,7 @@ pub fn configure(
 fn adopt_teacher_gait(cfg: &mut crate::config::Config, stem: &Path) -> Result<()> {
     let Some(file) = stem
         .parent()
-        .map(|d| d.join(crate::train::CONFIG_FILE))
+        .map(|d| d.join(crate::run_dir::CONFIG_FILE))
         .filter(|p| p.is_file())
     else {
         return Ok(());
@@ -173,7 +173,7 @@ mod tests {
         let mut cfg = crate::config::Config::default();
         cfg.env.gait.phase_rate_action = Some([0.6, 1.4]);
         cfg.env.gait.phase_rate_per_swing = true;
-        std::fs::write(dir.join(crate::train::CONFIG_FILE), cfg.to_toml()).unwrap();
+        std::fs::write(dir.join(crate::run_dir::CONFIG_FILE), cfg.to_toml()).unwrap();
         dir.join(sidecar.file_stem().unwrap())
     }
 

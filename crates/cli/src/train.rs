@@ -13,13 +13,15 @@ use anyhow::{Context, Result, bail};
 use clap::{Args, ValueEnum};
 use dppo_locomotion::LocomotionEnv;
 use dppo_metrics::{CsvWriter, TensorBoardWriter};
-use dppo_rl::checkpoint::LearnerState;
-use dppo_rl::{IterationHooks, IterationStats, OnPolicyRunner, TrainConfig, checkpoint};
-use dppo_terrain::Curriculum;
-use dppo_vecenv::{EnvSpec, VecEnv};
+use dppo_rl::{IterationHooks, IterationStats, OnPolicyRunner};
+use dppo_vecenv::VecEnv;
 use indicatif::{ProgressBar, ProgressStyle};
 
 use crate::episode_log::EpisodeLog;
+use crate::run_dir::{
+    CONFIG_FILE, adds_phase_action, check_same_run, checkpoints, drop_rows_after, load_learner,
+    load_newest_intact, newest_checkpoint, read_curriculum, save, write_atomic,
+};
 use crate::{CommonArgs, runtime};
 
 /// Which stage to train.
@@ -71,9 +73,6 @@ pub struct TrainArgs {
     #[arg(long, value_name = "CHECKPOINT", conflicts_with_all = ["resume", "resume_or_start"])]
     pub init_from: Option<PathBuf>,
 }
-
-/// The run folder's copy of the run's config.
-pub const CONFIG_FILE: &str = "config.toml";
 
 pub fn run(args: &TrainArgs) -> Result<()> {
     dppo_nn::memory::keep_freed_memory();
@@ -574,134 +573,6 @@ pub(crate) fn boundary_seed(seed: u64, it: u64) -> u64 {
     seed ^ it.wrapping_add(1).wrapping_mul(0x9E37_79B9_7F4A_7C15)
 }
 
-/// The curriculum is written first; the learner's sidecar (`model_N.json`), written last, marks
-/// the checkpoint complete.
-fn save(out: &Path, runner: &OnPolicyRunner, curriculum: &Curriculum) -> Result<()> {
-    let stem = out.join(format!("model_{}", runner.iteration()));
-    let json = serde_json::to_vec(curriculum).context("serialising the curriculum")?;
-    write_atomic(&curriculum_path(&stem), &json)?;
-    runner
-        .save_checkpoint(&stem)
-        .with_context(|| format!("cannot write checkpoint {}", stem.display()))?;
-    Ok(())
-}
-
-fn curriculum_path(stem: &Path) -> PathBuf {
-    stem.with_extension("curriculum.json")
-}
-
-fn read_curriculum(stem: &Path) -> Result<Curriculum> {
-    let p = curriculum_path(stem);
-    let bytes = std::fs::read(&p).with_context(|| format!("cannot read {}", p.display()))?;
-    serde_json::from_slice(&bytes)
-        .with_context(|| format!("{} is not a curriculum state", p.display()))
-}
-
-/// Every checkpoint `model_N` in `dir` whose sidecar exists, newest first: `(N, stem)`.
-pub fn checkpoints(dir: &Path) -> Result<Vec<(u64, PathBuf)>> {
-    let Ok(entries) = std::fs::read_dir(dir) else {
-        return Ok(Vec::new());
-    };
-    let mut found = Vec::new();
-    for e in entries {
-        let name = e
-            .with_context(|| format!("cannot list {}", dir.display()))?
-            .file_name();
-        let name = name.to_string_lossy();
-        if let Some(n) = name
-            .strip_prefix("model_")
-            .and_then(|r| r.strip_suffix(".json"))
-            .and_then(|n| n.parse::<u64>().ok())
-        {
-            found.push((n, dir.join(format!("model_{n}"))));
-        }
-    }
-    found.sort_by_key(|f| std::cmp::Reverse(f.0));
-    Ok(found)
-}
-
-/// The newest checkpoint `model_N` in `dir` (by its sidecar): `(N, stem)`.
-pub fn newest_checkpoint(dir: &Path) -> Result<Option<(u64, PathBuf)>> {
-    Ok(checkpoints(dir)?.into_iter().next())
-}
-
-/// The learner and curriculum of the newest checkpoint in `dir` that loads whole; each newer one
-/// that does not (a truncated or corrupt file) is named on stderr with the reason, and skipped.
-/// `adds_actions`: a checkpoint with fewer actions than the env gets the missing ones added
-/// (see [`load_learner`]).
-pub(crate) fn load_newest_intact<T>(
-    dir: &Path,
-    spec: &EnvSpec,
-    train: &TrainConfig,
-    adds_actions: bool,
-    extra: impl Fn(&Path) -> Result<T>,
-) -> Result<(OnPolicyRunner, T)> {
-    let mut skipped = Vec::new();
-    for (_, stem) in checkpoints(dir)? {
-        if let Ok(saved) = checkpoint::saved_config(&stem)
-            && let Some(change) = first_change(&saved, train)
-        {
-            eprintln!(
-                "note: the run's config.toml trains with other settings than {} was saved with ({change}); \
-                 going on with the config's",
-                stem.display()
-            );
-        }
-        let loaded = load_learner(&stem, spec, train, adds_actions)
-            .and_then(|runner| Ok((runner, extra(&stem)?)));
-        match loaded {
-            Ok(found) => {
-                if !skipped.is_empty() {
-                    eprintln!(
-                        "resuming from {} (skipped {})",
-                        stem.display(),
-                        skipped.join("; ")
-                    );
-                }
-                return Ok(found);
-            }
-            Err(e) => skipped.push(format!(
-                "{}: {}",
-                stem.display(),
-                runtime::one_line_error(&e)
-            )),
-        }
-    }
-    bail!(
-        "no checkpoint in {} can be loaded: {}",
-        dir.display(),
-        skipped.join("; ")
-    )
-}
-
-/// Whether a checkpoint saved without the gait's phase-rate action gets it added: the config
-/// turns the action on (`env.gait.phase_rate_action`), e.g. a fork of a run without it.
-fn adds_phase_action(cfg: &crate::config::Config) -> bool {
-    cfg.env.gait.phase_rate_action.is_some()
-}
-
-/// The learner of checkpoint `stem`, trained with `train`. With `adds_actions`, a checkpoint
-/// saved with fewer actions than the env's gets the missing ones added at mean 0
-/// ([`LearnerState::read_adding_actions`]), and says so.
-pub(crate) fn load_learner(
-    stem: &Path,
-    spec: &EnvSpec,
-    train: &TrainConfig,
-    adds_actions: bool,
-) -> Result<OnPolicyRunner> {
-    let saved = checkpoint::read_meta(stem)?.action_dim;
-    if adds_actions && saved < spec.action_dim {
-        println!(
-            "{}: adding the gait's phase-rate action to its {saved} actions (it starts at rate 1)",
-            stem.display()
-        );
-        let state = LearnerState::read_adding_actions(stem, spec, Some(train.clone()))?;
-        return Ok(OnPolicyRunner::from_state(spec, state)?);
-    }
-    let state = LearnerState::read(stem, spec, Some(train.clone()))?;
-    Ok(OnPolicyRunner::from_state(spec, state)?)
-}
-
 /// The config of this invocation. A resumed run starts from its folder's saved `config.toml`
 /// (unless `--config` names a file), so resuming needs no options; the command's own options
 /// apply on top, and [`check_same_run`] refuses any that change the run.
@@ -727,81 +598,4 @@ pub(crate) fn run_config(args: &TrainArgs, resume: bool) -> Result<crate::config
     }
     cfg.train.seed = cfg.seed;
     Ok(cfg)
-}
-
-/// The config as saved in the run folder, without the run length (which `--resume` may change).
-fn comparable(cfg: &crate::config::Config) -> String {
-    let mut c = cfg.clone();
-    c.runner.iterations = 0;
-    c.to_toml()
-}
-
-/// The first line in which two training configs differ, as "`old` became `new`".
-fn first_change(old: &TrainConfig, new: &TrainConfig) -> Option<String> {
-    first_line_change(&toml::to_string(old).ok()?, &toml::to_string(new).ok()?)
-}
-
-/// The first line in which two texts differ, as "`old` became `new`".
-fn first_line_change(old: &str, new: &str) -> Option<String> {
-    old.lines()
-        .zip(new.lines())
-        .find(|(x, y)| x != y)
-        .map(|(x, y)| format!("`{x}` became `{y}`"))
-}
-
-pub(crate) fn check_same_run(out: &Path, cfg: &crate::config::Config) -> Result<()> {
-    let p = out.join(CONFIG_FILE);
-    let Ok(saved) = std::fs::read_to_string(&p) else {
-        return Ok(());
-    };
-    let saved = match crate::config::Config::from_toml_str(&saved) {
-        Ok(c) => comparable(&c),
-        Err(e) => bail!("{}: {e}", p.display()),
-    };
-    let now = comparable(cfg);
-    if saved != now {
-        let diff = first_line_change(&saved, &now);
-        bail!(
-            "--resume with a different config than the run in {} ({}); resume with the same options",
-            out.display(),
-            diff.unwrap_or_else(|| "sections differ".into())
-        );
-    }
-    Ok(())
-}
-
-/// A resumed run repeats the iterations after its checkpoint: drop their old CSV rows first.
-pub(crate) fn drop_rows_after(csv: &Path, iteration: u64) -> Result<()> {
-    let Ok(text) = std::fs::read_to_string(csv) else {
-        return Ok(());
-    };
-    let keep: Vec<&str> = text
-        .lines()
-        .enumerate()
-        .filter(|(i, l)| {
-            *i == 0
-                || l.split(',')
-                    .next()
-                    .and_then(|v| v.parse::<f64>().ok())
-                    .is_some_and(|v| v <= iteration as f64)
-        })
-        .map(|(_, l)| l)
-        .collect();
-    if keep.len() < text.lines().count() {
-        write_atomic(csv, (keep.join("\n") + "\n").as_bytes())?;
-    }
-    Ok(())
-}
-
-/// Writes `bytes` to a temporary file beside `path`, syncs it and renames it over `path`.
-pub(crate) fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
-    use std::io::Write;
-    let tmp = path.with_extension("tmp");
-    let mut f =
-        std::fs::File::create(&tmp).with_context(|| format!("cannot write {}", tmp.display()))?;
-    f.write_all(bytes)
-        .and_then(|_| f.sync_all())
-        .with_context(|| format!("cannot write {}", tmp.display()))?;
-    std::fs::rename(&tmp, path).with_context(|| format!("cannot write {}", path.display()))?;
-    Ok(())
 }
