@@ -408,6 +408,27 @@ fn overall_success(r: &EvalReport) -> (f64, usize) {
     (ok / eps.max(1) as f64, eps)
 }
 
+/// Success per terrain type, level by level, one table row a type in the suite's order.
+fn by_type(r: &EvalReport) -> String {
+    let mut types: Vec<&str> = Vec::new();
+    for row in &r.rows {
+        if !types.contains(&row.terrain.as_str()) {
+            types.push(&row.terrain);
+        }
+    }
+    let mut s = String::from("  | terrain | success by level |\n  | --- | --- |\n");
+    for t in types {
+        let cells: Vec<String> = r
+            .rows
+            .iter()
+            .filter(|row| row.terrain == t)
+            .map(|row| format!("{} {:.2}", row.level, row.success_rate))
+            .collect();
+        s.push_str(&format!("  | {t} | {} |\n", cells.join(", ")));
+    }
+    s
+}
+
 /// What the pipeline made, for its `README.md`.
 struct Outcome {
     stem: PathBuf,
@@ -429,12 +450,6 @@ fn summary(args: &PipelineArgs, o: &Outcome) -> String {
         .map(|r| r.fall_rate * r.episodes as f64)
         .sum::<f64>()
         / eps.max(1) as f64;
-    let hardest = report
-        .rows
-        .iter()
-        .filter(|r| r.success_rate >= 0.5)
-        .map(|r| format!("{}:{}", r.terrain, r.level))
-        .collect::<Vec<_>>();
     let (student_line, student_section) = match &o.student {
         Some((name, r)) => {
             let (succ, eps) = overall_success(r);
@@ -458,7 +473,7 @@ fn summary(args: &PipelineArgs, o: &Outcome) -> String {
         "# dppo pipeline\n\n\
          Checkpoint `{}` (`{}`, iteration {}).\n\n\
          - `eval.md`, `eval.json`: the evaluation suite, {} episodes per row — success {succ:.2}, \
-         falls {falls:.2} over {eps} episodes; rows at ≥ 50 % success: {}.\n\
+         falls {falls:.2} over {eps} episodes; by terrain type:\n\n{}\n\
          - `play/`: one episode on `{}` at command `{}` — `video.gif`, `still.png` (its middle frame), `contacts.png` (foot \
          contacts against the gait's expected stance), `velocity.png`, `trajectory.csv`.\n\
          {student_line}\
@@ -471,11 +486,7 @@ fn summary(args: &PipelineArgs, o: &Outcome) -> String {
         stem.display(),
         report.iteration,
         args.episodes,
-        if hardest.is_empty() {
-            "none".to_string()
-        } else {
-            hardest.join(", ")
-        },
+        by_type(report),
         args.play_terrain,
         args.play_command,
         args.out.join("train").display(),

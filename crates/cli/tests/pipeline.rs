@@ -166,6 +166,8 @@ fn the_pipeline_evaluates_plays_and_continues_the_built_in_teacher() {
         "{readme}"
     );
     assert!(readme.contains("success 1.00"), "{readme}");
+    // Rows by terrain type, level by level, not one name per row.
+    assert!(readme.contains("| flat | 0 1.00 |"), "{readme}");
     let script = std::fs::read_to_string(out.join("commands.sh")).unwrap();
     assert!(
         script.contains("dppo eval --checkpoint teacher"),
