@@ -41,7 +41,13 @@ fn command(out: &mut String, cmd: &Command, parent: &str) {
     }
     let _ = write!(out, "\n## `{path}`\n\n");
     if let Some(about) = cmd.get_long_about().or(cmd.get_about()) {
-        let _ = writeln!(out, "{}\n", one_paragraph(&about.to_string()));
+        let text = about.to_string();
+        let paragraphs: Vec<String> = text
+            .split("\n\n")
+            .map(one_paragraph)
+            .filter(|p| !p.is_empty())
+            .collect();
+        let _ = writeln!(out, "{}\n", paragraphs.join("\n\n"));
     }
     let args: Vec<&Arg> = cmd
         .get_arguments()
