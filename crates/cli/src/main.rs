@@ -71,7 +71,8 @@ enum Command {
     /// run, bit-identical to a run that never stopped on the same kind of CPU (across CPUs whose
     /// caches differ, `gemm` splits the update's long products differently and the runs round
     /// apart; docs/ARCHITECTURE.md). `--resume-or-start` resumes when `DIR` holds a run and starts
-    /// one otherwise.
+    /// one otherwise. A training holds its folder (`dppo.lock`, its pid): a second one into it is
+    /// refused naming the holder, and the lock of a killed run is taken over.
     ///
     /// `dppo train --stage student --teacher CHECKPOINT [--method dppo|distill|rl|rl-init] [--out
     /// DIR]`: stage 2 (docs/STUDENT.md): the teacher's networks with the actor on the noisy `scan`;

@@ -221,3 +221,90 @@ pub(crate) fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     std::fs::rename(&tmp, path).with_context(|| format!("cannot write {}", path.display()))?;
     Ok(())
 }
+
+/// The lock file a training holds in its run folder.
+pub const LOCK_FILE: &str = "dppo.lock";
+
+/// A run folder held by one training: created with the folder's `dppo.lock` (this process's
+/// pid and its start time), removed when dropped. A second training into the same folder is
+/// refused naming the holder; a lock whose process is gone (a killed run) is taken over.
+#[derive(Debug)]
+pub struct RunLock {
+    path: PathBuf,
+}
+
+impl RunLock {
+    /// Takes the lock of `dir`.
+    pub fn acquire(dir: &Path) -> Result<Self> {
+        let path = dir.join(LOCK_FILE);
+        let me = holder_id(std::process::id());
+        // Written whole under a name of its own, then linked to the lock's name: the link
+        // fails if a lock exists, so no reader ever sees a half-written one.
+        let tmp = dir.join(format!("{LOCK_FILE}.{}.tmp", std::process::id()));
+        std::fs::write(&tmp, me.as_bytes())
+            .with_context(|| format!("cannot write {}", tmp.display()))?;
+        let taken = Self::link(&tmp, &path, dir);
+        let _ = std::fs::remove_file(&tmp);
+        taken
+    }
+
+    fn link(tmp: &Path, path: &Path, dir: &Path) -> Result<Self> {
+        for _ in 0..3 {
+            match std::fs::hard_link(tmp, path) {
+                Ok(()) => {
+                    return Ok(Self {
+                        path: path.to_path_buf(),
+                    });
+                }
+                Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {
+                    let held = std::fs::read_to_string(path).unwrap_or_default();
+                    let pid = held
+                        .split_whitespace()
+                        .next()
+                        .and_then(|p| p.parse::<u32>().ok());
+                    if let Some(pid) = pid
+                        && holder_id(pid) == held.trim()
+                    {
+                        bail!(
+                            "{} is in use by another training (pid {pid}, {}); wait for it or stop \
+                             it, or choose another --out",
+                            dir.display(),
+                            path.display()
+                        );
+                    }
+                    // Its process is gone (or the file is torn): the lock is stale.
+                    eprintln!(
+                        "note: taking over the lock of a training that is gone ({}: `{}`)",
+                        path.display(),
+                        held.trim()
+                    );
+                    let _ = std::fs::remove_file(path);
+                }
+                Err(e) => {
+                    return Err(e).with_context(|| format!("cannot create {}", path.display()));
+                }
+            }
+        }
+        bail!("cannot take {}: it keeps coming back", path.display())
+    }
+}
+
+impl Drop for RunLock {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_file(&self.path);
+    }
+}
+
+/// `"PID START"`: a process id and its start time (clock ticks after boot, from
+/// `/proc/PID/stat`), so that a pid the system reused after a killed run does not hold the
+/// lock; `"PID ?"` where there is no `/proc` entry for it (the process is gone).
+fn holder_id(pid: u32) -> String {
+    let start = std::fs::read_to_string(format!("/proc/{pid}/stat"))
+        .ok()
+        .and_then(|s| {
+            // The command name (field 2) may hold spaces; fields after its `)` are plain.
+            let rest = &s[s.rfind(')')? + 1..];
+            rest.split_whitespace().nth(19).map(str::to_string)
+        });
+    format!("{pid} {}", start.as_deref().unwrap_or("?"))
+}

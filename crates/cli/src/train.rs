@@ -19,8 +19,8 @@ use indicatif::{ProgressBar, ProgressStyle};
 
 use crate::episode_log::EpisodeLog;
 use crate::run_dir::{
-    CONFIG_FILE, adds_phase_action, check_same_run, checkpoints, drop_rows_after, load_learner,
-    load_newest_intact, newest_checkpoint, read_curriculum, save, write_atomic,
+    CONFIG_FILE, RunLock, adds_phase_action, check_same_run, checkpoints, drop_rows_after,
+    load_learner, load_newest_intact, newest_checkpoint, read_curriculum, save, write_atomic,
 };
 use crate::{CommonArgs, runtime};
 
@@ -79,6 +79,8 @@ pub fn run(args: &TrainArgs) -> Result<()> {
     let threads = runtime::init_threads(args.common.threads)?;
     let out = &args.out;
     std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
+    // Held until the training returns: no second run interleaves its files with this one's.
+    let _lock = RunLock::acquire(out)?;
     let has_run = !checkpoints(out)?.is_empty();
     let resume = args.resume || (args.resume_or_start && has_run);
     if resume && !has_run {

@@ -156,3 +156,88 @@ fn config_show_prints_the_effective_config() {
         "{text}"
     );
 }
+
+/// A run folder is held by the training writing it: a second `dppo train` into it is refused
+/// in one line naming the holder's pid, and once the holder is killed (its lock left behind)
+/// the next training takes the lock over and resumes.
+#[test]
+fn a_run_folder_is_locked_while_a_training_writes_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = dir.path().join("run");
+    let mut first = dppo()
+        .args([
+            "train",
+            "--envs",
+            "8",
+            "--iterations",
+            "100000",
+            "--threads",
+            "1",
+        ])
+        .args([
+            "--set",
+            "runner.save_interval=1",
+            "--set",
+            "runner.eval_interval=0",
+        ])
+        .arg("--out")
+        .arg(&run)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let lock = run.join("dppo.lock");
+    let t0 = std::time::Instant::now();
+    while !(lock.is_file() && run.join("model_1.json").is_file()) {
+        assert!(
+            t0.elapsed().as_secs() < 300,
+            "the first training never checkpointed"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(100));
+    }
+    let o = dppo()
+        .args(["train", "--resume", "--out"])
+        .arg(&run)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    let holder = format!("in use by another training (pid {}", first.id());
+    assert!(!o.status.success() && err.contains(&holder), "{err}");
+    assert_eq!(err.trim().lines().count(), 1, "{err}");
+
+    first.kill().unwrap();
+    first.wait().unwrap();
+    assert!(lock.is_file(), "a killed training leaves its lock");
+    let o = dppo()
+        .args([
+            "train",
+            "--resume-or-start",
+            "--iterations",
+            "100001",
+            "--out",
+        ])
+        .arg(&run)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .and_then(|mut c| {
+            // It took the lock over and trains; stop it once it has written its own lock.
+            let t0 = std::time::Instant::now();
+            loop {
+                let held = std::fs::read_to_string(&lock).unwrap_or_default();
+                if held.starts_with(&format!("{} ", c.id())) {
+                    break;
+                }
+                assert!(
+                    t0.elapsed().as_secs() < 120,
+                    "the lock was not taken over: {held}"
+                );
+                std::thread::sleep(std::time::Duration::from_millis(50));
+            }
+            c.kill()?;
+            c.wait_with_output()
+        })
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("taking over the lock"), "{err}");
+}
