@@ -76,10 +76,7 @@ impl Drives {
     /// per policy step): the newest action that has arrived by then ([`Self::apply`]'s rule).
     #[cfg(test)]
     fn target_at(&self, sub: usize, latency: usize, decimation: usize) -> &[f64] {
-        match actions_behind(sub, latency, decimation) {
-            0 => &self.target,
-            k => &self.earlier[(k - 1).min(self.earlier.len() - 1)],
-        }
+        arrived(&self.target, &self.earlier, sub, latency, decimation)
     }
 
     /// PD control of every driven joint for physics sub-step `sub` of a policy step of
@@ -97,10 +94,7 @@ impl Drives {
         motor_strength: &[f64],
         variant: &Variant,
     ) {
-        let targets = match actions_behind(sub, latency, decimation) {
-            0 => &self.target,
-            k => &self.earlier[(k - 1).min(self.earlier.len() - 1)],
-        };
+        let targets = arrived(&self.target, &self.earlier, sub, latency, decimation);
         for (i, j) in index.joints.iter().enumerate() {
             let strength = motor_strength[i] * variant.stiffness_scale(j.drive);
             self.applied[i] = drive(data, j, targets[i], strength);
@@ -111,10 +105,20 @@ impl Drives {
     }
 }
 
-/// How many actions behind the newest one sub-step `sub` is under `latency` physics steps: the
-/// newest action `a_t` arrives at physics step `t · decimation + latency`.
-fn actions_behind(sub: usize, latency: usize, decimation: usize) -> usize {
-    latency.saturating_sub(sub).div_ceil(decimation.max(1))
+/// The targets of the newest action that has reached the motors by sub-step `sub` under
+/// `latency` physics steps (the newest action `a_t` arrives at physics step
+/// `t · decimation + latency`): `target`, or the one of `earlier` that many actions back.
+fn arrived<'a>(
+    target: &'a [f64],
+    earlier: &'a [Vec<f64>],
+    sub: usize,
+    latency: usize,
+    decimation: usize,
+) -> &'a [f64] {
+    match latency.saturating_sub(sub).div_ceil(decimation.max(1)) {
+        0 => target,
+        k => &earlier[(k - 1).min(earlier.len() - 1)],
+    }
 }
 
 /// Drives joint `j` towards `target` with the motor's `strength`; the torque it commanded.

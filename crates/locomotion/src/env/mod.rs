@@ -143,7 +143,6 @@ impl LocomotionEnv {
             layout,
             soft_limits: World::soft_limits(&index, cfg.rewards.soft_dof_limit),
             q_default,
-            action_scale: robot.config.action_scale,
             decoder,
             base_init_height: robot.config.base_init_height,
             body_weight: index.total_mass * 9.81,

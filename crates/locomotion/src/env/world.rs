@@ -34,8 +34,6 @@ pub struct World {
     pub soft_limits: Vec<[f64; 2]>,
     /// Default pose, policy order.
     pub q_default: Vec<f64>,
-    /// `q_target = q_default + action_scale · a`.
-    pub action_scale: f64,
     /// What an action row means (joint targets, the clock's rate): the code the robot-side
     /// controller decodes with too.
     pub decoder: ActionDecoder,
