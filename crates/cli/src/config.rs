@@ -2,6 +2,10 @@
 //!
 //! Overrides are merged as TOML trees and the result is deserialised once with
 //! `deny_unknown_fields`, so a misspelt key — in a file or in `--set` — is an error naming it.
+//! A file may say `extends = "other.toml"` (a path relative to the file): the other file's
+//! overrides come first and this file's are merged over them, chains included; a
+//! `[[schedule]]` list replaces, never joins, the one it extends. The schedule's stages:
+//! [`crate::schedule`].
 
 use std::path::Path;
 
@@ -55,6 +59,9 @@ pub struct Config {
     pub train: TrainConfig,
     /// Length of the run, checkpoints and logs.
     pub runner: RunnerConfig,
+    /// The run's stages: keys set from an iteration on ([`crate::schedule`]).
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub schedule: Vec<crate::schedule::ScheduleEntry>,
 }
 
 /// How long a training run is and how often it saves.
@@ -117,12 +124,10 @@ impl Config {
     pub fn load(file: Option<&Path>, sets: &[String]) -> Result<Self> {
         let mut over = Value::Table(Table::new());
         if let Some(path) = file {
-            let text = std::fs::read_to_string(path)
-                .with_context(|| format!("cannot read config {}", path.display()))?;
-            let table: Table = text.parse().map_err(|e: toml::de::Error| {
-                anyhow::anyhow!("{}: {}", path.display(), one_line(&e.to_string()))
-            })?;
-            merge(&mut over, Value::Table(table));
+            merge(
+                &mut over,
+                Value::Table(read_extending(path, &mut Vec::new())?),
+            );
         }
         // The file's overrides alone, to tell a bad value of the file from one of `--set`.
         let from_file = over.clone();
@@ -141,43 +146,66 @@ impl Config {
             Value::try_from(Config::defaults(task)).context("serialising the defaults")?;
         let mut tree = defaults.clone();
         merge(&mut tree, over);
-        if let Some(key) = first_non_finite(&tree, "") {
-            bail!("invalid config: `{key}` is not a finite number (NaN and inf are refused)");
-        }
-        let config: Config = tree.try_into().map_err(|e: toml::de::Error| {
+        let origin = || {
             let file_alone_fails = || {
                 let mut t = defaults.clone();
                 merge(&mut t, from_file.clone());
                 t.try_into::<Config>().is_err()
             };
-            let origin = match file {
+            match file {
                 Some(p) if sets.is_empty() || file_alone_fails() => p.display().to_string(),
                 _ => "--set".into(),
-            };
-            anyhow::anyhow!("invalid config ({origin}): {}", one_line(&e.to_string()))
+            }
+        };
+        let config = Config::from_tree_naming(tree, origin)?;
+        config.check_schedule()?;
+        Ok(config)
+    }
+
+    /// A config from a whole tree (defaults included), validated.
+    pub(crate) fn from_tree(tree: Value) -> Result<Self> {
+        Self::from_tree_naming(tree, String::new)
+    }
+
+    /// [`Self::from_tree`], naming `origin()` (the file or `--set`) when the tree does not
+    /// deserialise.
+    fn from_tree_naming(tree: Value, origin: impl Fn() -> String) -> Result<Self> {
+        if let Some(key) = first_non_finite(&tree, "") {
+            bail!("invalid config: `{key}` is not a finite number (NaN and inf are refused)");
+        }
+        let config: Config = tree.try_into().map_err(|e: toml::de::Error| {
+            let origin = origin();
+            let msg = one_line(&e.to_string());
+            if origin.is_empty() {
+                anyhow::anyhow!("invalid config: {msg}")
+            } else {
+                anyhow::anyhow!("invalid config ({origin}): {msg}")
+            }
         })?;
-        config
-            .env
+        config.validate()?;
+        Ok(config)
+    }
+
+    /// Checks every section's values and their consistency.
+    fn validate(&self) -> Result<()> {
+        self.env
             .validate()
             .map_err(|e| anyhow::anyhow!("invalid config: {e}"))?;
-        config
-            .train
+        self.train
             .validate()
             .map_err(|e| anyhow::anyhow!("invalid config: train: {e}"))?;
-        if config.runner.save_interval == 0 || config.runner.max_skipped_iterations == 0 {
+        if self.runner.save_interval == 0 || self.runner.max_skipped_iterations == 0 {
             bail!(
                 "invalid config: runner.save_interval and runner.max_skipped_iterations must be ≥ 1"
             );
         }
-        config
-            .terrain
+        self.terrain
             .validate()
             .map_err(|e| anyhow::anyhow!("invalid config: terrain: {e}"))?;
-        config
-            .curriculum
-            .validate(&config.terrain)
+        self.curriculum
+            .validate(&self.terrain)
             .map_err(|e| anyhow::anyhow!("invalid config: curriculum: {e}"))?;
-        Ok(config)
+        Ok(())
     }
 
     /// Parses a whole config (a run folder's `config.toml`); unknown keys are errors.
@@ -191,7 +219,60 @@ impl Config {
     }
 }
 
-fn merge(base: &mut Value, over: Value) {
+/// The overrides of the config file `path`: its table merged over those of the file its
+/// `extends` names (relative to `path`'s folder), recursively. `chain` holds the files that
+/// extend this one, to name a cycle.
+fn read_extending(path: &Path, chain: &mut Vec<std::path::PathBuf>) -> Result<Table> {
+    let text = std::fs::read_to_string(path)
+        .with_context(|| format!("cannot read config {}", path.display()))?;
+    let mut table: Table = text.parse().map_err(|e: toml::de::Error| {
+        anyhow::anyhow!("{}: {}", path.display(), one_line(&e.to_string()))
+    })?;
+    let Some(parent) = table.remove("extends") else {
+        return Ok(table);
+    };
+    let Value::String(parent) = parent else {
+        bail!(
+            "{}: `extends` must be a file name in quotes, got {parent}",
+            path.display()
+        );
+    };
+    let here = std::fs::canonicalize(path).unwrap_or_else(|_| path.to_path_buf());
+    chain.push(here);
+    let parent_path = path.parent().unwrap_or(Path::new("")).join(&parent);
+    let canonical = std::fs::canonicalize(&parent_path).unwrap_or_else(|_| parent_path.clone());
+    if chain.contains(&canonical) {
+        let names: Vec<String> = chain
+            .iter()
+            .chain(std::iter::once(&canonical))
+            .map(|p| p.display().to_string())
+            .collect();
+        bail!("extends: a cycle: {}", names.join(" → "));
+    }
+    if !parent_path.is_file() {
+        bail!(
+            "{}: extends = {parent:?}: no such file {}",
+            path.display(),
+            parent_path.display()
+        );
+    }
+    let mut base = Value::Table(read_extending(&parent_path, chain)?);
+    chain.pop();
+    // A schedule replaces the one it extends: entries from two files would interleave unseen.
+    if table.contains_key("schedule")
+        && let Value::Table(b) = &mut base
+    {
+        b.remove("schedule");
+    }
+    merge(&mut base, Value::Table(table));
+    match base {
+        Value::Table(t) => Ok(t),
+        _ => unreachable!("merged tables stay tables"),
+    }
+}
+
+/// Merges `over` into `base`: tables key by key, anything else replaced.
+pub(crate) fn merge(base: &mut Value, over: Value) {
     match (base, over) {
         (Value::Table(b), Value::Table(o)) => {
             for (k, v) in o {
@@ -277,10 +358,48 @@ mod tests {
         }
         assert!(stage_configs >= 5, "{stage_configs} configs");
         for name in ["teacher", "student"] {
+            let path = root.join("recipes").join(format!("{name}.toml"));
+            Config::load(Some(&path), &[]).unwrap_or_else(|e| panic!("{e:#}"));
+        }
+        for name in ["teacher", "student"] {
             let path = root.join("checkpoints").join(name).join("config.toml");
             let text = std::fs::read_to_string(&path).unwrap();
             Config::from_toml_str(&text).unwrap_or_else(|e| panic!("{}: {e:#}", path.display()));
         }
+    }
+
+    /// `recipes/teacher.toml` is the built-in teacher's recipe: each of its stages is the
+    /// stage config the staged commands of docs/TRAINING.md ran, and its last stage is the
+    /// built-in teacher's own config (but for the seed, which the command line gives).
+    #[test]
+    fn the_teacher_recipe_s_stages_are_the_built_in_teacher_s_configs() {
+        let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
+        let recipe = Config::load(Some(&root.join("recipes/teacher.toml")), &[]).unwrap();
+        let comparable = |mut c: Config| {
+            c.runner.iterations = recipe.runner.iterations;
+            c.schedule.clear();
+            c
+        };
+        for (at, file) in [
+            (0, "teacher_flat.toml"),
+            (300, "teacher_flat_tracking.toml"),
+            (600, "teacher_terrain_recipe.toml"),
+        ] {
+            let stage = Config::load(Some(&root.join("configs").join(file)), &[]).unwrap();
+            assert!(
+                recipe.stage_at(at).unwrap() == comparable(stage),
+                "the recipe at {at} is not {file}"
+            );
+        }
+        let text = std::fs::read_to_string(root.join("checkpoints/teacher/config.toml")).unwrap();
+        let mut teacher = Config::from_toml_str(&text).unwrap();
+        teacher.seed = recipe.seed;
+        teacher.train.seed = recipe.train.seed;
+        assert!(recipe.stage_at(4350).unwrap() == comparable(teacher));
+        assert_eq!(
+            recipe.stage_at(4349).unwrap().env.rewards.tracking_weights,
+            [1.0, 0.5, 0.5]
+        );
     }
 
     #[test]
@@ -373,6 +492,58 @@ mod tests {
         std::fs::write(&p, "[env.rewards]\ncollision = { weight = nan }\n").unwrap();
         let err = Config::load(Some(&p), &[]).unwrap_err().to_string();
         assert!(err.contains("env.rewards.collision.weight"), "{err}");
+    }
+
+    #[test]
+    fn a_file_extends_another_and_cycles_are_named() {
+        let dir = tempfile::tempdir().unwrap();
+        let base = dir.path().join("base.toml");
+        let sub = dir.path().join("sub");
+        std::fs::create_dir(&sub).unwrap();
+        let child = sub.join("child.toml");
+        std::fs::write(
+            &base,
+            "seed = 4\n[env]\ndecimation = 2\n[[schedule]]\nat = 50\nset.seed = 1\n",
+        )
+        .unwrap();
+        // The child's path is relative to its own folder; its keys win; its schedule (none
+        // here) would replace the base's — but it has none, so the base's stays.
+        std::fs::write(
+            &child,
+            "extends = \"../base.toml\"\n[env]\ndecimation = 3\n",
+        )
+        .unwrap();
+        let err = Config::load(Some(&child), &[]).unwrap_err().to_string();
+        assert!(err.contains("`seed` cannot change"), "{err}");
+        std::fs::write(
+            &base,
+            "seed = 4\n[env]\ndecimation = 2\nnum_envs = 9\n\
+             [[schedule]]\nat = 50\nset.train.ppo.entropy_coef = 0.0\n",
+        )
+        .unwrap();
+        let c = Config::load(Some(&child), &[]).unwrap();
+        assert_eq!((c.seed, c.env.decimation, c.env.num_envs), (4, 3, 9));
+        assert_eq!(c.schedule.len(), 1);
+        std::fs::write(
+            &child,
+            "extends = \"../base.toml\"\n[[schedule]]\nat = 100\nset.train.ppo.entropy_coef = 0.01\n",
+        )
+        .unwrap();
+        let c = Config::load(Some(&child), &[]).unwrap();
+        assert_eq!(c.schedule.len(), 1);
+        assert_eq!(c.schedule[0].at, 100);
+        std::fs::write(&base, "extends = \"sub/child.toml\"\n").unwrap();
+        let err = Config::load(Some(&child), &[]).unwrap_err().to_string();
+        assert!(err.contains("cycle") && err.contains("child.toml"), "{err}");
+        std::fs::write(&child, "extends = \"missing.toml\"\n").unwrap();
+        let err = Config::load(Some(&child), &[]).unwrap_err().to_string();
+        assert!(
+            err.contains("missing.toml") && err.contains("no such file"),
+            "{err}"
+        );
+        std::fs::write(&child, "extends = 3\n").unwrap();
+        let err = Config::load(Some(&child), &[]).unwrap_err().to_string();
+        assert!(err.contains("`extends`"), "{err}");
     }
 
     #[test]

@@ -19,6 +19,7 @@ mod plot;
 mod policy;
 mod run_dir;
 mod runtime;
+mod schedule;
 mod sim2sim;
 mod student;
 mod train;
@@ -171,8 +172,19 @@ enum Command {
 enum ConfigAction {
     /// Print the effective config (defaults, then --config, then --set).
     ///
-    /// Prints the effective config as TOML.
-    Show(CommonArgs),
+    /// Prints the effective config as TOML, its `[[schedule]]` included; with `--at N`, the
+    /// config of the schedule's stage that the iterations after the first N train in.
+    Show(ShowArgs),
+}
+
+/// Options of `dppo config show`.
+#[derive(Args)]
+struct ShowArgs {
+    #[command(flatten)]
+    common: CommonArgs,
+    /// Print the config of the schedule's stage in effect once N iterations are done.
+    #[arg(long, value_name = "N")]
+    at: Option<u64>,
 }
 
 #[derive(Subcommand)]
@@ -267,9 +279,14 @@ fn main() -> ExitCode {
 fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
         Command::Config {
-            action: ConfigAction::Show(common),
+            action: ConfigAction::Show(args),
         } => {
-            print!("{}", common.config()?.to_toml());
+            let cfg = args.common.config()?;
+            let shown = match args.at {
+                Some(it) => cfg.stage_at(it)?,
+                None => cfg,
+            };
+            print!("{}", shown.to_toml());
             Ok(())
         }
         Command::Pipeline(args) => pipeline::run(&args),

@@ -107,12 +107,26 @@ pub fn run(args: &TrainArgs) -> Result<()> {
         _ => {}
     }
     if cfg.task == crate::config::Task::PitJumper {
+        if !cfg.schedule.is_empty() {
+            bail!(
+                "invalid config: schedule: stages are for the humanoid task (pit-jumper trains with one config)"
+            );
+        }
         return crate::pit_jumper::train(args, &cfg, resume, has_run, threads);
     }
     runtime::check_mujoco()?;
     let robot = runtime::robot(&args.common)?;
 
-    let mut env = runtime::env(&cfg, &robot)?;
+    // The stage the run goes on in: the env and the learner are that stage's.
+    let expected_start = match (resume, &args.init_from) {
+        (true, _) => newest_checkpoint(out)?.map_or(0, |(it, _)| it),
+        (false, Some(path)) => {
+            dppo_rl::checkpoint::read_meta(crate::policy::resolve_checkpoint(path)?)?.iteration
+        }
+        (false, None) => 0,
+    };
+    let stage = cfg.stage_at(expected_start)?;
+    let mut env = runtime::env(&stage, &robot)?;
     env.set_stagger_first_episodes(true);
     if cfg.train.ppo.mirror_augmentation
         && let Some(why) = env.mirror_unavailable()
@@ -126,15 +140,25 @@ pub fn run(args: &TrainArgs) -> Result<()> {
             let (runner, mut curriculum) = load_newest_intact(
                 out,
                 &spec,
-                &cfg.train,
-                adds_phase_action(&cfg),
+                &stage.train,
+                adds_phase_action(&stage),
                 read_curriculum,
             )?;
-            // The rule is the config's: a fork that edits it in the run's config.toml gets it.
-            curriculum
-                .set_rule(&cfg.curriculum, &cfg.terrain)
-                .context("the run's curriculum")?;
-            env.set_curriculum(curriculum)?;
+            if cfg.stage_index(runner.iteration()) != cfg.stage_index(expected_start) {
+                bail!(
+                    "--resume: the newest intact checkpoint of {} (iteration {}) is in another stage of the schedule than the newest one ({expected_start}); remove the unreadable checkpoints after it and resume",
+                    out.display(),
+                    runner.iteration()
+                );
+            }
+            // A stage that changes the terrain starts a fresh curriculum (the env's own).
+            if cfg.keeps_curriculum_at(runner.iteration())? {
+                // The rule is the config's: a fork that edits it in the run's config.toml gets it.
+                curriculum
+                    .set_rule(&stage.curriculum, &stage.terrain)
+                    .context("the run's curriculum")?;
+                env.set_curriculum(curriculum)?;
+            }
             runner
         }
         (false, true) => unreachable!("a resume without a checkpoint is refused above"),
@@ -145,7 +169,7 @@ pub fn run(args: &TrainArgs) -> Result<()> {
         (false, false) => match &args.init_from {
             Some(path) => {
                 let stem = crate::policy::resolve_checkpoint(path)?;
-                let runner = load_learner(&stem, &spec, &cfg.train, adds_phase_action(&cfg))
+                let runner = load_learner(&stem, &spec, &stage.train, adds_phase_action(&stage))
                     .with_context(|| format!("--init-from {}", path.display()))?;
                 println!(
                     "starting from {} (iteration {}, {} env steps)",
@@ -155,7 +179,7 @@ pub fn run(args: &TrainArgs) -> Result<()> {
                 );
                 runner
             }
-            None => OnPolicyRunner::new(&spec, cfg.train.clone())?,
+            None => OnPolicyRunner::new(&spec, stage.train.clone())?,
         },
     };
     crate::student::attach_teacher(&mut runner, &spec, !resume)?;
@@ -183,6 +207,15 @@ pub fn run(args: &TrainArgs) -> Result<()> {
         threads,
         out.display()
     );
+    if !cfg.schedule.is_empty() {
+        let k = cfg.stage_index(start);
+        let from = cfg.schedule.get(k.wrapping_sub(1)).map_or(0, |e| e.at);
+        println!(
+            "schedule: stage {k} of {} (from iteration {from}), stages begin at {:?}",
+            cfg.schedule.len(),
+            cfg.schedule.iter().map(|e| e.at).collect::<Vec<_>>()
+        );
+    }
     let mut tb = TensorBoardWriter::create(out)?;
     let csv_path = out.join("progress.csv");
     drop_rows_after(&csv_path, start)?;
@@ -199,7 +232,8 @@ pub fn run(args: &TrainArgs) -> Result<()> {
     let mut log = EpisodeLog::new(&mut env);
     let t0 = Instant::now();
     let mut hooks = TrainHooks {
-        cfg: &cfg,
+        base: &cfg,
+        stage,
         robot: &robot,
         out,
         start,
@@ -222,9 +256,13 @@ pub fn run(args: &TrainArgs) -> Result<()> {
 }
 
 /// What `dppo train` does around each iteration: restart the envs at checkpoint boundaries
-/// (exact resume), stop a run whose minibatches all fail, log, evaluate and checkpoint.
+/// (exact resume), begin the schedule's stages, stop a run whose minibatches all fail, log,
+/// evaluate and checkpoint.
 struct TrainHooks<'a> {
-    cfg: &'a crate::config::Config,
+    /// The run's config, schedule included.
+    base: &'a crate::config::Config,
+    /// The config of the stage the run is in.
+    stage: crate::config::Config,
     robot: &'a dppo_locomotion::RobotDescription,
     out: &'a Path,
     start: u64,
@@ -247,6 +285,50 @@ impl TrainHooks<'_> {
             self.bar.println(msg);
         }
     }
+
+    /// Begins stage `k` once `it` iterations are done, as `--resume` from the checkpoint there
+    /// would: the env built anew from the stage's config (the curriculum's levels carried over
+    /// unless the terrain changes), the learner's state going on with the stage's `train`, an
+    /// action the stage adds added.
+    fn enter_stage(
+        &mut self,
+        k: usize,
+        it: u64,
+        runner: &mut OnPolicyRunner,
+        log: &mut EpisodeLog<'_, LocomotionEnv>,
+    ) -> Result<()> {
+        let base = self.base;
+        let stage = base.stage_at(it)?;
+        let mut env = runtime::env(&stage, self.robot)
+            .with_context(|| format!("schedule stage {k} (at = {it})"))?;
+        env.set_stagger_first_episodes(true);
+        if base.keeps_curriculum_at(it)? {
+            let mut curriculum = log.inner().curriculum().clone();
+            curriculum
+                .set_rule(&stage.curriculum, &stage.terrain)
+                .with_context(|| format!("schedule stage {k} (at = {it}): the curriculum"))?;
+            env.set_curriculum(curriculum)?;
+        }
+        *log.inner_mut() = env;
+        self.unstable_before = 0;
+        let spec = log.inner().spec().clone();
+        let mut state = runner.learner_state();
+        state.config = stage.train.clone();
+        if spec.action_dim > state.policy.action_dim() {
+            state = state.with_added_actions(&spec)?;
+        }
+        *runner = OnPolicyRunner::from_state(&spec, state)
+            .with_context(|| format!("schedule stage {k} (at = {it})"))?;
+        crate::student::attach_teacher(runner, &spec, false)?;
+        let entry = &base.schedule[k - 1];
+        self.print(format!(
+            "schedule: stage {k} of {} begins after iteration {it}: {}",
+            base.schedule.len(),
+            entry.describe()
+        ));
+        self.stage = stage;
+        Ok(())
+    }
 }
 
 impl IterationHooks<EpisodeLog<'_, LocomotionEnv>> for TrainHooks<'_> {
@@ -258,8 +340,13 @@ impl IterationHooks<EpisodeLog<'_, LocomotionEnv>> for TrainHooks<'_> {
         log: &mut EpisodeLog<'_, LocomotionEnv>,
     ) -> Result<()> {
         let it = runner.iteration();
-        if it.is_multiple_of(self.cfg.runner.save_interval) || it == self.start {
-            let obs = log.inner_mut().restart(boundary_seed(self.cfg.seed, it));
+        if it != self.start
+            && let Some((k, _)) = self.base.stage_starting_at(it)
+        {
+            self.enter_stage(k, it, runner, log)?;
+        }
+        if it.is_multiple_of(self.base.runner.save_interval) || it == self.start {
+            let obs = log.inner_mut().restart(boundary_seed(self.base.seed, it));
             runner.set_observations(obs)?;
         }
         Ok(())
@@ -271,7 +358,7 @@ impl IterationHooks<EpisodeLog<'_, LocomotionEnv>> for TrainHooks<'_> {
         log: &mut EpisodeLog<'_, LocomotionEnv>,
         stats: &IterationStats,
     ) -> Result<bool> {
-        let cfg = self.cfg;
+        let cfg = &self.stage;
         if stats.update.minibatches == 0 && stats.update.skipped_minibatches > 0 {
             self.all_skipped += 1;
         } else {
@@ -294,6 +381,11 @@ impl IterationHooks<EpisodeLog<'_, LocomotionEnv>> for TrainHooks<'_> {
         let episodes = log.take();
         let level = log.inner().curriculum().mean_level();
         let mut row = scalars(stats, level, &episodes);
+        if !self.base.schedule.is_empty() {
+            // The stage the iteration trained in: a step in TensorBoard marks each boundary.
+            let stage = self.base.stage_index(stats.iteration.saturating_sub(1));
+            row.push(("Train/stage".into(), stage as f64));
+        }
         let every = cfg.runner.eval_interval;
         if every > 0 && stats.iteration.is_multiple_of(every) {
             let report = evaluate(cfg, self.robot, runner, 1.0)?;

@@ -241,3 +241,99 @@ fn a_run_folder_is_locked_while_a_training_writes_it() {
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(err.contains("taking over the lock"), "{err}");
 }
+
+/// A run with a `[[schedule]]` — a reward weight and the entropy changed at 2, the gait's
+/// phase-rate action added and the terrain changed at 4 — ends bit-identical whether it ran
+/// straight through, was resumed at the first boundary, or resumed at the second (where the
+/// action is added from the checkpoint instead of in memory); the log and TensorBoard mark the
+/// boundaries.
+#[test]
+fn a_scheduled_run_resumed_at_its_boundaries_matches_a_straight_run() {
+    let dir = tempfile::tempdir().unwrap();
+    let recipe = dir.path().join("recipe.toml");
+    std::fs::write(
+        &recipe,
+        "[env.rewards]\ntracking_weights = [1.0, 0.5, 0.5]\n\
+         [[schedule]]\nat = 2\nset.env.rewards.tracking_weights = [1.0, 0.5, 1.0]\n\
+         set.train.ppo.entropy_coef = 0.0\n\
+         [[schedule]]\nat = 4\nset.env.gait.phase_rate_action = [0.5, 1.5]\n\
+         set.terrain.types = [\"flat\", \"stairs_up\"]\n",
+    )
+    .unwrap();
+    let recipe = recipe.to_str().unwrap();
+    // SMALL, stopping at `until` iterations.
+    let run_until = |out: &Path, until: &str, extra: &[&str]| {
+        let mut args: Vec<&str> = SMALL.to_vec();
+        args[3] = until;
+        let o = dppo()
+            .arg("train")
+            .args(&args)
+            .args(["--config", recipe, "--out"])
+            .arg(out)
+            .args(extra)
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        String::from_utf8_lossy(&o.stdout).into_owned()
+    };
+    let run = |out: &Path, extra: &[&str]| run_until(out, "6", extra);
+    let (a, b, c) = (
+        dir.path().join("straight"),
+        dir.path().join("resumed-at-2"),
+        dir.path().join("resumed-at-4"),
+    );
+    let log = run(&a, &[]);
+    assert!(
+        log.contains("schedule: stage 1 of 2 begins after iteration 2")
+            && log.contains("env.rewards.tracking_weights = [1.0, 0.5, 1.0]")
+            && log.contains("schedule: stage 2 of 2 begins after iteration 4"),
+        "{log}"
+    );
+    run_until(&b, "2", &[]);
+    let log_b = run(&b, &["--resume"]);
+    assert!(log_b.contains("stage 1 of 2 (from iteration 2)"), "{log_b}");
+    run_until(&c, "4", &[]);
+    run(&c, &["--resume"]);
+    let meta = |run: &Path, n| -> serde_json::Value {
+        serde_json::from_slice(&std::fs::read(run.join(format!("model_{n}.json"))).unwrap())
+            .unwrap()
+    };
+    assert_eq!(meta(&a, 4)["action_dim"], 18);
+    assert_eq!(meta(&a, 6)["action_dim"], 19);
+    for run in [&b, &c] {
+        for file in [
+            "model_6.safetensors",
+            "model_6.optim.safetensors",
+            "model_6.json",
+            "model_6.curriculum.json",
+        ] {
+            assert!(
+                std::fs::read(a.join(file)).unwrap() == std::fs::read(run.join(file)).unwrap(),
+                "{file} of {} differs from the straight run's",
+                run.display()
+            );
+        }
+    }
+    // The run's config.toml keeps the whole schedule.
+    let saved = std::fs::read_to_string(a.join("config.toml")).unwrap();
+    assert_eq!(saved.matches("[[schedule]]").count(), 2, "{saved}");
+    let events = std::fs::read_dir(&a)
+        .unwrap()
+        .filter_map(|e| e.ok())
+        .find(|e| {
+            e.file_name()
+                .to_string_lossy()
+                .starts_with("events.out.tfevents")
+        })
+        .unwrap();
+    let stages: Vec<(i64, f64)> = dppo_metrics::read_scalars(&events.path())
+        .unwrap()
+        .into_iter()
+        .filter(|(_, tag, _)| tag == "Train/stage")
+        .map(|(step, _, v)| (step, v as f64))
+        .collect();
+    assert_eq!(
+        stages,
+        [(1, 0.0), (2, 0.0), (3, 1.0), (4, 1.0), (5, 2.0), (6, 2.0)]
+    );
+}

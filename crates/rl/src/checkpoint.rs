@@ -383,11 +383,7 @@ impl LearnerState {
     }
 
     /// As [`Self::read`], for envs with more actions than the checkpoint `stem` was saved
-    /// with: the actions added after the saved ones (e.g. the gait's phase rate,
-    /// `env.gait.phase_rate_action`) start at mean 0 (zero output weights and bias) with the
-    /// config's `init_noise_std` and no optimiser history, and every saved value — weights,
-    /// moments, normaliser, RNGs, counters — is kept, so the saved actions stay what they
-    /// were.
+    /// with: [`Self::with_added_actions`] of what it holds.
     pub fn read_adding_actions(
         stem: impl AsRef<Path>,
         spec: &EnvSpec,
@@ -396,34 +392,48 @@ impl LearnerState {
         let stem = stem.as_ref();
         let paths = CheckpointPaths::new(stem);
         let meta = read_meta(&paths.sidecar)?;
-        if meta.action_dim >= spec.action_dim {
-            return Err(dppo_nn::Error::CheckpointMismatch {
-                path: paths.sidecar,
-                reason: format!(
-                    "saved with {} actions, the env gives {}: there is no action to add",
-                    meta.action_dim, spec.action_dim
-                ),
-            }
-            .into());
-        }
-        let mut narrow = spec.clone();
-        narrow.action_dim = meta.action_dim;
-        if let Some(m) = &mut narrow.mirror {
-            // The added actions come last and map onto themselves; the saved ones keep their map.
-            m.actions.src.truncate(meta.action_dim);
-            m.actions.sign.truncate(meta.action_dim);
-        }
-        let saved = Self::read(stem, &narrow, config.clone())?;
-        let saved_optimizer = saved.optimizer.clone().unwrap_or_default();
-        let mut wide = Self::new(spec, config.unwrap_or_else(|| meta.config.clone()))?;
-        let widened = |name: &str, dims: &[usize], from: &[usize]| {
+        let mismatch = |reason: String| {
             Error::from(dppo_nn::Error::CheckpointMismatch {
                 path: paths.sidecar.clone(),
-                reason: format!(
-                    "`{name}` is {from:?} in the checkpoint and {dims:?} with the added actions; \
-                     only the actor's output rows may grow"
-                ),
+                reason,
             })
+        };
+        if meta.action_dim >= spec.action_dim {
+            return Err(mismatch(format!(
+                "saved with {} actions, the env gives {}: there is no action to add",
+                meta.action_dim, spec.action_dim
+            )));
+        }
+        let saved = Self::read(stem, &narrowed(spec, meta.action_dim), config)?;
+        saved.with_added_actions(spec).map_err(|e| match e {
+            Error::Config(reason) => mismatch(reason),
+            e => e,
+        })
+    }
+
+    /// This learner for envs laid out as `spec`, which has more actions than its policy: the
+    /// actions added after the present ones (e.g. the gait's phase rate,
+    /// `env.gait.phase_rate_action`) start at mean 0 (zero output weights and bias) with the
+    /// config's `init_noise_std` and no optimiser history, and every other value — weights,
+    /// moments, normaliser, RNGs, counters — is kept, so the present actions stay what they
+    /// were. A stage of a run's schedule that adds an action, and `--init-from` a checkpoint
+    /// with fewer actions, both come here.
+    pub fn with_added_actions(self, spec: &EnvSpec) -> Result<Self> {
+        let saved = self;
+        if saved.policy.action_dim() >= spec.action_dim {
+            return Err(Error::Config(format!(
+                "the learner has {} actions, the env {}: there is no action to add",
+                saved.policy.action_dim(),
+                spec.action_dim
+            )));
+        }
+        let saved_optimizer = saved.optimizer.clone().unwrap_or_default();
+        let mut wide = Self::new(spec, saved.config.clone())?;
+        let widened = |name: &str, dims: &[usize], from: &[usize]| {
+            Error::Config(format!(
+                "`{name}` is {from:?} in the checkpoint and {dims:?} with the added actions; \
+                 only the actor's output rows may grow"
+            ))
         };
         let (mut first, mut second) = (Vec::new(), Vec::new());
         for (i, ((name, new), (_, old))) in wide
@@ -434,10 +444,14 @@ impl LearnerState {
             .enumerate()
         {
             let (dims, from) = (new.dims().to_vec(), old.dims().to_vec());
-            let (mut mi, mut vi) = (
-                saved_optimizer.first[i].clone(),
-                saved_optimizer.second[i].clone(),
-            );
+            // A fresh learner has no moments yet: zeros, as Adam starts.
+            let (mut mi, mut vi) = match saved_optimizer.first.get(i) {
+                Some(m) => (m.clone(), saved_optimizer.second[i].clone()),
+                None => {
+                    let n = from.iter().product();
+                    (vec![0.0; n], vec![0.0; n])
+                }
+            };
             if dims != from {
                 if dims.len() != from.len() || dims[1..] != from[1..] || dims[0] < from[0] {
                     return Err(widened(name, &dims, &from));
@@ -461,20 +475,20 @@ impl LearnerState {
             first.push(mi);
             second.push(vi);
         }
-        wide.optimizer = Some(OptimizerState {
+        let steps = if saved_optimizer.steps.is_empty() {
+            vec![0; first.len()]
+        } else {
+            saved_optimizer.steps.clone()
+        };
+        wide.optimizer = saved.optimizer.as_ref().map(|o| OptimizerState {
             first,
             second,
-            steps: saved_optimizer.steps.clone(),
-            learning_rate: saved_optimizer.learning_rate,
+            steps,
+            learning_rate: o.learning_rate,
         });
         wide.normalizer
             .set_state(saved.normalizer.state())
-            .map_err(|r| {
-                Error::from(dppo_nn::Error::CheckpointMismatch {
-                    path: paths.sidecar.clone(),
-                    reason: r,
-                })
-            })?;
+            .map_err(Error::Config)?;
         wide.sample_rng = saved.sample_rng;
         wide.shuffle_rng = saved.shuffle_rng;
         wide.iteration = saved.iteration;
@@ -483,6 +497,18 @@ impl LearnerState {
         wide.episode_lengths = saved.episode_lengths;
         Ok(wide)
     }
+}
+
+/// `spec` with only its first `action_dim` actions (the added ones come last and map onto
+/// themselves under the mirror; the others keep their map).
+fn narrowed(spec: &EnvSpec, action_dim: usize) -> EnvSpec {
+    let mut narrow = spec.clone();
+    narrow.action_dim = action_dim;
+    if let Some(m) = &mut narrow.mirror {
+        m.actions.src.truncate(action_dim);
+        m.actions.sign.truncate(action_dim);
+    }
+    narrow
 }
 
 /// Reads a checkpoint's sidecar.
