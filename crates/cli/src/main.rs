@@ -69,9 +69,10 @@ enum Command {
     /// `model_N.optim.safetensors`, `model_N.json` sidecar, `model_N.curriculum.json`), each
     /// written to a temporary file and renamed. `--resume` continues from the newest checkpoint;
     /// `--iterations` is the run's total, so the same command with `--resume` finishes the same
-    /// run, bit-identical to a run that never stopped on the same kind of CPU (across CPUs whose
-    /// caches differ, `gemm` splits the update's long products differently and the runs round
-    /// apart; docs/ARCHITECTURE.md). `--resume-or-start` resumes when `DIR` holds a run and starts
+    /// run, bit-identical to a run that never stopped (the products sum in a fixed order
+    /// whatever the CPU's caches and vector width; docs/ARCHITECTURE.md). A `[[schedule]]` in the
+    /// config changes keys from given iterations on (`recipes/teacher.toml`; docs/TRAINING.md).
+    /// `--resume-or-start` resumes when `DIR` holds a run and starts
     /// one otherwise. A training holds its folder (`dppo.lock`, its pid): a second one into it is
     /// refused naming the holder, and the lock of a killed run is taken over.
     ///

@@ -209,9 +209,12 @@ pub fn run(args: &TrainArgs) -> Result<()> {
     );
     if !cfg.schedule.is_empty() {
         let k = cfg.stage_index(start);
-        let from = cfg.schedule.get(k.wrapping_sub(1)).map_or(0, |e| e.at);
+        let from = match k {
+            0 => "the config's own".to_string(),
+            k => format!("from iteration {}", cfg.schedule[k - 1].at),
+        };
         println!(
-            "schedule: stage {k} of {} (from iteration {from}), stages begin at {:?}",
+            "schedule: stage {k} of {} ({from}), stages begin after iterations {:?}",
             cfg.schedule.len(),
             cfg.schedule.iter().map(|e| e.at).collect::<Vec<_>>()
         );

@@ -40,6 +40,22 @@ fn student(out: &Path, teacher: &Path, method: &str, iterations: &str) {
     );
 }
 
+/// The first iteration of `run` whose training-time evaluation returned at least `target`.
+fn first_eval_reaching(run: &Path, target: f64) -> Option<u64> {
+    let csv = std::fs::read_to_string(run.join("progress.csv")).unwrap();
+    let mut lines = csv.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let col = header
+        .iter()
+        .position(|c| *c == "Eval/mean_return")
+        .unwrap();
+    lines.find_map(|l| {
+        let v: Vec<&str> = l.split(',').collect();
+        let ret: f64 = v[col].parse().unwrap_or(f64::NAN);
+        (ret >= target).then(|| v[0].parse().unwrap())
+    })
+}
+
 fn compare(runs: &[&Path], out: &Path) -> std::process::Output {
     dppo()
         .args(["compare", "--threads", "1", "--out"])
@@ -93,17 +109,22 @@ fn teacher_students_and_their_comparison() {
             .as_f64()
     };
     let success = |m: &str| mean(m, "success").unwrap();
-    let steps_to_reach = |m: &str| mean(m, "steps_to_reach");
     // Without RL the student stays behind (measured with these seeds: dppo 0.94, distill 0.51).
     assert!(success("dppo") >= success("distill") + 0.1, "{md}");
-    // From scratch, RL alone needs far more env steps to reach the teacher's return (the
-    // paper's training difficulty; measured: dppo 40,960, rl 286,720). Its final success at
-    // this budget is not compared: at one seed it swings with the float rounding of the
-    // kernels (0.50 and 0.90 have been measured against dppo's 0.82 and 0.94).
-    let dppo_steps = steps_to_reach("dppo").expect("dppo reaches the teacher's return");
+    // From scratch, RL alone needs far more iterations to come near the teacher's return (the
+    // paper's training difficulty), read off the training-time evaluations: the first at 80 %
+    // of the teacher's return. Measured with two roundings of the kernels: dppo at iteration 5
+    // both times (97 % and 82 % of it), rl never within the 50 (73 % at best) and at 50 (81 %).
+    // The table's own difficulty (90 %, held to the end) and the final successes are not
+    // compared: at one seed they swing with the rounding (dppo 0.95 and 0.79, rl 0.50 and
+    // 0.64 have been measured).
+    let teacher_return = table["teacher_return"].as_f64().unwrap();
+    let first_near = |m: &str| first_eval_reaching(&d.join(m), 0.8 * teacher_return);
+    let dppo_at = first_near("dppo").expect("dppo comes near the teacher's return");
     assert!(
-        steps_to_reach("rl").is_none_or(|rl| rl >= 2.0 * dppo_steps),
-        "{md}"
+        first_near("rl").is_none_or(|rl| rl >= 5 * dppo_at),
+        "dppo at {dppo_at}, rl at {:?}\n{md}",
+        first_near("rl")
     );
     // The robustness evaluations are cached beside each run.
     assert!(d.join("dppo/robustness.json").is_file());

@@ -354,7 +354,17 @@ pub(crate) fn matmul_bias_act_new<T: Float>(
     v
 }
 
-/// `dst[m × n] (+)= lhs · rhs` through a raw destination.
+/// The longest inner dimension one `gemm` call is given. `gemm` cuts a longer one into blocks
+/// sized from the host's L1 cache and vector width (`gemm-common`'s `kernel_params`: at least
+/// 512, spread evenly), so a long product — the update's weight gradients, whose inner
+/// dimension is a minibatch shard's rows — would sum in other groups, and round differently, on
+/// another CPU, and a run resumed there would drift from the one that stopped. Cut here into
+/// fixed blocks of 512, each one block of `gemm`'s on every host (it splits no inner dimension
+/// of 512 or less), the sum's grouping is a function of the shape alone.
+pub(crate) const K_BLOCK: usize = 512;
+
+/// `dst[m × n] (+)= lhs · rhs` through a raw destination; inner dimensions longer than
+/// [`K_BLOCK`] are summed block by block in order.
 ///
 /// # Safety
 /// `dst` must be valid for writes of `m × n` values (and for reads when `accumulate`, which
@@ -369,6 +379,28 @@ unsafe fn gemm_raw<T: Float>(
 ) {
     assert!(lhs.fits(m, k) && rhs.fits(k, n), "matmul: out of bounds");
     if m == 0 || n == 0 {
+        return;
+    }
+    if lhs.cs == 1 && rhs.rs == 1 && (m <= 1 || n <= 1 || m * n <= 16 * 16) {
+        // SAFETY: the caller's contract for `dst`.
+        unsafe { dot_products((m, n, k), dst, accumulate, lhs, rhs) };
+        return;
+    }
+    if k > K_BLOCK {
+        for (b, k0) in (0..k).step_by(K_BLOCK).enumerate() {
+            let kb = K_BLOCK.min(k - k0);
+            let lhs_b = MatRef {
+                data: &lhs.data[k0 * lhs.cs..],
+                ..lhs
+            };
+            let rhs_b = MatRef {
+                data: &rhs.data[k0 * rhs.rs..],
+                ..rhs
+            };
+            // SAFETY: the caller's contract for `dst`; each block is in bounds of `lhs` and
+            // `rhs` (checked above for the whole product).
+            unsafe { gemm_raw(threads, (m, n, kb), dst, accumulate || b > 0, lhs_b, rhs_b) };
+        }
         return;
     }
     if k == 0 {
@@ -408,6 +440,54 @@ unsafe fn gemm_raw<T: Float>(
             parallelism,
         );
     }
+}
+
+/// `dst[m × n] (+)= lhs · rhs` for operands both contiguous along the inner dimension, each
+/// element a [`dot`] in its fixed order. `gemm` takes such a product, when its output
+/// is a vector or small (the value head's forward pass: `[rows × 512] · [512 × 1]`), to its
+/// gemv and horizontal kernels, which sum across their vector lanes — 8 with AVX2, 16 with
+/// AVX-512 — so its bits would depend on the host; these products are small (≤ 256 outputs or
+/// one vector).
+///
+/// # Safety
+/// As [`gemm_raw`]'s.
+unsafe fn dot_products<T: Float>(
+    (m, n, k): (usize, usize, usize),
+    dst: *mut T,
+    accumulate: bool,
+    lhs: MatRef<'_, T>,
+    rhs: MatRef<'_, T>,
+) {
+    for i in 0..m {
+        let row = &lhs.data[i * lhs.rs..i * lhs.rs + k];
+        for j in 0..n {
+            let col = &rhs.data[j * rhs.cs..j * rhs.cs + k];
+            let acc = dot(row, col);
+            // SAFETY: `i · n + j < m × n`, valid for reads and writes (the caller's contract).
+            unsafe {
+                let d = dst.add(i * n + j);
+                *d = if accumulate { *d + acc } else { acc };
+            }
+        }
+    }
+}
+
+/// `Σ a·b` in a fixed order: eight running sums (element `i` into sum `i mod 8`), added pairwise
+/// at the end. The order is the code's, not the host's — the eight sums vectorise at any
+/// vector width with the same bits.
+pub(crate) fn dot<T: Float>(a: &[T], b: &[T]) -> T {
+    let mut acc = [T::ZERO; 8];
+    let (ca, cb) = (a.chunks_exact(8), b.chunks_exact(8));
+    let (ra, rb) = (ca.remainder(), cb.remainder());
+    for (x, y) in ca.zip(cb) {
+        for l in 0..8 {
+            acc[l] += x[l] * y[l];
+        }
+    }
+    for l in 0..ra.len() {
+        acc[l] += ra[l] * rb[l];
+    }
+    ((acc[0] + acc[1]) + (acc[2] + acc[3])) + ((acc[4] + acc[5]) + (acc[6] + acc[7]))
 }
 
 /// The incoming gradient of an op as a contiguous slice (copied only when it is strided).
@@ -453,6 +533,133 @@ pub(crate) fn float_dtype(ts: &[&Tensor]) -> candle_core::Result<DType> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// `lhs · rhs` summed as [`gemm_raw`] sums it, written out, reading no cache size or vector
+    /// width. A product of two operands contiguous along `k` with a small output: one
+    /// multiply-add chain per element ([`dot_products`]). Another one with a vector output
+    /// (gemm's vector kernels): one fused multiply-add chain per element. Any other: per
+    /// element, each block of [`K_BLOCK`] a fused chain from 0 in `k` order (gemm's
+    /// microkernels, inside one block), the blocks added in order.
+    fn host_free_reference(
+        (m, n, k): (usize, usize, usize),
+        lhs: MatRef<'_, f32>,
+        rhs: MatRef<'_, f32>,
+    ) -> Vec<f32> {
+        let dots = lhs.cs == 1 && rhs.rs == 1 && (m <= 1 || n <= 1 || m * n <= 256);
+        let block = if dots || m <= 1 || n <= 1 { k } else { K_BLOCK };
+        let mut out = vec![0.0f32; m * n];
+        for i in 0..m {
+            for j in 0..n {
+                let (a, b) = (
+                    |kk| lhs.data[i * lhs.rs + kk * lhs.cs],
+                    |kk| rhs.data[kk * rhs.rs + j * rhs.cs],
+                );
+                if dots {
+                    // Eight running sums, element kk into sum kk mod 8, added pairwise.
+                    let mut s = [0.0f32; 8];
+                    for kk in 0..k {
+                        s[kk % 8] += a(kk) * b(kk);
+                    }
+                    out[i * n + j] =
+                        ((s[0] + s[1]) + (s[2] + s[3])) + ((s[4] + s[5]) + (s[6] + s[7]));
+                    continue;
+                }
+                let mut total = 0.0f32;
+                for k0 in (0..k).step_by(block.max(1)) {
+                    let mut acc = 0.0f32;
+                    for kk in k0..k.min(k0 + block) {
+                        acc = a(kk).mul_add(b(kk), acc);
+                    }
+                    total = if k0 == 0 { acc } else { total + acc };
+                }
+                out[i * n + j] = total;
+            }
+        }
+        out
+    }
+
+    /// Products sum the same whatever this host's caches and vector width: bit for bit the
+    /// written-out reference, which reads neither — long ones (the update's weight gradients:
+    /// a shard's rows transposed times its output gradients) in the fixed blocks, through
+    /// gemm's blocked, small-matrix and vector paths, and those of two operands contiguous
+    /// along `k` with a small output (the value head's forward pass) in the code's fixed order, on one
+    /// thread and two. Handed the whole inner dimension in one call, gemm blocks it its own way
+    /// (evenly spread blocks of at least 512, from the L1 cache) and the bits differ: that is
+    /// the cause the fixed blocking removes.
+    #[test]
+    fn products_sum_the_same_whatever_the_host() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+        for (m, n, k, k_contiguous) in [
+            (96, 80, 1500, false),
+            (8, 8, 1300, false),
+            (70, 1, 2100, false),
+            (1, 64, 700, false),
+            (300, 1, 512, true),
+            (16, 16, 700, true),
+            (300, 40, 900, true),
+        ] {
+            let x: Vec<f32> = (0..k * m).map(|_| rng.random_range(-1.0..1.0)).collect();
+            let g: Vec<f32> = (0..k * n).map(|_| rng.random_range(-1.0..1.0)).collect();
+            let (lhs, rhs) = if k_contiguous {
+                // x [m × k] · wᵀ with w [n × k] row-major, as a layer's forward pass is formed.
+                (MatRef::rows(&x, k), MatRef::transposed(&g, k))
+            } else {
+                // xᵀ · g with x [k × m] and g [k × n] row-major, as a weight gradient is formed.
+                (MatRef::transposed(&x, m), MatRef::rows(&g, n))
+            };
+            let reference = host_free_reference((m, n, k), lhs, rhs);
+            for threads in [1, 2] {
+                let mut ours = Vec::new();
+                matmul_into(threads, (m, n, k), &mut ours, lhs, rhs);
+                assert!(
+                    ours.iter()
+                        .zip(&reference)
+                        .all(|(a, b)| a.to_bits() == b.to_bits()),
+                    "{m}×{n}×{k} ({}) on {threads} threads: not the host-free sum",
+                    if k_contiguous {
+                        "dot products"
+                    } else {
+                        "weight gradient"
+                    }
+                );
+            }
+            if m > 64 && n > 64 && !k_contiguous {
+                let mut whole = vec![0.0f32; m * n];
+                // SAFETY: `whole` holds m × n values; the operands were checked to fit.
+                unsafe {
+                    gemm::gemm(
+                        m,
+                        n,
+                        k,
+                        whole.as_mut_ptr(),
+                        1,
+                        n as isize,
+                        false,
+                        lhs.data.as_ptr(),
+                        lhs.cs as isize,
+                        lhs.rs as isize,
+                        rhs.data.as_ptr(),
+                        rhs.cs as isize,
+                        rhs.rs as isize,
+                        1.0,
+                        1.0,
+                        false,
+                        false,
+                        false,
+                        gemm::Parallelism::None,
+                    )
+                };
+                assert!(
+                    whole
+                        .iter()
+                        .zip(&reference)
+                        .any(|(a, b)| a.to_bits() != b.to_bits()),
+                    "gemm's own blocking of {m}×{n}×{k} happened to be the fixed one"
+                );
+            }
+        }
+    }
 
     #[test]
     fn polynomial_expm1_is_accurate_over_the_negative_range() {
