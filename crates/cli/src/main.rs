@@ -17,6 +17,7 @@ mod pit_jumper;
 mod play;
 mod plot;
 mod policy;
+mod ranks;
 mod run_dir;
 mod runtime;
 mod schedule;
@@ -268,9 +269,21 @@ struct DemoArgs {
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
+    // Under `mpirun` every rank is initialised here, and MPI finalised when this is dropped.
+    #[cfg(feature = "mpi")]
+    let universe = ranks::mpi_world::init();
     match run(cli) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
+            #[cfg(feature = "mpi")]
+            if universe.is_some()
+                && let Some(w) = ranks::mpi_world::get()
+                && w.size() > 1
+            {
+                // The other ranks would wait in their next sum for ever: end them all.
+                eprintln!("error: rank {}: {}", w.rank(), runtime::one_line_error(&e));
+                ranks::mpi_world::abort();
+            }
             eprintln!("error: {}", runtime::one_line_error(&e));
             ExitCode::FAILURE
         }

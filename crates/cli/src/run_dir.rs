@@ -33,6 +33,22 @@ fn curriculum_path(stem: &Path) -> PathBuf {
     stem.with_extension("curriculum.json")
 }
 
+/// Where rank `rank` (≥ 1) of a run of several ranks keeps its curriculum beside checkpoint
+/// `stem` (rank 0's is the plain `STEM.curriculum.json`).
+pub(crate) fn rank_curriculum_path(stem: &Path, rank: usize) -> PathBuf {
+    if rank == 0 {
+        curriculum_path(stem)
+    } else {
+        stem.with_extension(format!("curriculum.rank{rank}.json"))
+    }
+}
+
+/// The curriculum rank `rank` saved beside checkpoint `stem`, if it is there and reads.
+pub(crate) fn read_rank_curriculum(stem: &Path, rank: usize) -> Option<Curriculum> {
+    let bytes = std::fs::read(rank_curriculum_path(stem, rank)).ok()?;
+    serde_json::from_slice(&bytes).ok()
+}
+
 pub(crate) fn read_curriculum(stem: &Path) -> Result<Curriculum> {
     let p = curriculum_path(stem);
     let bytes = std::fs::read(&p).with_context(|| format!("cannot read {}", p.display()))?;

@@ -20,7 +20,8 @@ use indicatif::{ProgressBar, ProgressStyle};
 use crate::episode_log::EpisodeLog;
 use crate::run_dir::{
     CONFIG_FILE, RunLock, adds_phase_action, check_same_run, checkpoints, drop_rows_after,
-    load_learner, load_newest_intact, newest_checkpoint, read_curriculum, save, write_atomic,
+    load_learner, load_newest_intact, newest_checkpoint, read_curriculum, read_rank_curriculum,
+    save, write_atomic,
 };
 use crate::{CommonArgs, runtime};
 
@@ -77,11 +78,18 @@ pub struct TrainArgs {
 pub fn run(args: &TrainArgs) -> Result<()> {
     dppo_nn::memory::keep_freed_memory();
     let threads = runtime::init_threads(args.common.threads)?;
+    let comm = crate::ranks::world()?;
+    let root = comm.rank() == 0;
     let out = &args.out;
-    std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
-    // Held until the training returns: no second run interleaves its files with this one's.
-    let _lock = RunLock::acquire(out)?;
     let has_run = !checkpoints(out)?.is_empty();
+    std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
+    // Held by rank 0 until the training returns: no second run interleaves its files with
+    // this one's.
+    let _lock = if root {
+        Some(RunLock::acquire(out)?)
+    } else {
+        None
+    };
     let resume = args.resume || (args.resume_or_start && has_run);
     if resume && !has_run {
         bail!("--resume: no checkpoint in {}", out.display());
@@ -106,7 +114,13 @@ pub fn run(args: &TrainArgs) -> Result<()> {
         ),
         _ => {}
     }
+    if comm.size() > 1 {
+        check_ranks(&*comm, &cfg)?;
+    }
     if cfg.task == crate::config::Task::PitJumper {
+        if comm.size() > 1 {
+            bail!("the pit-jumper task trains in one process (mpirun runs the humanoid)");
+        }
         if !cfg.schedule.is_empty() {
             bail!(
                 "invalid config: schedule: stages are for the humanoid task (pit-jumper trains with one config)"
@@ -126,7 +140,7 @@ pub fn run(args: &TrainArgs) -> Result<()> {
         (false, None) => 0,
     };
     let stage = cfg.stage_at(expected_start)?;
-    let mut env = runtime::env(&stage, &robot)?;
+    let mut env = rank_env(&stage, &robot, &*comm)?;
     env.set_stagger_first_episodes(true);
     if cfg.train.ppo.mirror_augmentation
         && let Some(why) = env.mirror_unavailable()
@@ -137,13 +151,31 @@ pub fn run(args: &TrainArgs) -> Result<()> {
     let mut runner = match (has_run, resume) {
         (true, true) => {
             check_same_run(out, &cfg)?;
-            let (runner, mut curriculum) = load_newest_intact(
-                out,
-                &spec,
-                &stage.train,
-                adds_phase_action(&stage),
-                read_curriculum,
-            )?;
+            let rank = comm.rank();
+            let (runner, curriculum) = if comm.size() == 1 {
+                let (r, c) = load_newest_intact(
+                    out,
+                    &spec,
+                    &stage.train,
+                    adds_phase_action(&stage),
+                    read_curriculum,
+                )?;
+                // A run of several ranks saved each rank's envs apart.
+                (r, Some(c).filter(|c| c.num_envs() == spec.num_envs))
+            } else {
+                // A rank whose curriculum is missing, or saved by a run of another rank count,
+                // starts a fresh one.
+                load_newest_intact(out, &spec, &stage.train, adds_phase_action(&stage), |s| {
+                    Ok(read_rank_curriculum(s, rank).filter(|c| c.num_envs() == spec.num_envs))
+                })?
+            };
+            if curriculum.is_none() && root {
+                println!(
+                    "note: the checkpoint holds no curriculum for {} rank(s) of {} envs (it was saved by another rank count): the curriculum starts afresh",
+                    comm.size(),
+                    spec.num_envs
+                );
+            }
             if cfg.stage_index(runner.iteration()) != cfg.stage_index(expected_start) {
                 bail!(
                     "--resume: the newest intact checkpoint of {} (iteration {}) is in another stage of the schedule than the newest one ({expected_start}); remove the unreadable checkpoints after it and resume",
@@ -152,7 +184,9 @@ pub fn run(args: &TrainArgs) -> Result<()> {
                 );
             }
             // A stage that changes the terrain starts a fresh curriculum (the env's own).
-            if cfg.keeps_curriculum_at(runner.iteration())? {
+            if let Some(mut curriculum) = curriculum
+                && cfg.keeps_curriculum_at(runner.iteration())?
+            {
                 // The rule is the config's: a fork that edits it in the run's config.toml gets it.
                 curriculum
                     .set_rule(&stage.curriculum, &stage.terrain)
@@ -183,7 +217,10 @@ pub fn run(args: &TrainArgs) -> Result<()> {
         },
     };
     crate::student::attach_teacher(&mut runner, &spec, !resume)?;
-    write_atomic(&out.join(CONFIG_FILE), cfg.to_toml().as_bytes())?;
+    runner.set_collective(comm.clone());
+    if root {
+        write_atomic(&out.join(CONFIG_FILE), cfg.to_toml().as_bytes())?;
+    }
 
     let total = cfg.runner.iterations;
     let start = runner.iteration();
@@ -196,8 +233,30 @@ pub fn run(args: &TrainArgs) -> Result<()> {
             from.display()
         );
     }
+    if !root {
+        let mut log = EpisodeLog::new(&mut env);
+        let mut hooks = TrainHooks {
+            base: &cfg,
+            stage,
+            robot: &robot,
+            out,
+            start,
+            total,
+            comm: comm.clone(),
+            logs: None,
+            columns: &[],
+            bar: &ProgressBar::hidden(),
+            all_skipped: 0,
+            unstable_before: log.inner().counters().unstable_resets,
+        };
+        return runner.train(&mut log, total, &mut hooks);
+    }
+    let ranks = match comm.size() {
+        1 => String::new(),
+        n => format!(" on each of {n} ranks"),
+    };
     println!(
-        "train --stage {}: {} envs × {} steps, threads {}, iterations {start}→{total}, out {}",
+        "train --stage {}: {} envs × {} steps{ranks}, threads {}, iterations {start}→{total}, out {}",
         match &cfg.train.student {
             Some(s) => format!("student, {}", crate::student::describe(s)),
             None => "teacher".into(),
@@ -241,8 +300,8 @@ pub fn run(args: &TrainArgs) -> Result<()> {
         out,
         start,
         total,
-        tb: &mut tb,
-        csv: &mut csv,
+        comm: comm.clone(),
+        logs: Some((&mut tb, &mut csv)),
         columns: &columns,
         bar: &bar,
         all_skipped: 0,
@@ -270,8 +329,10 @@ struct TrainHooks<'a> {
     out: &'a Path,
     start: u64,
     total: u64,
-    tb: &'a mut TensorBoardWriter,
-    csv: &'a mut CsvWriter,
+    /// The ranks of the run; rank 0 alone logs, evaluates and writes checkpoints.
+    comm: std::sync::Arc<dyn dppo_rl::collective::Collective>,
+    /// TensorBoard and the CSV (rank 0's).
+    logs: Option<(&'a mut TensorBoardWriter, &'a mut CsvWriter)>,
     columns: &'a [String],
     bar: &'a ProgressBar,
     /// Consecutive iterations whose every minibatch was skipped.
@@ -280,8 +341,11 @@ struct TrainHooks<'a> {
 }
 
 impl TrainHooks<'_> {
-    /// Without a terminal the bar is hidden and would swallow the line.
+    /// Without a terminal the bar is hidden and would swallow the line. Rank 0 alone prints.
     fn print(&self, msg: String) {
+        if self.comm.rank() != 0 {
+            return;
+        }
         if self.bar.is_hidden() {
             println!("{msg}");
         } else {
@@ -302,7 +366,7 @@ impl TrainHooks<'_> {
     ) -> Result<()> {
         let base = self.base;
         let stage = base.stage_at(it)?;
-        let mut env = runtime::env(&stage, self.robot)
+        let mut env = rank_env(&stage, self.robot, &*self.comm)
             .with_context(|| format!("schedule stage {k} (at = {it})"))?;
         env.set_stagger_first_episodes(true);
         if base.keeps_curriculum_at(it)? {
@@ -323,6 +387,7 @@ impl TrainHooks<'_> {
         *runner = OnPolicyRunner::from_state(&spec, state)
             .with_context(|| format!("schedule stage {k} (at = {it})"))?;
         crate::student::attach_teacher(runner, &spec, false)?;
+        runner.set_collective(self.comm.clone());
         let entry = &base.schedule[k - 1];
         self.print(format!(
             "schedule: stage {k} of {} begins after iteration {it}: {}",
@@ -349,7 +414,12 @@ impl IterationHooks<EpisodeLog<'_, LocomotionEnv>> for TrainHooks<'_> {
             self.enter_stage(k, it, runner, log)?;
         }
         if it.is_multiple_of(self.base.runner.save_interval) || it == self.start {
-            let obs = log.inner_mut().restart(boundary_seed(self.base.seed, it));
+            let (rank, seed) = (self.comm.rank(), self.base.seed);
+            if self.comm.size() > 1 {
+                runner.reseed_streams(crate::ranks::stream_seed(seed, rank, it));
+            }
+            let env_seed = crate::ranks::env_seed(seed, rank);
+            let obs = log.inner_mut().restart(boundary_seed(env_seed, it));
             runner.set_observations(obs)?;
         }
         Ok(())
@@ -389,6 +459,16 @@ impl IterationHooks<EpisodeLog<'_, LocomotionEnv>> for TrainHooks<'_> {
             let stage = self.base.stage_index(stats.iteration.saturating_sub(1));
             row.push(("Train/stage".into(), stage as f64));
         }
+        let checkpoint = stats.iteration.is_multiple_of(cfg.runner.save_interval)
+            || stats.iteration == self.total;
+        // Taken out while this iteration logs (and put back below), so that `self` stays free.
+        let Some((tb, csv)) = self.logs.take() else {
+            // Another rank than 0: it takes part in the checkpoint, and writes nothing itself.
+            if checkpoint {
+                share_checkpoint(&*self.comm, runner, log.inner().curriculum(), None)?;
+            }
+            return Ok(true);
+        };
         let every = cfg.runner.eval_interval;
         if every > 0 && stats.iteration.is_multiple_of(every) {
             let report = evaluate(cfg, self.robot, runner, 1.0)?;
@@ -404,13 +484,13 @@ impl IterationHooks<EpisodeLog<'_, LocomotionEnv>> for TrainHooks<'_> {
             ));
             row.extend(report.scalars());
         }
-        self.tb.scalars(
+        tb.scalars(
             stats.iteration as i64,
             &row.iter()
                 .map(|(k, v)| (k.as_str(), *v))
                 .collect::<Vec<_>>(),
         )?;
-        self.csv.row(
+        csv.row(
             &self
                 .columns
                 .iter()
@@ -421,14 +501,95 @@ impl IterationHooks<EpisodeLog<'_, LocomotionEnv>> for TrainHooks<'_> {
                 })
                 .collect::<Vec<_>>(),
         )?;
+        self.logs = Some((tb, csv));
         self.print(line(stats, self.total, level, unstable));
         self.bar.inc(1);
-        if stats.iteration.is_multiple_of(cfg.runner.save_interval) || stats.iteration == self.total
-        {
+        if checkpoint {
+            if self.comm.size() > 1 {
+                share_checkpoint(
+                    &*self.comm,
+                    runner,
+                    log.inner().curriculum(),
+                    Some(self.out),
+                )?;
+            }
             save(self.out, runner, log.inner().curriculum())?;
         }
         Ok(true)
     }
+}
+
+/// A checkpoint of a run of several ranks, on every rank: the weights compared (a hash; a
+/// rank that differs from rank 0 ends the run, before anything is written), then every
+/// rank's curriculum written by rank 0 (`out`) beside the checkpoint it is about to save.
+fn share_checkpoint(
+    comm: &dyn dppo_rl::collective::Collective,
+    runner: &OnPolicyRunner,
+    curriculum: &dppo_terrain::Curriculum,
+    out: Option<&Path>,
+) -> Result<()> {
+    dppo_rl::collective::check_same(comm, weights_hash(runner)?, "weights")
+        .with_context(|| format!("iteration {}", runner.iteration()))?;
+    let mine = serde_json::to_vec(curriculum).context("serialising the curriculum")?;
+    let all = comm.gather_bytes(&mine);
+    if let Some(out) = out {
+        let stem = out.join(format!("model_{}", runner.iteration()));
+        for (rank, bytes) in all.iter().enumerate().skip(1) {
+            write_atomic(&crate::run_dir::rank_curriculum_path(&stem, rank), bytes)?;
+        }
+    }
+    Ok(())
+}
+
+/// A hash of the learner's weights, the same bits on every host.
+fn weights_hash(runner: &OnPolicyRunner) -> Result<u64> {
+    use dppo_rl::collective::{FNV_OFFSET, fnv1a};
+    let mut h = FNV_OFFSET;
+    for (_, v) in runner.learner_state().policy.params().iter() {
+        let t = v.as_tensor().flatten_all()?;
+        h = dppo_nn::util::with_f32_slice(&t, |s| {
+            s.iter()
+                .fold(h, |h, x| fnv1a(h, &x.to_bits().to_le_bytes()))
+        })?;
+    }
+    Ok(h)
+}
+
+/// The env of this rank: `env.num_envs / ranks` envs, seeded by rank ([`crate::ranks`]).
+fn rank_env(
+    stage: &crate::config::Config,
+    robot: &dppo_locomotion::RobotDescription,
+    comm: &dyn dppo_rl::collective::Collective,
+) -> Result<LocomotionEnv> {
+    if comm.size() == 1 {
+        return runtime::env(stage, robot);
+    }
+    let mut local = stage.clone();
+    local.env.num_envs /= comm.size();
+    local.seed = crate::ranks::env_seed(stage.seed, comm.rank());
+    runtime::env(&local, robot)
+}
+
+/// Before a run of several ranks: the env count splits evenly, and every rank was started
+/// with the same config and the same binary (compared by hash; the error names the first rank
+/// that differs).
+fn check_ranks(
+    comm: &dyn dppo_rl::collective::Collective,
+    cfg: &crate::config::Config,
+) -> Result<()> {
+    use dppo_rl::collective::{FNV_OFFSET, check_same, fnv1a};
+    let n = comm.size();
+    if !cfg.env.num_envs.is_multiple_of(n) {
+        bail!(
+            "env.num_envs = {} does not split over {n} ranks: choose a multiple of {n}",
+            cfg.env.num_envs
+        );
+    }
+    check_same(comm, crate::ranks::binary_hash()?, "binary")
+        .context("the ranks must run one dppo build")?;
+    check_same(comm, fnv1a(FNV_OFFSET, cfg.to_toml().as_bytes()), "config")
+        .context("the ranks must be started with the same options")?;
+    Ok(())
 }
 
 /// Columns of `progress.csv` (the same names as the TensorBoard tags): the learner's, the

@@ -33,6 +33,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::algorithms::{PolicyMirror, Ppo, UpdateStats};
 use crate::checkpoint::{CheckpointPaths, LearnerState, OptimizerState, seeded};
+use crate::collective::{Collective, Solo};
 use crate::config::TrainConfig;
 use crate::storage::{RolloutStorage, StepFlags};
 use crate::teacher::Teacher;
@@ -161,6 +162,7 @@ pub struct OnPolicyRunner {
     scratch: Scratch,
     pending: Option<CollectStats>,
     teacher: Option<Teacher>,
+    comm: Arc<dyn Collective>,
 }
 
 impl OnPolicyRunner {
@@ -260,6 +262,7 @@ impl OnPolicyRunner {
             scratch,
             pending: None,
             teacher: None,
+            comm: Arc::new(Solo),
         })
     }
 
@@ -284,6 +287,28 @@ impl OnPolicyRunner {
             episode_returns: self.episode_returns.iter().copied().collect(),
             episode_lengths: self.episode_lengths.iter().copied().collect(),
         }
+    }
+
+    /// Trains as one rank of `comm` (see [`crate::collective`]): the normaliser's statistics,
+    /// each minibatch's gradient and KL are summed over the ranks, and the env-step count is
+    /// the run's (every rank's envs). Call it on every rank before the first iteration.
+    pub fn set_collective(&mut self, comm: Arc<dyn Collective>) {
+        self.ppo.set_collective(comm.clone());
+        self.comm = comm;
+    }
+
+    /// The ranks this runner trains with.
+    pub fn collective(&self) -> &dyn Collective {
+        &*self.comm
+    }
+
+    /// Puts the action-sampling and minibatch-shuffle streams at `(seed, 1)` and `(seed, 2)`:
+    /// each rank of a run draws its own actions and minibatches from a stream derived from the
+    /// run's seed, its rank and the iteration (see `dppo train`), so a run resumed at any
+    /// checkpoint draws as the one that never stopped.
+    pub fn reseed_streams(&mut self, seed: u64) {
+        self.sample_rng = seeded(seed, 1);
+        self.shuffle_rng = seeded(seed, 2);
     }
 
     /// Writes a checkpoint (see [`crate::checkpoint`]).
@@ -480,7 +505,8 @@ impl OnPolicyRunner {
             self.storage.advance();
         }
         self.compute_returns()?;
-        self.total_env_steps += (self.cfg.num_steps_per_env * self.spec.num_envs) as u64;
+        self.total_env_steps +=
+            (self.cfg.num_steps_per_env * self.spec.num_envs * self.comm.size()) as u64;
         stats.seconds = t0.elapsed().as_secs_f64();
         self.pending = Some(stats.clone());
         Ok(stats)
@@ -493,8 +519,14 @@ impl OnPolicyRunner {
         let a_n = self.spec.action_dim;
         let cur = self.current.as_ref().expect("observations present");
         let mut inputs = Vec::with_capacity(cur.len());
+        let ranks = self.comm.size() > 1;
+        if ranks {
+            update_over_ranks(&mut self.normalizer, &*self.comm, self.policy.inputs(), cur);
+        }
         for (g, (_, d)) in self.policy.inputs().iter().enumerate() {
-            self.normalizer.update(g, &cur[g]);
+            if !ranks {
+                self.normalizer.update(g, &cur[g]);
+            }
             if let Some(m) = self.ppo.mirror() {
                 self.normalizer.symmetrize(g, &m.inputs[g]);
             }
@@ -853,4 +885,59 @@ fn policy_mirror(spec: &EnvSpec, policy: &ActorCritic) -> Result<PolicyMirror> {
         inputs,
         actions: m.actions.clone(),
     })
+}
+
+/// Merges the batch of every rank (`cur[g]`: this rank's rows of group `g`) into the
+/// normaliser, each group's moments summed over ranks: the same statistics on every rank.
+fn update_over_ranks(
+    normalizer: &mut ObsNormalizer,
+    comm: &dyn Collective,
+    groups: &[(String, usize)],
+    cur: &[Vec<f32>],
+) {
+    // Rows and per-feature sums first (all groups in one sum), then squared deviations from
+    // the global means: the two-pass variance, as a single process computes it.
+    let mut sums = Vec::new();
+    for (g, (_, d)) in groups.iter().enumerate() {
+        let mut feature = vec![0.0f64; *d];
+        for row in cur[g].chunks_exact((*d).max(1)) {
+            for (m, &x) in feature.iter_mut().zip(row) {
+                *m += x as f64;
+            }
+        }
+        sums.push((cur[g].len() / (*d).max(1)) as f64);
+        sums.extend(feature);
+    }
+    comm.sum_f64(&mut sums);
+    let mut means = Vec::with_capacity(groups.len());
+    let mut deviations = Vec::with_capacity(sums.len());
+    let mut at = 0;
+    for (g, (_, d)) in groups.iter().enumerate() {
+        let n = sums[at];
+        let mean: Vec<f64> = sums[at + 1..at + 1 + d]
+            .iter()
+            .map(|s| s / n.max(1.0))
+            .collect();
+        let mut dev = vec![0.0f64; *d];
+        for row in cur[g].chunks_exact((*d).max(1)) {
+            for ((v, &x), &m) in dev.iter_mut().zip(row).zip(&mean) {
+                let e = x as f64 - m;
+                *v += e * e;
+            }
+        }
+        deviations.extend(dev);
+        means.push((n, mean));
+        at += 1 + d;
+    }
+    comm.sum_f64(&mut deviations);
+    let mut at = 0;
+    for (g, (n, mean)) in means.into_iter().enumerate() {
+        let d = mean.len();
+        let var = deviations[at..at + d]
+            .iter()
+            .map(|s| s / n.max(1.0))
+            .collect();
+        normalizer.merge(g, n, mean, var);
+        at += d;
+    }
 }

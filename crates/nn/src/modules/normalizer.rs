@@ -97,6 +97,17 @@ impl RunningMeanStd {
             }
         }
         bvar.iter_mut().for_each(|v| *v /= nf);
+        self.merge(nf, bmean, bvar, eps);
+    }
+
+    /// Merges a batch of `n` samples with per-feature `mean` and population variance `var`
+    /// (Chan et al.), e.g. the moments of several processes' batches summed together.
+    pub fn merge(&mut self, n: f64, bmean: Vec<f64>, bvar: Vec<f64>, eps: f32) {
+        let dim = self.dim();
+        let nf = n;
+        if dim == 0 || n <= 0.0 {
+            return;
+        }
         if self.count == 0.0 {
             self.mean = bmean;
             self.var = bvar;
@@ -208,6 +219,15 @@ impl ObsNormalizer {
         if self.cfg.enabled {
             let eps = self.cfg.eps;
             self.groups[i].1.update(raw, eps);
+        }
+    }
+
+    /// Merges a batch's moments into group `i` (see [`RunningMeanStd::merge`]; no-op when
+    /// normalisation is disabled).
+    pub fn merge(&mut self, i: usize, n: f64, mean: Vec<f64>, var: Vec<f64>) {
+        if self.cfg.enabled {
+            let eps = self.cfg.eps;
+            self.groups[i].1.merge(n, mean, var, eps);
         }
     }
 

@@ -36,13 +36,14 @@ use std::ops::Range;
 use std::sync::Arc;
 
 use candle_core::backprop::GradStore;
-use candle_core::{Device, Tensor};
+use candle_core::{Device, Tensor, Var};
 use rand::seq::SliceRandom;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use super::distillation::{LossWeights, distillation_loss};
 use super::shards::{ShardPools, combine_grads, shard_ranges};
+use crate::collective::{Collective, Solo};
 use crate::storage::RolloutStorage;
 use crate::{Error, Result};
 use dppo_nn::IndexedRows;
@@ -311,6 +312,7 @@ pub struct Ppo {
     warned_non_finite: bool,
     shard_pools: ShardPools,
     indexed_reads: bool,
+    comm: Arc<dyn Collective>,
 }
 
 impl Ppo {
@@ -330,7 +332,14 @@ impl Ppo {
             warned_non_finite: false,
             shard_pools: ShardPools::default(),
             indexed_reads: true,
+            comm: Arc::new(Solo),
         })
+    }
+
+    /// The ranks this learner trains with ([`Solo`] unless set): each minibatch's gradient,
+    /// KL and finiteness are summed over them, so every rank takes the same step.
+    pub fn set_collective(&mut self, comm: Arc<dyn Collective>) {
+        self.comm = comm;
     }
 
     /// The hyper-parameters.
@@ -593,27 +602,61 @@ impl Ppo {
             )
         })?;
         self.mb.mean = mean_buf;
-        if self.cfg.schedule == LrSchedule::Adaptive && kl.is_finite() {
-            self.learning_rate = adapt_learning_rate(self.learning_rate, kl, &self.cfg);
-        }
 
-        let loss_v = weighted(&|o| o.loss);
-        let (surrogate, vloss, entropy) = (
+        let mut loss_v = weighted(&|o| o.loss);
+        let (mut surrogate, mut vloss, mut entropy) = (
             weighted(&|o| o.surrogate),
             weighted(&|o| o.value_loss),
             weighted(&|o| o.entropy),
         );
-        let distill = outs[0]
+        let mut distill = outs[0]
             .distillation
             .is_some()
             .then(|| weighted(&|o| o.distillation.unwrap_or(0.0)));
         let mut skip = !loss_v.is_finite() || outs.iter().any(|o| o.grads.is_none());
+        let mut kl = kl;
+        // Over ranks: row-weighted means of the KL and the losses, and a skip if any rank's
+        // gradient is not finite; then (below) the row-weighted mean gradient.
+        let mut share = 1.0;
+        if self.comm.size() > 1 {
+            let rows = originals as f64;
+            let finite = |x: f64| if x.is_finite() { x } else { 0.0 };
+            let mut sums = [
+                rows,
+                f64::from(u8::from(skip || !kl.is_finite())),
+                rows * finite(kl),
+                rows * finite(loss_v),
+                rows * finite(surrogate),
+                rows * finite(vloss),
+                rows * finite(entropy),
+                rows * finite(distill.unwrap_or(0.0)),
+            ];
+            self.comm.sum_f64(&mut sums);
+            let total = sums[0].max(1.0);
+            skip = sums[1] > 0.0;
+            (kl, loss_v, surrogate, vloss, entropy) = (
+                sums[2] / total,
+                sums[3] / total,
+                sums[4] / total,
+                sums[5] / total,
+                sums[6] / total,
+            );
+            distill = distill.map(|_| sums[7] / total);
+            share = rows / total;
+        }
+        if self.cfg.schedule == LrSchedule::Adaptive && kl.is_finite() {
+            self.learning_rate = adapt_learning_rate(self.learning_rate, kl, &self.cfg);
+        }
         let mut norm = 0.0;
         let grads = if skip {
             None
         } else {
             let stores = outs.into_iter().filter_map(|o| o.grads).collect();
-            Some(combine_grads(stores, &weights, self.optimizer.vars())?)
+            let mut g = combine_grads(stores, &weights, self.optimizer.vars())?;
+            if self.comm.size() > 1 {
+                sum_over_ranks(&*self.comm, &mut g, self.optimizer.vars(), share)?;
+            }
+            Some(g)
         };
         if let Some(g) = &grads {
             norm = global_grad_norm(self.optimizer.vars(), g)?;
@@ -740,6 +783,37 @@ struct ShardOut {
     distillation: Option<f64>,
     grads: Option<GradStore>,
     mean: Tensor,
+}
+
+/// `grads ← Σ_ranks share_r · grads_r` for every var that has a gradient (the same vars on
+/// every rank: one network, one loss), as one sum over ranks of all of them flattened.
+fn sum_over_ranks(
+    comm: &dyn Collective,
+    grads: &mut GradStore,
+    vars: &[Var],
+    share: f64,
+) -> Result<()> {
+    let present: Vec<&Var> = vars
+        .iter()
+        .filter(|v| grads.get(v.as_tensor()).is_some())
+        .collect();
+    let mut flat = Vec::new();
+    for v in &present {
+        let g = grads.get(v.as_tensor()).expect("present");
+        with_f32_slice(&g.flatten_all()?, |s| {
+            flat.extend(s.iter().map(|&x| (x as f64 * share) as f32))
+        })?;
+    }
+    comm.sum_f32(&mut flat);
+    let mut at = 0;
+    for v in present {
+        let dims = v.as_tensor().dims().to_vec();
+        let n: usize = dims.iter().product();
+        let t = Tensor::from_slice(&flat[at..at + n], dims.as_slice(), &Device::Cpu)?;
+        grads.insert(v.as_tensor(), t);
+        at += n;
+    }
+    Ok(())
 }
 
 #[cfg(test)]

@@ -1,0 +1,167 @@
+//! Data-parallel training under `mpirun` (the `mpi` feature): two ranks train one policy, a
+//! run of two ranks killed and resumed ends bit-identical to one that ran straight through,
+//! the ranks' weights are checked equal at every checkpoint, and ranks that cannot train
+//! together are refused in one line. Without the feature, a binary started by `mpirun` says
+//! how to build one that can.
+
+mod common;
+
+#[cfg(feature = "mpi")]
+use std::path::Path;
+#[cfg(feature = "mpi")]
+use std::process::{Command, Output};
+
+use common::dppo;
+
+/// A tiny run's options: `envs` envs in all, 8 steps, a checkpoint every 2 iterations.
+fn tiny(envs: &str, iterations: &str) -> Vec<String> {
+    [
+        "train",
+        "--envs",
+        envs,
+        "--iterations",
+        iterations,
+        "--threads",
+        "1",
+        "--seed",
+        "3",
+        "--set",
+        "runner.save_interval=2",
+        "--set",
+        "runner.eval_interval=0",
+        "--set",
+        "train.num_steps_per_env=8",
+    ]
+    .map(String::from)
+    .to_vec()
+}
+
+/// `mpirun -np n dppo ARGS --out out`, or `None` (with the reason printed) where there is no
+/// `mpirun`.
+#[cfg(feature = "mpi")]
+fn mpirun(n: usize, args: &[String], out: &Path) -> Option<Output> {
+    if Command::new("mpirun").arg("--version").output().is_err() {
+        eprintln!("skipped: no mpirun on this machine (scripts/setup installs OpenMPI)");
+        return None;
+    }
+    Some(
+        Command::new("mpirun")
+            .args(["--allow-run-as-root", "--oversubscribe", "-np"])
+            .arg(n.to_string())
+            .arg(env!("CARGO_BIN_EXE_dppo"))
+            .args(args)
+            .arg("--out")
+            .arg(out)
+            .output()
+            .unwrap(),
+    )
+}
+
+#[cfg(feature = "mpi")]
+fn ok(o: Output) -> String {
+    assert!(
+        o.status.success(),
+        "{}\n{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    );
+    String::from_utf8_lossy(&o.stdout).into_owned()
+}
+
+#[cfg(feature = "mpi")]
+#[test]
+fn two_ranks_train_one_policy_and_resume_bit_for_bit() {
+    let dir = tempfile::tempdir().unwrap();
+    let (a, b) = (dir.path().join("straight"), dir.path().join("resumed"));
+    let Some(o) = mpirun(2, &tiny("16", "4"), &a) else {
+        return;
+    };
+    let log = ok(o);
+    assert!(log.contains("8 envs × 8 steps on each of 2 ranks"), "{log}");
+    // Rank 0 alone logs: one line per iteration.
+    assert_eq!(log.matches("it     4/4").count(), 1, "{log}");
+    ok(mpirun(2, &tiny("16", "2"), &b).unwrap());
+    let mut resume = tiny("16", "4");
+    resume.push("--resume".into());
+    ok(mpirun(2, &resume, &b).unwrap());
+    for file in [
+        "model_4.safetensors",
+        "model_4.optim.safetensors",
+        "model_4.json",
+        "model_4.curriculum.json",
+        "model_4.curriculum.rank1.json",
+    ] {
+        assert!(
+            std::fs::read(a.join(file)).unwrap() == std::fs::read(b.join(file)).unwrap(),
+            "{file} differs between the straight and the resumed run"
+        );
+    }
+    // The run counts every rank's env steps: 4 iterations × 16 envs × 8 steps.
+    let meta: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(a.join("model_4.json")).unwrap()).unwrap();
+    assert_eq!(meta["total_env_steps"], 4 * 16 * 8);
+    // Resumed by one process, the two ranks' curricula do not fit its 16 envs: a fresh one.
+    let one = dppo()
+        .args(tiny("16", "6"))
+        .args(["--resume", "--out"])
+        .arg(&a)
+        .output()
+        .unwrap();
+    let text = ok(one);
+    assert!(text.contains("the curriculum starts afresh"), "{text}");
+}
+
+#[cfg(feature = "mpi")]
+#[test]
+fn ranks_that_cannot_train_together_are_refused_in_one_line() {
+    let dir = tempfile::tempdir().unwrap();
+    let Some(o) = mpirun(2, &tiny("15", "2"), &dir.path().join("odd")) else {
+        return;
+    };
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("does not split over 2 ranks"), "{err}");
+    // Two ranks with different options (MPMD: `-np 1 A : -np 1 B`).
+    let out = dir.path().join("mixed");
+    let args = tiny("16", "2");
+    let o = Command::new("mpirun")
+        .args(["--allow-run-as-root", "--oversubscribe", "-np", "1"])
+        .arg(env!("CARGO_BIN_EXE_dppo"))
+        .args(&args)
+        .arg("--out")
+        .arg(&out)
+        .args([":", "-np", "1"])
+        .arg(env!("CARGO_BIN_EXE_dppo"))
+        .args(&args)
+        .args(["--set", "train.ppo.entropy_coef=0.5", "--out"])
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("rank 1 differs from rank 0 in its config")
+            && err.contains("the ranks must be started with the same options"),
+        "{err}"
+    );
+    assert!(!out.join("model_2.json").exists());
+}
+
+/// Without the feature, a binary that an MPI launcher started as one of several ranks stops
+/// at once and says how to build one that trains with them (instead of N independent runs).
+#[cfg(not(feature = "mpi"))]
+#[test]
+fn a_binary_without_mpi_started_as_a_rank_says_how_to_build_one() {
+    let dir = tempfile::tempdir().unwrap();
+    let o = dppo()
+        .args(tiny("16", "2"))
+        .arg("--out")
+        .arg(dir.path().join("run"))
+        .env("OMPI_COMM_WORLD_SIZE", "2")
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(err.trim().lines().count(), 1, "{err}");
+    assert!(err.contains("--features mpi"), "{err}");
+}
