@@ -9,6 +9,8 @@
 //! stays per rank and is saved per rank beside the checkpoint.
 
 use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::time::Instant;
 
 use anyhow::{Result, bail};
 use dppo_rl::collective::{Collective, FNV_OFFSET, Solo, fnv1a};
@@ -27,6 +29,63 @@ pub fn world() -> Result<Arc<dyn Collective>> {
         );
     }
     Ok(Arc::new(Solo))
+}
+
+/// A [`Collective`] that counts the time and bytes of the sums and gathers it passes on: what
+/// data-parallel training spends communicating (`Perf/comm_s`, `Perf/comm_mb` per iteration).
+#[derive(Debug)]
+pub struct Metered {
+    inner: Arc<dyn Collective>,
+    nanos: AtomicU64,
+    bytes: AtomicU64,
+}
+
+impl Metered {
+    /// Counts the calls to `inner`.
+    pub fn new(inner: Arc<dyn Collective>) -> Self {
+        Self {
+            inner,
+            nanos: AtomicU64::new(0),
+            bytes: AtomicU64::new(0),
+        }
+    }
+
+    /// Seconds and megabytes (this rank's contribution) since the last call.
+    pub fn take(&self) -> (f64, f64) {
+        let ns = self.nanos.swap(0, Ordering::Relaxed);
+        let b = self.bytes.swap(0, Ordering::Relaxed);
+        (ns as f64 * 1e-9, b as f64 * 1e-6)
+    }
+
+    fn time<T>(&self, bytes: usize, f: impl FnOnce() -> T) -> T {
+        let t = Instant::now();
+        let out = f();
+        self.nanos
+            .fetch_add(t.elapsed().as_nanos() as u64, Ordering::Relaxed);
+        self.bytes.fetch_add(bytes as u64, Ordering::Relaxed);
+        out
+    }
+}
+
+impl Collective for Metered {
+    fn rank(&self) -> usize {
+        self.inner.rank()
+    }
+    fn size(&self) -> usize {
+        self.inner.size()
+    }
+    fn sum_f32(&self, values: &mut [f32]) {
+        self.time(4 * values.len(), || self.inner.sum_f32(values))
+    }
+    fn sum_f64(&self, values: &mut [f64]) {
+        self.time(8 * values.len(), || self.inner.sum_f64(values))
+    }
+    fn gather_u64(&self, value: u64) -> Vec<u64> {
+        self.time(8, || self.inner.gather_u64(value))
+    }
+    fn gather_bytes(&self, bytes: &[u8]) -> Vec<Vec<u8>> {
+        self.time(bytes.len(), || self.inner.gather_bytes(bytes))
+    }
 }
 
 /// The rank count an MPI launcher announced in the environment (OpenMPI, MPICH, PMIx), if any.

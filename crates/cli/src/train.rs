@@ -7,6 +7,7 @@
 //! straight through.
 
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
@@ -78,7 +79,9 @@ pub struct TrainArgs {
 pub fn run(args: &TrainArgs) -> Result<()> {
     dppo_nn::memory::keep_freed_memory();
     let threads = runtime::init_threads(args.common.threads)?;
-    let comm = crate::ranks::world()?;
+    let world = crate::ranks::world()?;
+    let meter = Arc::new(crate::ranks::Metered::new(world));
+    let comm: Arc<dyn dppo_rl::collective::Collective> = meter.clone();
     let root = comm.rank() == 0;
     let out = &args.out;
     let has_run = !checkpoints(out)?.is_empty();
@@ -243,6 +246,7 @@ pub fn run(args: &TrainArgs) -> Result<()> {
             start,
             total,
             comm: comm.clone(),
+            meter: meter.clone(),
             logs: None,
             columns: &[],
             bar: &ProgressBar::hidden(),
@@ -301,6 +305,7 @@ pub fn run(args: &TrainArgs) -> Result<()> {
         start,
         total,
         comm: comm.clone(),
+        meter: meter.clone(),
         logs: Some((&mut tb, &mut csv)),
         columns: &columns,
         bar: &bar,
@@ -330,7 +335,9 @@ struct TrainHooks<'a> {
     start: u64,
     total: u64,
     /// The ranks of the run; rank 0 alone logs, evaluates and writes checkpoints.
-    comm: std::sync::Arc<dyn dppo_rl::collective::Collective>,
+    comm: Arc<dyn dppo_rl::collective::Collective>,
+    /// What `comm` spent, taken every iteration.
+    meter: Arc<crate::ranks::Metered>,
     /// TensorBoard and the CSV (rank 0's).
     logs: Option<(&'a mut TensorBoardWriter, &'a mut CsvWriter)>,
     columns: &'a [String],
@@ -454,6 +461,11 @@ impl IterationHooks<EpisodeLog<'_, LocomotionEnv>> for TrainHooks<'_> {
         let episodes = log.take();
         let level = log.inner().curriculum().mean_level();
         let mut row = scalars(stats, level, &episodes);
+        let (comm_s, comm_mb) = self.meter.take();
+        if self.comm.size() > 1 {
+            row.push(("Perf/comm_s".into(), comm_s));
+            row.push(("Perf/comm_mb".into(), comm_mb));
+        }
         if !self.base.schedule.is_empty() {
             // The stage the iteration trained in: a step in TensorBoard marks each boundary.
             let stage = self.base.stage_index(stats.iteration.saturating_sub(1));
@@ -502,7 +514,11 @@ impl IterationHooks<EpisodeLog<'_, LocomotionEnv>> for TrainHooks<'_> {
                 .collect::<Vec<_>>(),
         )?;
         self.logs = Some((tb, csv));
-        self.print(line(stats, self.total, level, unstable));
+        let mut text = line(stats, self.total, level, unstable);
+        if self.comm.size() > 1 {
+            text.push_str(&format!(" | comm {comm_s:.2}s {comm_mb:.0}MB"));
+        }
+        self.print(text);
         self.bar.inc(1);
         if checkpoint {
             if self.comm.size() > 1 {
