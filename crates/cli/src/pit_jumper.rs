@@ -4,10 +4,12 @@
 //! `dppo compare` and `dppo plot` read both. A run takes seconds.
 
 use std::path::Path;
+use std::sync::Arc;
 use std::time::Instant;
 
 use anyhow::{Result, bail};
 use dppo_metrics::CsvWriter;
+use dppo_rl::collective::{Collective, check_same};
 use dppo_rl::tasks::pit_jumper::PitJumper;
 use dppo_rl::{IterationHooks, IterationStats, OnPolicyRunner, checkpoint};
 use dppo_vecenv::VecEnv;
@@ -42,11 +44,15 @@ pub fn train(
     resume: bool,
     has_run: bool,
     threads: usize,
+    comm: Arc<dyn Collective>,
 ) -> Result<()> {
     let out = &args.out;
+    let root = comm.rank() == 0;
     let scale = cfg.env.scan_noise.scale;
-    let n = cfg.env.num_envs;
-    let mut env = PitJumper::new(n, train::boundary_seed(cfg.seed, 0), scale);
+    // Each rank of a data-parallel run steps its share of the envs (see `crate::ranks`).
+    let n = cfg.env.num_envs / comm.size();
+    let env_seed = crate::ranks::env_seed(cfg.seed, comm.rank());
+    let mut env = PitJumper::new(n, train::boundary_seed(env_seed, 0), scale);
     let spec = env.spec().clone();
     let mut runner = match (has_run, resume) {
         (true, true) => {
@@ -70,8 +76,21 @@ pub fn train(
         },
     };
     crate::student::attach_teacher(&mut runner, &spec, !resume)?;
-    run_dir::write_atomic(&out.join(CONFIG_FILE), cfg.to_toml().as_bytes())?;
+    runner.set_collective(comm.clone());
     let (start, total) = (runner.iteration(), cfg.runner.iterations);
+    if !root {
+        let mut hooks = Hooks {
+            cfg,
+            out,
+            start,
+            total,
+            csv: None,
+            columns: Vec::new(),
+            comm,
+        };
+        return runner.train(&mut env, total, &mut hooks);
+    }
+    run_dir::write_atomic(&out.join(CONFIG_FILE), cfg.to_toml().as_bytes())?;
     println!(
         "train --task pit-jumper --stage {}: {n} envs × {} steps, scan noise × {scale}, {threads} threads, iterations {start}→{total}, out {}",
         match &cfg.train.student {
@@ -90,8 +109,9 @@ pub fn train(
         out,
         start,
         total,
-        csv: CsvWriter::open(&csv_path, &refs)?,
+        csv: Some(CsvWriter::open(&csv_path, &refs)?),
         columns,
+        comm,
     };
     let t0 = Instant::now();
     runner.train(&mut env, total, &mut hooks)?;
@@ -108,8 +128,10 @@ struct Hooks<'a> {
     out: &'a Path,
     start: u64,
     total: u64,
-    csv: CsvWriter,
+    /// Rank 0's CSV (the other ranks of a data-parallel run write nothing).
+    csv: Option<CsvWriter>,
     columns: Vec<String>,
+    comm: Arc<dyn Collective>,
 }
 
 impl IterationHooks<PitJumper> for Hooks<'_> {
@@ -120,10 +142,14 @@ impl IterationHooks<PitJumper> for Hooks<'_> {
     fn before(&mut self, runner: &mut OnPolicyRunner, env: &mut PitJumper) -> Result<()> {
         let it = runner.iteration();
         if it.is_multiple_of(self.cfg.runner.save_interval) || it == self.start {
+            let (seed, rank) = (self.cfg.seed, self.comm.rank());
+            if self.comm.size() > 1 {
+                runner.reseed_streams(crate::ranks::stream_seed(seed, rank, it));
+            }
             let n = env.spec().num_envs;
             *env = PitJumper::new(
                 n,
-                train::boundary_seed(self.cfg.seed, it),
+                train::boundary_seed(crate::ranks::env_seed(seed, rank), it),
                 env.noise_scale(),
             );
             runner.set_observations(env.reset())?;
@@ -137,6 +163,16 @@ impl IterationHooks<PitJumper> for Hooks<'_> {
         env: &mut PitJumper,
         stats: &IterationStats,
     ) -> Result<bool> {
+        let checkpoint = stats
+            .iteration
+            .is_multiple_of(self.cfg.runner.save_interval)
+            || stats.iteration == self.total;
+        if self.comm.size() > 1 && checkpoint {
+            check_same(&*self.comm, train::weights_hash(runner)?, "weights")?;
+        }
+        let Some(csv) = self.csv.as_mut() else {
+            return Ok(true);
+        };
         let mut row = train::scalars(stats, 0.0, &[]);
         let every = self.cfg.runner.eval_interval;
         let mut eval = String::new();
@@ -156,7 +192,7 @@ impl IterationHooks<PitJumper> for Hooks<'_> {
                     .map_or(f64::NAN, |(_, v)| *v)
             })
             .collect();
-        self.csv.row(&values)?;
+        csv.row(&values)?;
         let u = &stats.update;
         println!(
             "it {:>4}/{} | {:6.0} steps/s | return {:7.2} len {:5.1} | kl {:.4} lr {:.1e}{} | std {:.3}{eval}",
@@ -170,11 +206,7 @@ impl IterationHooks<PitJumper> for Hooks<'_> {
             train::distill_note(u),
             stats.action_std,
         );
-        if stats
-            .iteration
-            .is_multiple_of(self.cfg.runner.save_interval)
-            || stats.iteration == self.total
-        {
+        if checkpoint {
             let stem = self.out.join(format!("model_{}", stats.iteration));
             runner.save_checkpoint(&stem)?;
         }

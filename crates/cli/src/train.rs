@@ -121,15 +121,12 @@ pub fn run(args: &TrainArgs) -> Result<()> {
         check_ranks(&*comm, &cfg)?;
     }
     if cfg.task == crate::config::Task::PitJumper {
-        if comm.size() > 1 {
-            bail!("the pit-jumper task trains in one process (mpirun runs the humanoid)");
-        }
         if !cfg.schedule.is_empty() {
             bail!(
                 "invalid config: schedule: stages are for the humanoid task (pit-jumper trains with one config)"
             );
         }
-        return crate::pit_jumper::train(args, &cfg, resume, has_run, threads);
+        return crate::pit_jumper::train(args, &cfg, resume, has_run, threads, comm);
     }
     runtime::check_mujoco()?;
     let robot = runtime::robot(&args.common)?;
@@ -558,7 +555,7 @@ fn share_checkpoint(
 }
 
 /// A hash of the learner's weights, the same bits on every host.
-fn weights_hash(runner: &OnPolicyRunner) -> Result<u64> {
+pub(crate) fn weights_hash(runner: &OnPolicyRunner) -> Result<u64> {
     use dppo_rl::collective::{FNV_OFFSET, fnv1a};
     let mut h = FNV_OFFSET;
     for (_, v) in runner.learner_state().policy.params().iter() {

@@ -165,3 +165,60 @@ fn a_binary_without_mpi_started_as_a_rank_says_how_to_build_one() {
     assert_eq!(err.trim().lines().count(), 1, "{err}");
     assert!(err.contains("--features mpi"), "{err}");
 }
+
+/// Scale-out does not change learning beyond seed noise: on the toy task, two ranks of half
+/// the envs each learn as one process with all of them — over 3 seeds, every run ends at a
+/// success of 0.95 or more, and the mean success over the training-time evaluations (the area
+/// under the learning curve) differs by at most 0.15 (measured: 0.778 for one process, 0.708
+/// for two ranks; seeds of one process spread 0.758–0.795, of two ranks 0.625–0.790).
+#[cfg(feature = "mpi")]
+#[test]
+fn two_ranks_learn_the_toy_task_as_one_process_does() {
+    let dir = tempfile::tempdir().unwrap();
+    // The training-time evaluations' success, from the log.
+    let successes = |log: &str| -> Vec<f64> {
+        log.split("eval success ")
+            .skip(1)
+            .map(|s| s.split_whitespace().next().unwrap().parse().unwrap())
+            .collect()
+    };
+    let mut area = [0.0, 0.0];
+    for seed in ["1", "2", "3"] {
+        let args: Vec<String> = [
+            "train",
+            "--task",
+            "pit-jumper",
+            "--threads",
+            "1",
+            "--seed",
+            seed,
+        ]
+        .map(String::from)
+        .to_vec();
+        let one = dppo()
+            .args(&args)
+            .arg("--out")
+            .arg(dir.path().join(format!("one-{seed}")))
+            .output()
+            .unwrap();
+        let Some(two) = mpirun(2, &args, &dir.path().join(format!("two-{seed}"))) else {
+            return;
+        };
+        for (k, o) in [one, two].into_iter().enumerate() {
+            let s = successes(&ok(o));
+            assert!(s.len() >= 10, "{s:?}");
+            assert!(
+                *s.last().unwrap() >= 0.95,
+                "seed {seed}, {} rank(s): {s:?}",
+                k + 1
+            );
+            area[k] += s.iter().sum::<f64>() / s.len() as f64 / 3.0;
+        }
+    }
+    assert!(
+        (area[0] - area[1]).abs() <= 0.15,
+        "mean success over the evaluations: one process {:.3}, two ranks {:.3}",
+        area[0],
+        area[1]
+    );
+}
