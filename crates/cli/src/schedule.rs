@@ -74,7 +74,22 @@ impl ScheduleEntry {
 
     /// Every key this entry sets, dotted (`env.rewards.collision.weight`).
     pub fn keys(&self) -> Vec<String> {
-        fn walk(t: &Table, prefix: &str, out: &mut Vec<String>) {
+        self.leaves().into_iter().map(|(k, _)| k).collect()
+    }
+
+    /// `key = value, …` of every key set, for the log line at the stage's start.
+    pub fn describe(&self) -> String {
+        let parts: Vec<String> = self
+            .leaves()
+            .into_iter()
+            .map(|(k, v)| format!("{k} = {v}"))
+            .collect();
+        parts.join(", ")
+    }
+
+    /// Every value this entry sets, with its dotted key, in the table's order.
+    fn leaves(&self) -> Vec<(String, Value)> {
+        fn walk(t: &Table, prefix: &str, out: &mut Vec<(String, Value)>) {
             for (k, v) in t {
                 let key = if prefix.is_empty() {
                     k.clone()
@@ -83,33 +98,13 @@ impl ScheduleEntry {
                 };
                 match v {
                     Value::Table(inner) if !inner.is_empty() => walk(inner, &key, out),
-                    _ => out.push(key),
+                    v => out.push((key, v.clone())),
                 }
             }
         }
         let mut out = Vec::new();
         walk(&self.nested(), "", &mut out);
         out
-    }
-
-    /// `key = value, …` of every key set, for the log line at the stage's start.
-    pub fn describe(&self) -> String {
-        fn walk(t: &Table, prefix: &str, out: &mut Vec<String>) {
-            for (k, v) in t {
-                let key = if prefix.is_empty() {
-                    k.clone()
-                } else {
-                    format!("{prefix}.{k}")
-                };
-                match v {
-                    Value::Table(inner) if !inner.is_empty() => walk(inner, &key, out),
-                    v => out.push(format!("{key} = {v}")),
-                }
-            }
-        }
-        let mut out = Vec::new();
-        walk(&self.nested(), "", &mut out);
-        out.join(", ")
     }
 }
 

@@ -233,25 +233,58 @@ pub fn run(args: &TrainArgs) -> Result<()> {
             from.display()
         );
     }
-    if !root {
-        let mut log = EpisodeLog::new(&mut env);
-        let mut hooks = TrainHooks {
-            base: &cfg,
-            stage,
-            robot: &robot,
-            out,
-            start,
-            total,
-            comm: comm.clone(),
-            meter: meter.clone(),
-            logs: None,
-            columns: &[],
-            bar: &ProgressBar::hidden(),
-            all_skipped: 0,
-            unstable_before: log.inner().counters().unstable_resets,
-        };
-        return runner.train(&mut log, total, &mut hooks);
+    // Rank 0 alone prints, logs and shows the bar.
+    let (logs, bar) = if root {
+        print_start(&cfg, &spec, &*comm, threads, start, total, out);
+        let bar = ProgressBar::new(total).with_position(start);
+        bar.set_style(
+            ProgressStyle::with_template(
+                "{bar:40} {pos}/{len} iterations, {elapsed} elapsed, ETA {eta}",
+            )
+            .expect("valid template"),
+        );
+        (Some(RunLogs::open(out, start)?), bar)
+    } else {
+        (None, ProgressBar::hidden())
+    };
+    let mut log = EpisodeLog::new(&mut env);
+    let t0 = Instant::now();
+    let mut hooks = TrainHooks {
+        base: &cfg,
+        stage,
+        robot: &robot,
+        out,
+        start,
+        total,
+        comm: comm.clone(),
+        meter: meter.clone(),
+        logs,
+        bar: bar.clone(),
+        all_skipped: 0,
+        unstable_before: log.inner().counters().unstable_resets,
+    };
+    runner.train(&mut log, total, &mut hooks)?;
+    if root {
+        bar.finish_and_clear();
+        println!(
+            "done: iterations {start}→{total} in {:.1} s; newest checkpoint in {}",
+            t0.elapsed().as_secs_f64(),
+            out.display()
+        );
     }
+    Ok(())
+}
+
+/// The run's first lines: what trains, on what, for how long, and the schedule's stage.
+fn print_start(
+    cfg: &crate::config::Config,
+    spec: &dppo_vecenv::EnvSpec,
+    comm: &dyn dppo_rl::collective::Collective,
+    threads: usize,
+    start: u64,
+    total: u64,
+    out: &Path,
+) {
     let ranks = match comm.size() {
         1 => String::new(),
         n => format!(" on each of {n} ranks"),
@@ -279,44 +312,43 @@ pub fn run(args: &TrainArgs) -> Result<()> {
             cfg.schedule.iter().map(|e| e.at).collect::<Vec<_>>()
         );
     }
-    let mut tb = TensorBoardWriter::create(out)?;
-    let csv_path = out.join("progress.csv");
-    drop_rows_after(&csv_path, start)?;
-    let columns = columns();
-    let column_refs: Vec<&str> = columns.iter().map(String::as_str).collect();
-    let mut csv = CsvWriter::open(&csv_path, &column_refs)?;
-    let bar = ProgressBar::new(total).with_position(start);
-    bar.set_style(
-        ProgressStyle::with_template(
-            "{bar:40} {pos}/{len} iterations, {elapsed} elapsed, ETA {eta}",
-        )
-        .expect("valid template"),
-    );
-    let mut log = EpisodeLog::new(&mut env);
-    let t0 = Instant::now();
-    let mut hooks = TrainHooks {
-        base: &cfg,
-        stage,
-        robot: &robot,
-        out,
-        start,
-        total,
-        comm: comm.clone(),
-        meter: meter.clone(),
-        logs: Some((&mut tb, &mut csv)),
-        columns: &columns,
-        bar: &bar,
-        all_skipped: 0,
-        unstable_before: log.inner().counters().unstable_resets,
-    };
-    runner.train(&mut log, total, &mut hooks)?;
-    bar.finish_and_clear();
-    println!(
-        "done: iterations {start}→{total} in {:.1} s; newest checkpoint in {}",
-        t0.elapsed().as_secs_f64(),
-        out.display()
-    );
-    Ok(())
+}
+
+/// Rank 0's TensorBoard events and `progress.csv`.
+struct RunLogs {
+    tb: TensorBoardWriter,
+    csv: CsvWriter,
+    columns: Vec<String>,
+}
+
+impl RunLogs {
+    /// Opens both in `out`, dropping the CSV rows after `start` (a resumed run repeats them).
+    fn open(out: &Path, start: u64) -> Result<Self> {
+        let tb = TensorBoardWriter::create(out)?;
+        let csv_path = out.join("progress.csv");
+        drop_rows_after(&csv_path, start)?;
+        let columns = columns();
+        let refs: Vec<&str> = columns.iter().map(String::as_str).collect();
+        let csv = CsvWriter::open(&csv_path, &refs)?;
+        Ok(Self { tb, csv, columns })
+    }
+
+    /// One iteration's scalars: all of them to TensorBoard, the CSV's columns (NaN where absent).
+    fn write(&mut self, iteration: u64, row: &[(String, f64)]) -> Result<()> {
+        let tagged: Vec<(&str, f64)> = row.iter().map(|(k, v)| (k.as_str(), *v)).collect();
+        self.tb.scalars(iteration as i64, &tagged)?;
+        let values: Vec<f64> = self
+            .columns
+            .iter()
+            .map(|c| {
+                row.iter()
+                    .find(|(k, _)| k == c)
+                    .map_or(f64::NAN, |(_, v)| *v)
+            })
+            .collect();
+        self.csv.row(&values)?;
+        Ok(())
+    }
 }
 
 /// What `dppo train` does around each iteration: restart the envs at checkpoint boundaries
@@ -335,10 +367,9 @@ struct TrainHooks<'a> {
     comm: Arc<dyn dppo_rl::collective::Collective>,
     /// What `comm` spent, taken every iteration.
     meter: Arc<crate::ranks::Metered>,
-    /// TensorBoard and the CSV (rank 0's).
-    logs: Option<(&'a mut TensorBoardWriter, &'a mut CsvWriter)>,
-    columns: &'a [String],
-    bar: &'a ProgressBar,
+    /// TensorBoard and the CSV (rank 0's; `None` on the other ranks).
+    logs: Option<RunLogs>,
+    bar: ProgressBar,
     /// Consecutive iterations whose every minibatch was skipped.
     all_skipped: u64,
     unstable_before: u64,
@@ -470,14 +501,13 @@ impl IterationHooks<EpisodeLog<'_, LocomotionEnv>> for TrainHooks<'_> {
         }
         let checkpoint = stats.iteration.is_multiple_of(cfg.runner.save_interval)
             || stats.iteration == self.total;
-        // Taken out while this iteration logs (and put back below), so that `self` stays free.
-        let Some((tb, csv)) = self.logs.take() else {
+        if self.logs.is_none() {
             // Another rank than 0: it takes part in the checkpoint, and writes nothing itself.
             if checkpoint {
                 share_checkpoint(&*self.comm, runner, log.inner().curriculum(), None)?;
             }
             return Ok(true);
-        };
+        }
         let every = cfg.runner.eval_interval;
         if every > 0 && stats.iteration.is_multiple_of(every) {
             let report = evaluate(cfg, self.robot, runner, 1.0)?;
@@ -493,24 +523,10 @@ impl IterationHooks<EpisodeLog<'_, LocomotionEnv>> for TrainHooks<'_> {
             ));
             row.extend(report.scalars());
         }
-        tb.scalars(
-            stats.iteration as i64,
-            &row.iter()
-                .map(|(k, v)| (k.as_str(), *v))
-                .collect::<Vec<_>>(),
-        )?;
-        csv.row(
-            &self
-                .columns
-                .iter()
-                .map(|c| {
-                    row.iter()
-                        .find(|(k, _)| k == c)
-                        .map_or(f64::NAN, |(_, v)| *v)
-                })
-                .collect::<Vec<_>>(),
-        )?;
-        self.logs = Some((tb, csv));
+        self.logs
+            .as_mut()
+            .expect("rank 0 logs")
+            .write(stats.iteration, &row)?;
         let mut text = line(stats, self.total, level, unstable);
         if self.comm.size() > 1 {
             text.push_str(&format!(" | comm {comm_s:.2}s {comm_mb:.0}MB"));
