@@ -4,8 +4,8 @@
 
 use candle_core::{DType, Device, Tensor};
 use dppo_nn::modules::{ActorCritic, ActorCriticConfig, NormalizerConfig, ObsNormalizer};
+use dppo_obs::layout::ObsLayout;
 use dppo_vecenv::EnvSpec;
-use dppo_vecenv::layout::ObsLayout;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use tract_onnx::prelude::*;

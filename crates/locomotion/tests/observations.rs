@@ -146,7 +146,7 @@ fn scan_dots_over_a_step_read_its_height() {
 #[test]
 fn the_default_robot_has_the_layout_the_networks_are_sized_for() {
     let env = common::env(common::quiet_config(1), &common::flat_terrain(), 0);
-    let layout = dppo_vecenv::layout::ObsLayout::DEFAULT_ROBOT;
+    let layout = dppo_obs::layout::ObsLayout::DEFAULT_ROBOT;
     assert_eq!(env.spec().obs_groups, layout.groups());
     assert_eq!(env.spec().action_dim, layout.joints);
 }

@@ -16,7 +16,7 @@
 
 use crate::config::ObservationConfig;
 
-pub use dppo_vecenv::layout::{GROUPS, HISTORY_LEN, ObsLayout, group};
+pub use crate::layout::{GROUPS, HISTORY_LEN, ObsLayout, group};
 
 /// Inputs of one `proprio` frame (already noisy where noise applies).
 pub struct ProprioInputs<'a> {

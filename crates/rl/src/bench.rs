@@ -11,8 +11,8 @@
 use std::time::Instant;
 
 use candle_core::{DType, Device, Tensor};
+use dppo_obs::layout::ObsLayout;
 use dppo_vecenv::EnvSpec;
-use dppo_vecenv::layout::ObsLayout;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};

@@ -8,7 +8,6 @@
 //! depend on it and not on each other.
 #![warn(missing_docs)]
 
-pub mod layout;
 pub mod mirror;
 
 pub use mirror::{Mirror, SignedPermutation};

@@ -2,7 +2,8 @@
 
 use dppo_vecenv::{EpisodeEnd, EpisodeInfo};
 
-use super::state::{FallCause, TRACKING_ERROR_NAMES};
+use super::state::TRACKING_ERROR_NAMES;
+use super::task::FallCause;
 use super::world::World;
 use crate::rewards::{NUM_TERMS, TERM_NAMES};
 

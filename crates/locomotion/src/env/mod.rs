@@ -11,8 +11,12 @@
 mod drives;
 mod episode_tally;
 mod map_scan;
-mod sensing;
+mod readout;
+mod scan_source;
+mod sensors;
+mod simulation;
 mod state;
+mod task;
 mod world;
 
 use dppo_perception::ScanGrid;
@@ -20,8 +24,9 @@ use dppo_terrain::{Curriculum, CurriculumConfig, Terrain, TerrainConfig};
 use dppo_vecenv::{EnvSpec, EpisodeInfo, Observations, StepOut, VecEnv};
 use rayon::prelude::*;
 
-pub use sensing::{BodyRole, Data, MeasuredState, geom_lowest_z, measured_state};
-pub use state::{EnvState, FallCause, Probe, Rows, StepFlags, TRACKING_ERROR_NAMES};
+pub use readout::{BodyRole, Data, MeasuredState, geom_lowest_z, measured_state};
+pub use state::{EnvState, Probe, Rows, StepFlags, TRACKING_ERROR_NAMES};
+pub use task::FallCause;
 pub use world::World;
 
 use crate::config::EnvConfig;
@@ -101,7 +106,7 @@ impl LocomotionEnv {
             plane_when_flat: cfg.plane_when_flat,
         };
         let (model, index) = build_model(robot, &hf, sim)?;
-        let mut roles = sensing::body_roles(&model, &index);
+        let mut roles = readout::body_roles(&model, &index);
         for name in &cfg.termination.penalise_only {
             let b = model
                 .name_to_id(mujoco_rs::prelude::MjtObjBase::mjOBJ_BODY, name)

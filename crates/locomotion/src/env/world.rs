@@ -4,7 +4,7 @@
 use dppo_perception::ScanGrid;
 use dppo_terrain::Terrain;
 
-use super::sensing::BodyRole;
+use super::readout::BodyRole;
 use crate::config::EnvConfig;
 use crate::domain_rand::Variant;
 use crate::gait::VonMisesCdf;

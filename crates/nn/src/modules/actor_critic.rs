@@ -580,7 +580,7 @@ mod tests {
     }
 
     fn locomotion_spec() -> EnvSpec {
-        let layout = dppo_vecenv::layout::ObsLayout::DEFAULT_ROBOT;
+        let layout = dppo_obs::layout::ObsLayout::DEFAULT_ROBOT;
         EnvSpec {
             num_envs: 4,
             action_dim: layout.joints,

@@ -1,10 +1,10 @@
 //! The observation layout of the locomotion env: group names, their order and widths as
 //! functions of the robot (joints, feet) and the scan grid — the contract between the env, which
 //! fills the groups, and the networks, which are sized from them. What each value *is* is
-//! written in `dppo-obs`'s `observations` module; this module holds only the widths, so
-//! crates without MuJoCo (networks, benchmarks, export) derive the same shapes.
+//! written in [`observations`](crate::observations); this module holds only the widths, so crates
+//! without MuJoCo (networks, benchmarks, export, the robot-side controller) derive the same shapes.
 
-use crate::ObsGroupSpec;
+use dppo_vecenv::ObsGroupSpec;
 
 /// Frames in `history`.
 pub const HISTORY_LEN: usize = 50;
