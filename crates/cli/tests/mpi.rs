@@ -177,9 +177,12 @@ fn two_ranks_learn_the_toy_task_as_one_process_does() {
     let dir = tempfile::tempdir().unwrap();
     // The training-time evaluations' success, from the log.
     let successes = |log: &str| -> Vec<f64> {
-        log.split("eval success ")
-            .skip(1)
-            .map(|s| s.split_whitespace().next().unwrap().parse().unwrap())
+        log.lines()
+            .filter_map(|l| l.strip_prefix("eval at iteration "))
+            .map(|l| {
+                let s = l.split("success ").nth(1).unwrap();
+                s.split(',').next().unwrap().parse().unwrap()
+            })
             .collect()
     };
     let mut area = [0.0, 0.0];

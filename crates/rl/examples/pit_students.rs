@@ -5,9 +5,11 @@
 //! (defaults 100, 50, 1, 1). Prints `success/mean return` per noise scale.
 use dppo_rl::OnPolicyRunner;
 use dppo_rl::algorithms::{StudentConfig, StudentMethod};
-use dppo_rl::comparison::NOISE_SCALES;
 use dppo_rl::tasks::pit_jumper::{self, PitJumper};
 use dppo_vecenv::VecEnv;
+
+/// The noise scales of `dppo compare`'s robustness curve.
+const NOISE_SCALES: [f64; 5] = [0.0, 0.5, 1.0, 2.0, 3.0];
 
 fn eval(r: &OnPolicyRunner, scale: f64) -> String {
     let s = r

@@ -23,7 +23,6 @@ pub mod algorithms;
 pub mod bench;
 pub mod checkpoint;
 pub mod collective;
-pub mod comparison;
 pub mod config;
 pub mod error;
 pub mod runner;

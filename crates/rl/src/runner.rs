@@ -59,6 +59,10 @@ pub struct IterationStats {
     pub mean_episode_length: f64,
     /// Episodes that finished during this iteration's rollout.
     pub episodes_finished: usize,
+    /// Mean of each of the env's per-episode extras (`EpisodeInfo::extras`: reward terms per
+    /// second, terrain level, …) over the episodes that finished in this rollout, in the order
+    /// the env first reported them; empty if none finished.
+    pub episode_extras: Vec<(String, f64)>,
     /// Transitions flagged invalid by the env in this rollout.
     pub invalid_transitions: usize,
     /// PPO's losses, KL, learning rate and skipped minibatches.
@@ -78,6 +82,8 @@ pub struct IterationStats {
 pub struct CollectStats {
     /// Episodes that finished.
     pub episodes_finished: usize,
+    /// Sum of each per-episode extra over those episodes (divide by `episodes_finished`).
+    pub episode_extras: Vec<(String, f64)>,
     /// Transitions flagged invalid.
     pub invalid_transitions: usize,
     /// Seconds.
@@ -637,6 +643,12 @@ impl OnPolicyRunner {
         }
         for ep in out.episodes {
             stats.episodes_finished += 1;
+            for (k, v) in &ep.extras {
+                match stats.episode_extras.iter_mut().find(|(n, _)| n == k) {
+                    Some((_, s)) => *s += v,
+                    None => stats.episode_extras.push((k.clone(), *v)),
+                }
+            }
             if self.episode_returns.len() == EPISODE_WINDOW {
                 self.episode_returns.pop_front();
                 self.episode_lengths.pop_front();
@@ -710,6 +722,11 @@ impl OnPolicyRunner {
             mean_return: mean(&self.episode_returns),
             mean_episode_length: mean(&self.episode_lengths),
             episodes_finished: collect.episodes_finished,
+            episode_extras: collect
+                .episode_extras
+                .iter()
+                .map(|(k, v)| (k.clone(), v / collect.episodes_finished as f64))
+                .collect(),
             invalid_transitions: collect.invalid_transitions,
             update,
             action_std,
@@ -939,5 +956,62 @@ fn update_over_ranks(
             .collect();
         normalizer.merge(g, n, mean, var);
         at += d;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use dppo_vecenv::{EnvSpec, Observations, StepOut, VecEnv};
+
+    use super::OnPolicyRunner;
+    use crate::tasks::pit_jumper::{self, PitJumper};
+
+    /// The toy task, noting the extras of every episode that ends.
+    struct Noting {
+        env: PitJumper,
+        seen: Vec<f64>,
+    }
+
+    impl VecEnv for Noting {
+        fn spec(&self) -> &EnvSpec {
+            self.env.spec()
+        }
+        fn reset(&mut self) -> &Observations {
+            self.env.reset()
+        }
+        fn step(&mut self, actions: &[f32]) -> StepOut<'_> {
+            let out = self.env.step(actions);
+            for ep in out.episodes {
+                assert_eq!(ep.extras[0].0, "distance_m");
+                self.seen.push(ep.extras[0].1);
+            }
+            out
+        }
+    }
+
+    #[test]
+    fn an_iteration_reports_the_mean_extras_of_its_finished_episodes() {
+        let mut env = Noting {
+            env: PitJumper::new(32, 3, 1.0),
+            seen: Vec::new(),
+        };
+        let mut runner = OnPolicyRunner::new(env.spec(), pit_jumper::teacher_config(3)).unwrap();
+        let mut before = 0;
+        for _ in 0..8 {
+            runner.collect(&mut env).unwrap();
+            let s = runner.update().unwrap();
+            let mine = &env.seen[before..];
+            before = env.seen.len();
+            assert_eq!(s.episodes_finished, mine.len());
+            if mine.is_empty() {
+                assert!(s.episode_extras.is_empty());
+                continue;
+            }
+            let mean = mine.iter().sum::<f64>() / mine.len() as f64;
+            assert_eq!(s.episode_extras.len(), 1);
+            assert_eq!(s.episode_extras[0].0, "distance_m");
+            assert!((s.episode_extras[0].1 - mean).abs() < 1e-12, "{s:?}");
+        }
+        assert!(before > 0, "no episode ended");
     }
 }

@@ -19,14 +19,40 @@ use std::sync::Once;
 
 use dppo_rl::OnPolicyRunner;
 use dppo_rl::algorithms::{StudentConfig, StudentMethod};
-use dppo_rl::comparison::{Comparison, NOISE_SCALES, RunResult};
 use dppo_rl::tasks::pit_jumper::{self, PitJumper};
 use dppo_vecenv::VecEnv;
 
 const TEACHER_ITERATIONS: usize = 100;
 const STUDENT_ITERATIONS: usize = 50;
-const EVAL_EVERY: u64 = 5;
 const SEEDS: [u64; 3] = [1, 2, 3];
+/// The noise scales (× nominal) of `dppo compare`'s robustness curve.
+const NOISE_SCALES: [f64; 5] = [0.0, 0.5, 1.0, 2.0, 3.0];
+
+/// What one student run measured.
+struct RunResult {
+    method: StudentMethod,
+    /// Success at each of [`NOISE_SCALES`].
+    success: Vec<f64>,
+    /// Evaluation return at the end of the run (nominal noise).
+    final_return: f64,
+}
+
+impl RunResult {
+    fn success_at_nominal(&self) -> f64 {
+        self.success[2]
+    }
+
+    /// Area under success against noise scale (trapezoids) over the scale range, as in
+    /// `dppo compare`: 1 for a policy that never fails.
+    fn robustness_auc(&self) -> f64 {
+        let area: f64 = NOISE_SCALES
+            .windows(2)
+            .zip(self.success.windows(2))
+            .map(|(k, s)| 0.5 * (s[0] + s[1]) * (k[1] - k[0]))
+            .sum();
+        area / (NOISE_SCALES[4] - NOISE_SCALES[0])
+    }
+}
 
 fn init() {
     static ONCE: Once = Once::new();
@@ -72,8 +98,7 @@ fn train_student(method: StudentMethod, teacher: &OnPolicyRunner, seed: u64) -> 
             method.name()
         );
     }
-    let mut curve = vec![(0, evaluate(&student, 1.0, 7).1)];
-    for it in 1..=STUDENT_ITERATIONS as u64 {
+    for _ in 0..STUDENT_ITERATIONS {
         student.collect(&mut env).unwrap();
         let s = student.update().unwrap();
         assert_eq!(s.update.skipped_minibatches, 0);
@@ -83,32 +108,23 @@ fn train_student(method: StudentMethod, teacher: &OnPolicyRunner, seed: u64) -> 
             "{}",
             method.name()
         );
-        if it % EVAL_EVERY == 0 {
-            curve.push((s.total_env_steps, evaluate(&student, 1.0, 7).1));
-        }
     }
-    let steps = student.total_env_steps();
+    assert_eq!(
+        student.total_env_steps(),
+        (STUDENT_ITERATIONS * pit_jumper::NUM_ENVS * 32) as u64
+    );
     RunResult {
         method,
-        seed,
-        budget_env_steps: (STUDENT_ITERATIONS * pit_jumper::NUM_ENVS * 32) as u64,
-        env_steps: steps,
-        curve,
-        robustness: NOISE_SCALES
+        success: NOISE_SCALES
             .iter()
-            .map(|&k| {
-                let (s, r) = evaluate(&student, k, 99);
-                (k, s, r)
-            })
+            .map(|&k| evaluate(&student, k, 99).0)
             .collect(),
-        tracking_error: None,
-        map_success: None,
-        family_success: Vec::new(),
+        final_return: evaluate(&student, 1.0, 7).1,
     }
 }
 
 /// One seed: the teacher (which must learn the task), then every student method from it.
-fn run_seed(seed: u64) -> (f64, Vec<(String, RunResult)>) {
+fn run_seed(seed: u64) -> (f64, Vec<RunResult>) {
     let mut env = PitJumper::new(pit_jumper::NUM_ENVS, seed, 1.0);
     let mut teacher = OnPolicyRunner::new(env.spec(), pit_jumper::teacher_config(seed)).unwrap();
     teacher.learn(&mut env, TEACHER_ITERATIONS, |_| {}).unwrap();
@@ -119,7 +135,7 @@ fn run_seed(seed: u64) -> (f64, Vec<(String, RunResult)>) {
     );
     let runs = StudentMethod::ALL
         .iter()
-        .map(|&m| (m.name().to_string(), train_student(m, &teacher, seed)))
+        .map(|&m| train_student(m, &teacher, seed))
         .collect();
     (teacher_return, runs)
 }
@@ -127,12 +143,22 @@ fn run_seed(seed: u64) -> (f64, Vec<(String, RunResult)>) {
 #[test]
 fn dppo_beats_distillation_and_rl_from_scratch_under_noise() {
     init();
-    let per_seed: Vec<(f64, Vec<(String, RunResult)>)> = common::each_seed(&SEEDS, run_seed);
+    let per_seed: Vec<(f64, Vec<RunResult>)> = common::each_seed(&SEEDS, run_seed);
     let teacher_return = per_seed.iter().map(|r| r.0).sum::<f64>() / per_seed.len() as f64;
-    let runs: Vec<(String, RunResult)> = per_seed.into_iter().flat_map(|r| r.1).collect();
-    let table = Comparison::new(&runs, teacher_return).unwrap();
-    eprintln!("{}", table.to_markdown());
-    let success = |m| table.row(m).unwrap().success.mean;
+    let runs: Vec<RunResult> = per_seed.into_iter().flat_map(|r| r.1).collect();
+    let of = |m: StudentMethod| runs.iter().filter(move |r| r.method == m);
+    let mean = |m: StudentMethod, f: &dyn Fn(&RunResult) -> f64| {
+        of(m).map(f).sum::<f64>() / of(m).count() as f64
+    };
+    for m in StudentMethod::ALL {
+        eprintln!(
+            "{}: success by noise scale {:?}, AUC {:.2}",
+            m.name(),
+            of(m).map(|r| r.success.clone()).collect::<Vec<_>>(),
+            mean(m, &RunResult::robustness_auc)
+        );
+    }
+    let success = |m| mean(m, &RunResult::success_at_nominal);
     let (dppo, distill, rl) = (
         success(StudentMethod::Dppo),
         success(StudentMethod::Distill),
@@ -144,8 +170,11 @@ fn dppo_beats_distillation_and_rl_from_scratch_under_noise() {
         "D-PPO {dppo} vs distillation {distill}"
     );
     assert!(dppo >= rl + 0.05, "D-PPO {dppo} vs RL from scratch {rl}");
-    let auc = |m| table.row(m).unwrap().robustness_auc.mean;
+    let auc = |m| mean(m, &RunResult::robustness_auc);
     assert!(auc(StudentMethod::Dppo) > auc(StudentMethod::Distill));
-    // Starting from the teacher, D-PPO is trained from its first evaluation on most seeds.
-    assert!(table.row(StudentMethod::Dppo).unwrap().reached >= 2);
+    // D-PPO ends trained (at 90 % of the teacher's return or more) on most seeds.
+    let trained = of(StudentMethod::Dppo)
+        .filter(|r| r.final_return >= 0.9 * teacher_return)
+        .count();
+    assert!(trained >= 2, "D-PPO trained on {trained} of 3 seeds");
 }

@@ -1,4 +1,4 @@
-//! The paper's table "Comparison of Different Methods", measured: for every stage-2 method,
+//! The paper's table "Comparison of Different Methods" of `dppo compare`, measured: for every stage-2 method,
 //! over its seeds, **training difficulty** (env steps from which the evaluation return stays at ≥ 90 % of the teacher's
 //! return at nominal noise), **control performance** (success and tracking error at nominal
 //! noise) and **noise robustness** (success at 0, 0.5, 1, 2 and 3 × nominal noise and the area
@@ -13,8 +13,8 @@ use std::fmt::Write as _;
 
 use serde::{Deserialize, Serialize};
 
-use crate::algorithms::StudentMethod;
-use crate::{Error, Result};
+use anyhow::{Result, bail};
+use dppo_rl::algorithms::StudentMethod;
 
 /// The noise scales (× nominal) of the robustness curve.
 pub const NOISE_SCALES: [f64; 5] = [0.0, 0.5, 1.0, 2.0, 3.0];
@@ -157,38 +157,37 @@ impl Comparison {
     /// Aggregates `runs` (at least one); fails on unfinished runs, different budgets or
     /// different noise scales, naming the run.
     pub fn new(runs: &[(String, RunResult)], teacher_return: f64) -> Result<Self> {
-        let bad = |m: String| Err(Error::Config(m));
         let Some((first_name, first)) = runs.first() else {
-            return bad("compare: no runs given".into());
+            bail!("compare: no runs given");
         };
         if !teacher_return.is_finite() {
-            return bad("compare: the teacher's return is not finite".into());
+            bail!("compare: the teacher's return is not finite");
         }
         let scales: Vec<f64> = first.robustness.iter().map(|r| r.0).collect();
         for (name, r) in runs {
             if r.env_steps < r.budget_env_steps {
-                return bad(format!(
+                bail!(
                     "compare: run {name} is incomplete ({} of {} env steps)",
-                    r.env_steps, r.budget_env_steps
-                ));
+                    r.env_steps,
+                    r.budget_env_steps
+                );
             }
             if r.budget_env_steps != first.budget_env_steps {
-                return bad(format!(
+                bail!(
                     "compare: run {name} had a budget of {} env steps, {first_name} {}: \
                      methods must be compared at one budget",
-                    r.budget_env_steps, first.budget_env_steps
-                ));
+                    r.budget_env_steps,
+                    first.budget_env_steps
+                );
             }
             let s: Vec<f64> = r.robustness.iter().map(|x| x.0).collect();
             if s != scales || s.is_empty() {
-                return bad(format!(
+                bail!(
                     "compare: run {name} was measured at noise scales {s:?}, {first_name} at {scales:?}"
-                ));
+                );
             }
             if r.success_at(1.0).is_none() {
-                return bad(format!(
-                    "compare: run {name} has no measurement at nominal noise (scale 1)"
-                ));
+                bail!("compare: run {name} has no measurement at nominal noise (scale 1)");
             }
         }
         // The robustness families, when every run has the same ones.
@@ -259,6 +258,7 @@ impl Comparison {
     }
 
     /// The row of `method`.
+    #[cfg(test)]
     pub fn row(&self, method: StudentMethod) -> Option<&MethodRow> {
         self.rows.iter().find(|r| r.method == method)
     }

@@ -10,15 +10,17 @@
 //! noise for the reference return. Out come `comparison.md` (the table), `comparison.json`,
 //! `learning_curves.png` and `noise_robustness.png`.
 
+mod table;
+
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
 use clap::Args;
 use dppo_locomotion::RobotDescription;
 use dppo_metrics::plot::{Series, line_chart};
-use dppo_rl::comparison::{Comparison, NOISE_SCALES, REACH_FRACTION, RunResult};
 use dppo_rl::{OnPolicyRunner, checkpoint};
 use serde::{Deserialize, Serialize};
+use table::{Comparison, NOISE_SCALES, REACH_FRACTION, RunResult};
 
 use crate::config::{Config, Task};
 use crate::run_dir::{self, CONFIG_FILE};
@@ -195,7 +197,7 @@ fn evaluate(
 ) -> Result<(f64, f64, f64)> {
     match cfg.task {
         Task::PitJumper => {
-            let (s, r) = crate::pit_jumper::evaluate(
+            let (s, r) = crate::train::pit_jumper::evaluate(
                 runner,
                 cfg.runner.eval_episodes,
                 scale * cfg.env.scan_noise.scale,
