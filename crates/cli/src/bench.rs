@@ -129,6 +129,13 @@ pub struct IterationBenchArgs {
     /// Measured iterations (after one warm-up iteration); medians are reported.
     #[arg(long, default_value_t = 3)]
     iterations: usize,
+    /// Benchmark a stage-2 student of this method instead of a teacher: the student's network
+    /// on `scan`, and with `dppo`/`distill` the teacher's labels every step.
+    #[arg(long, value_enum, value_name = "METHOD")]
+    student: Option<crate::student::MethodArg>,
+    /// The student's teacher (with `--student`; default: the built-in `teacher`).
+    #[arg(long, value_name = "CHECKPOINT", requires = "student")]
+    teacher: Option<std::path::PathBuf>,
     /// Print one JSON object.
     #[arg(long)]
     json: bool,
@@ -142,9 +149,13 @@ pub fn iteration(args: &IterationBenchArgs) -> Result<()> {
     let mut cfg = args.common.config()?;
     cfg.env.num_envs = args.envs;
     cfg.train.seed = cfg.seed;
+    if let Some(method) = args.student {
+        crate::student::configure(&mut cfg, method.into(), args.teacher.as_deref())?;
+    }
     let robot = runtime::robot(&args.common)?;
     let mut env = runtime::env(&cfg, &robot)?;
     let mut runner = OnPolicyRunner::new(env.spec(), cfg.train.clone())?;
+    crate::student::attach_teacher(&mut runner, env.spec(), true)?;
     let (mut collect, mut update, mut total) = (Vec::new(), Vec::new(), Vec::new());
     let mut env_step = Vec::new();
     for i in 0..=args.iterations.max(1) {
@@ -165,6 +176,8 @@ pub fn iteration(args: &IterationBenchArgs) -> Result<()> {
         "envs": args.envs,
         "steps_per_env": cfg.train.num_steps_per_env,
         "threads": threads,
+        "student": cfg.train.student.as_ref().map(|s| s.method.name()),
+        "scan_source": serde_json::to_value(cfg.env.perception.source)?,
         "iterations": total.len(),
         "collect_s": median(&collect),
         "collect_env_step_s": median(&env_step),
