@@ -147,6 +147,133 @@ fn ranks_that_cannot_train_together_are_refused_in_one_line() {
     assert!(!out.join("model_2.json").exists());
 }
 
+/// Two "hosts" on this machine: two network namespaces joined by a veth pair, each with its own
+/// address. `mpirun` runs in the first; its remote-shell agent enters the second where `ssh`
+/// would log in to another machine, and the ranks talk over TCP only (`btl tcp,self`), as
+/// across a cluster's network. Removed again when the test ends.
+#[cfg(feature = "mpi")]
+struct TwoHosts {
+    names: [String; 2],
+    addrs: [String; 2],
+    subnet: String,
+    agent: std::path::PathBuf,
+}
+
+#[cfg(feature = "mpi")]
+impl TwoHosts {
+    /// The two namespaces, or `None` with the reason where they cannot be made (not root, no
+    /// `ip`).
+    fn new(dir: &Path) -> Option<Self> {
+        let ip = |args: &[&str]| {
+            Command::new("ip")
+                .args(args)
+                .output()
+                .is_ok_and(|o| o.status.success())
+        };
+        let id = std::process::id();
+        let net = id % 250 + 1;
+        let names = [format!("dppo{id}a"), format!("dppo{id}b")];
+        let addrs = [format!("10.77.{net}.1"), format!("10.77.{net}.2")];
+        if !ip(&["netns", "add", &names[0]]) {
+            eprintln!("skipped: cannot create network namespaces here (needs root and `ip`)");
+            return None;
+        }
+        let hosts = Self {
+            subnet: format!("10.77.{net}.0/24"),
+            agent: dir.join("ns-agent.sh"),
+            names,
+            addrs,
+        };
+        let [a, b] = &hosts.names;
+        let (va, vb) = (format!("v{id}a"), format!("v{id}b"));
+        let made = ip(&["netns", "add", b])
+            && ip(&["link", "add", &va, "type", "veth", "peer", "name", &vb])
+            && ip(&["link", "set", &va, "netns", a])
+            && ip(&["link", "set", &vb, "netns", b]);
+        let made = made
+            && [(a, &va, &hosts.addrs[0]), (b, &vb, &hosts.addrs[1])]
+                .iter()
+                .all(|(ns, dev, addr)| {
+                    ip(&["-n", ns, "addr", "add", &format!("{addr}/24"), "dev", dev])
+                        && ip(&["-n", ns, "link", "set", dev, "up"])
+                        && ip(&["-n", ns, "link", "set", "lo", "up"])
+                });
+        assert!(made, "could not join the two namespaces");
+        let script = format!(
+            "#!/bin/sh\n# mpirun's remote shell: host {} is namespace {a}, {} is {b}.\nhost=\"$1\"; shift\ncase \"$host\" in\n  {}) ns={a} ;;\n  {}) ns={b} ;;\n  *) echo \"unknown host $host\" >&2; exit 1 ;;\nesac\nexec ip netns exec \"$ns\" sh -c \"$*\"\n",
+            hosts.addrs[0], hosts.addrs[1], hosts.addrs[0], hosts.addrs[1]
+        );
+        std::fs::write(&hosts.agent, script).unwrap();
+        use std::os::unix::fs::PermissionsExt;
+        std::fs::set_permissions(&hosts.agent, std::fs::Permissions::from_mode(0o755)).unwrap();
+        Some(hosts)
+    }
+
+    /// `mpirun` of one rank on each host: `dppo ARGS --out out`.
+    fn mpirun(&self, args: &[String], out: &Path) -> Output {
+        Command::new("ip")
+            .args([
+                "netns",
+                "exec",
+                &self.names[0],
+                "mpirun",
+                "--allow-run-as-root",
+            ])
+            .args(["--host", &self.addrs.join(","), "-np", "2"])
+            .args(["--mca", "plm_rsh_agent"])
+            .arg(&self.agent)
+            .args(["--mca", "btl", "tcp,self"])
+            .args(["--mca", "btl_tcp_if_include", &self.subnet])
+            .args(["--mca", "oob_tcp_if_include", &self.subnet])
+            .arg(env!("CARGO_BIN_EXE_dppo"))
+            .args(args)
+            .arg("--out")
+            .arg(out)
+            .output()
+            .unwrap()
+    }
+}
+
+#[cfg(feature = "mpi")]
+impl Drop for TwoHosts {
+    fn drop(&mut self) {
+        // Deleting a namespace deletes its end of the veth pair, and with it the other end.
+        for n in &self.names {
+            let _ = Command::new("ip").args(["netns", "del", n]).output();
+        }
+    }
+}
+
+/// Two ranks on two hosts, over TCP, train the same tiny run as two ranks on one host do:
+/// the same weights, optimiser state and curricula, byte for byte.
+#[cfg(feature = "mpi")]
+#[test]
+fn two_hosts_over_tcp_train_what_one_host_trains() {
+    let dir = tempfile::tempdir().unwrap();
+    let Some(hosts) = TwoHosts::new(dir.path()) else {
+        return;
+    };
+    let (one, two) = (dir.path().join("one-host"), dir.path().join("two-hosts"));
+    let Some(o) = mpirun(2, &tiny("16", "4"), &one) else {
+        return;
+    };
+    ok(o);
+    let log = ok(hosts.mpirun(&tiny("16", "4"), &two));
+    assert!(log.contains("on each of 2 ranks"), "{log}");
+    for file in [
+        "model_4.safetensors",
+        "model_4.optim.safetensors",
+        "model_4.json",
+        "model_4.curriculum.json",
+        "model_4.curriculum.rank1.json",
+    ] {
+        assert!(
+            std::fs::read(one.join(file)).unwrap() == std::fs::read(two.join(file)).unwrap(),
+            "{file} differs between one host and two"
+        );
+    }
+}
+
 /// Without the feature, a binary that an MPI launcher started as one of several ranks stops
 /// at once and says how to build one that trains with them (instead of N independent runs).
 #[cfg(not(feature = "mpi"))]
