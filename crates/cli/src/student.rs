@@ -114,9 +114,51 @@ fn adopt_teacher_gait(cfg: &mut crate::config::Config, stem: &Path) -> Result<()
         .with_context(|| format!("--teacher: cannot read {}", file.display()))?;
     let teacher = crate::config::Config::from_toml_str(&text)
         .with_context(|| format!("--teacher: {}", file.display()))?;
+    check_same_observations(cfg, &teacher)
+        .with_context(|| format!("--teacher {}", file.display()))?;
     let (from, to) = (&teacher.env.gait, &mut cfg.env.gait);
     to.phase_rate_action = from.phase_rate_action;
     to.phase_rate_per_swing = from.phase_rate_per_swing;
+    Ok(())
+}
+
+/// A student observes what its teacher observed: the same scan grid (`env.scan`) and the same
+/// observation scales and clips (`env.observations`, its noise aside — the student's world may
+/// be noisier). The group widths alone would let a grid of other spacing, or another scale,
+/// through, and the teacher's labels would then answer observations it never saw.
+fn check_same_observations(
+    student: &crate::config::Config,
+    teacher: &crate::config::Config,
+) -> Result<()> {
+    fn table<T: serde::Serialize>(v: &T) -> Result<toml::Table> {
+        Ok(toml::Table::try_from(v)?)
+    }
+    let pairs = [
+        (
+            "env.scan",
+            table(&student.env.scan)?,
+            table(&teacher.env.scan)?,
+        ),
+        (
+            "env.observations",
+            table(&student.env.observations)?,
+            table(&teacher.env.observations)?,
+        ),
+    ];
+    for (section, mine, theirs) in pairs {
+        for (key, value) in &mine {
+            if key.starts_with("noise_") {
+                continue;
+            }
+            let other = theirs.get(key);
+            if other != Some(value) {
+                bail!(
+                    "the student's {section}.{key} = {value} differs from its teacher's {}: a student must observe what its teacher observed",
+                    other.map_or("(none)".to_string(), |v| v.to_string())
+                );
+            }
+        }
+    }
     Ok(())
 }
 

@@ -143,6 +143,53 @@ fn bad_input_is_a_one_line_error() {
     }
 }
 
+/// A student whose observations mean something else than its teacher's — the scan grid's
+/// spacing, an observation scale; the group widths alone would pass — is refused before it
+/// trains, naming the key; a noisier world than the teacher's is a student's to have.
+#[test]
+fn a_student_that_observes_otherwise_than_its_teacher_is_refused_naming_the_key() {
+    let dir = tempfile::tempdir().unwrap();
+    let student = |set: &str, out: &str| {
+        dppo()
+            .args([
+                "train", "--stage", "student", "--method", "dppo", "--envs", "4",
+            ])
+            .args([
+                "--iterations",
+                "1",
+                "--threads",
+                "1",
+                "--set",
+                "runner.eval_interval=0",
+            ])
+            .args(["--set", set, "--out"])
+            .arg(dir.path().join(out))
+            .output()
+            .unwrap()
+    };
+    for (i, (set, key)) in [
+        ("env.scan.spacing=0.12", "env.scan.spacing = 0.12"),
+        (
+            "env.observations.dof_vel_scale=0.1",
+            "env.observations.dof_vel_scale = 0.1",
+        ),
+    ]
+    .into_iter()
+    .enumerate()
+    {
+        let o = student(set, &format!("refused-{i}"));
+        assert!(!o.status.success(), "{set} trained");
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(err.trim().lines().count(), 1, "{err}");
+        assert!(
+            err.contains(key) && err.contains("differs from its teacher's"),
+            "{err}"
+        );
+    }
+    let o = student("env.observations.noise_level=1.0", "noisier");
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+}
+
 #[test]
 fn config_show_prints_the_effective_config() {
     let out = dppo()
