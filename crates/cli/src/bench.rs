@@ -436,3 +436,118 @@ pub fn deploy(args: &DeployBenchArgs) -> Result<()> {
     }
     Ok(())
 }
+
+/// Options of `dppo bench ranks`.
+#[derive(Args)]
+pub struct RanksBenchArgs {
+    #[command(flatten)]
+    common: CommonArgs,
+    /// The policy that walks (its run's config is the env's, as `dppo eval`).
+    #[arg(long, default_value = "teacher")]
+    checkpoint: std::path::PathBuf,
+    /// Envs of the whole run, split over the ranks.
+    #[arg(long, default_value_t = 1024)]
+    envs: usize,
+    /// Rank counts to measure (each must divide `--envs`).
+    #[arg(long, value_delimiter = ',', default_value = "1,2,4,8,16")]
+    ranks: Vec<usize>,
+    /// Rollouts of `train.num_steps_per_env` steps per rank count, after one warm-up rollout.
+    #[arg(long, default_value_t = 2)]
+    rollouts: usize,
+    /// Print one JSON object.
+    #[arg(long)]
+    json: bool,
+}
+
+/// What a data-parallel run's ranks would spend per rollout, measured on one machine: for each
+/// rank count N, the run's envs split into N shards seeded as the ranks' are, every shard
+/// stepped in turn with the policy (its inference and the env's step, on `--threads`, as one
+/// machine would), each step timed per shard. The ranks meet at every step (the normaliser's
+/// sums), so a rollout lasts the sum over steps of the slowest shard's step; the imbalance is
+/// that sum less the mean shard's. One shard's PPO update is timed too.
+pub fn ranks(args: &RanksBenchArgs) -> Result<()> {
+    runtime::check_mujoco()?;
+    dppo_nn::memory::keep_freed_memory();
+    let threads = runtime::init_threads(args.common.threads)?;
+    let stem = crate::policy::resolve_checkpoint(&args.checkpoint)?;
+    let cfg = crate::policy::run_config(&args.common, &stem)?;
+    let robot = runtime::robot(&args.common)?;
+    let policy = crate::policy::load_policy(&cfg, &robot, &stem)?;
+    let steps = cfg.train.num_steps_per_env;
+    let mut rows = Vec::new();
+    for &n in &args.ranks {
+        if n == 0 || !args.envs.is_multiple_of(n) {
+            anyhow::bail!("--ranks {n}: does not divide --envs {}", args.envs);
+        }
+        let mut shards = Vec::new();
+        for rank in 0..n {
+            let mut c = cfg.clone();
+            c.env.num_envs = args.envs / n;
+            c.seed = crate::ranks::env_seed(cfg.seed, rank);
+            let mut env = runtime::env(&c, &robot)?;
+            env.set_stagger_first_episodes(true);
+            env.reset();
+            shards.push(env);
+        }
+        let spec = shards[0].spec().clone();
+        let mut actions = vec![0.0f32; spec.num_envs * spec.action_dim];
+        let (mut slowest, mut mean) = (Vec::new(), Vec::new());
+        for rollout in 0..=args.rollouts.max(1) {
+            let (mut max_sum, mut mean_sum) = (0.0, 0.0);
+            for _ in 0..steps {
+                let mut times = Vec::with_capacity(n);
+                for env in &mut shards {
+                    let t = Instant::now();
+                    policy.act_deterministic(env.observations(), &mut actions)?;
+                    env.step(&actions);
+                    times.push(t.elapsed().as_secs_f64());
+                }
+                max_sum += times.iter().copied().fold(0.0, f64::max);
+                mean_sum += times.iter().sum::<f64>() / n as f64;
+            }
+            if rollout > 0 {
+                slowest.push(max_sum);
+                mean.push(mean_sum);
+            }
+        }
+        // One rank's update over its share of the rollout.
+        let mut learner = OnPolicyRunner::new(&spec, cfg.train.clone())?;
+        learner.collect(&mut shards[0])?;
+        let t = Instant::now();
+        learner.update()?;
+        let update_s = t.elapsed().as_secs_f64();
+        let (s, m) = (median(&slowest), median(&mean));
+        rows.push(json!({
+            "ranks": n,
+            "envs_per_rank": args.envs / n,
+            "rollout_s": s,
+            "mean_shard_rollout_s": m,
+            "imbalance_s": s - m,
+            "update_s": update_s,
+        }));
+    }
+    let report = json!({
+        "bench": "ranks",
+        "envs": args.envs,
+        "steps_per_env": steps,
+        "threads": threads,
+        "rollouts": args.rollouts.max(1),
+        "rows": rows,
+    });
+    if args.json {
+        println!("{report}");
+    } else {
+        for r in report["rows"].as_array().expect("rows") {
+            println!(
+                "{:>3} ranks × {:>4} envs: rollout {:.2} s (mean shard {:.2} s, imbalance {:.2} s), update {:.2} s",
+                r["ranks"],
+                r["envs_per_rank"],
+                r["rollout_s"].as_f64().unwrap_or(f64::NAN),
+                r["mean_shard_rollout_s"].as_f64().unwrap_or(f64::NAN),
+                r["imbalance_s"].as_f64().unwrap_or(f64::NAN),
+                r["update_s"].as_f64().unwrap_or(f64::NAN)
+            );
+        }
+    }
+    Ok(())
+}

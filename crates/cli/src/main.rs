@@ -216,6 +216,13 @@ enum BenchWhat {
     /// One controller step on one core (observations, map update with a 3072-point frame, actor):
     /// `p50_ms`, `p99_ms`.
     Deploy(bench::DeployBenchArgs),
+    /// What the ranks of a data-parallel run would spend per rollout, measured on one machine.
+    ///
+    /// The run's envs split into N shards seeded as N ranks' are, each stepped in turn with the
+    /// policy and timed per step: `rollout_s` (the sum over steps of the slowest shard's step:
+    /// the ranks meet at every step), `imbalance_s` (that less the mean shard's), `update_s`
+    /// (one rank's PPO update over its share) per rank count (docs/DATA-PARALLEL.md).
+    Ranks(bench::RanksBenchArgs),
 }
 
 /// Options every command that builds an env takes.
@@ -325,5 +332,8 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Bench {
             what: BenchWhat::Deploy(args),
         } => bench::deploy(&args),
+        Command::Bench {
+            what: BenchWhat::Ranks(args),
+        } => bench::ranks(&args),
     }
 }
