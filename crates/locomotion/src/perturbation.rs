@@ -229,6 +229,14 @@ impl Perturbation {
         dr.num_variants = 1;
         dr.motor_strength = [1.0, 1.0];
         dr.action_latency_steps = [0, 0];
+        // The rest of the randomisation a training config may hold, nominal too: a row changes
+        // one thing against `nominal`, where randomisation is off.
+        dr.joint_friction_loss = [0.0, 0.0];
+        dr.joint_damping = [0.0, 0.0];
+        dr.armature_scale = [1.0, 1.0];
+        dr.link_mass_scale = [1.0, 1.0];
+        dr.encoder_offset = 0.0;
+        dr.init_joint_noise = 0.0;
         // No push within an episode unless this is a push row.
         dr.push_interval_s = [1e6, 1e6];
         dr.push_vel_xy = 0.0;
@@ -338,6 +346,32 @@ mod tests {
         let mut cfg = base.clone();
         Perturbation::nominal().apply(&mut cfg).unwrap();
         assert_eq!(cfg, base);
+        // A training config's randomisation of the joints, links and encoders is not carried
+        // into a row that is about something else.
+        let mut robust = EnvConfig::default();
+        let dr = &mut robust.domain_rand;
+        dr.joint_friction_loss = [0.0, 1.0];
+        dr.joint_damping = [0.0, 1.0];
+        dr.armature_scale = [0.9, 1.1];
+        dr.link_mass_scale = [0.9, 1.1];
+        dr.encoder_offset = 0.02;
+        dr.init_joint_noise = 0.05;
+        let mut cfg = crate::eval::eval_env_config(&robust, 4, 1.0);
+        Perturbation::parse("payload=5")
+            .unwrap()
+            .apply(&mut cfg)
+            .unwrap();
+        let dr = &cfg.domain_rand;
+        assert_eq!(dr.added_mass, [5.0, 5.0]);
+        assert_eq!(
+            (dr.joint_friction_loss, dr.joint_damping),
+            ([0.0, 0.0], [0.0, 0.0])
+        );
+        assert_eq!(
+            (dr.armature_scale, dr.link_mass_scale),
+            ([1.0, 1.0], [1.0, 1.0])
+        );
+        assert_eq!((dr.encoder_offset, dr.init_joint_noise), (0.0, 0.0));
     }
 
     #[test]
