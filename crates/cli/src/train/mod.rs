@@ -296,6 +296,11 @@ fn drive<T: TrainTask>(mut task: T, run: Run<'_>) -> Result<()> {
     };
     let t0 = Instant::now();
     let unstable_before = task.unstable_resets(&env);
+    let episode_keys = task
+        .columns()
+        .iter()
+        .filter_map(|c| c.strip_prefix("Episode/").map(String::from))
+        .collect();
     let mut hooks = TrainHooks {
         task,
         base: cfg,
@@ -309,6 +314,7 @@ fn drive<T: TrainTask>(mut task: T, run: Run<'_>) -> Result<()> {
         bar: bar.clone(),
         all_skipped: 0,
         unstable_before,
+        episode_keys,
     };
     runner.train(&mut env, total, &mut hooks)?;
     if root {
@@ -344,6 +350,8 @@ struct TrainHooks<'a, T: TrainTask> {
     /// Consecutive iterations whose every minibatch was skipped.
     all_skipped: u64,
     unstable_before: u64,
+    /// The episode extras the CSV has a column for, in its order: what the ranks sum.
+    episode_keys: Vec<String>,
 }
 
 impl<T: TrainTask> TrainHooks<'_, T> {
@@ -457,7 +465,13 @@ impl<T: TrainTask> IterationHooks<T::Env> for TrainHooks<'_, T> {
         let unstable = self.task.unstable_resets(env) - self.unstable_before;
         self.unstable_before += unstable;
         let curriculum = self.task.curriculum(env);
-        let level = curriculum.map(Curriculum::mean_level);
+        let (stats, level) = &over_ranks(
+            &*self.comm,
+            stats,
+            curriculum.map(Curriculum::mean_level),
+            &self.episode_keys,
+        );
+        let level = *level;
         let mut row = logs::scalars(stats, level);
         let (comm_s, comm_mb) = self.meter.take();
         if self.comm.size() > 1 {
@@ -513,6 +527,39 @@ impl<T: TrainTask> IterationHooks<T::Env> for TrainHooks<'_, T> {
         }
         Ok(true)
     }
+}
+
+/// The iteration's episode counts and means and the curriculum's mean level over every rank's
+/// envs (one rank: as they are), for the logs. `keys`: the episode extras summed, in one order
+/// on every rank. The running mean return and length stay rank 0's (its last 100 episodes).
+fn over_ranks(
+    comm: &dyn Collective,
+    stats: &IterationStats,
+    level: Option<f64>,
+    keys: &[String],
+) -> (IterationStats, Option<f64>) {
+    if comm.size() == 1 {
+        return (stats.clone(), level);
+    }
+    let n = stats.episodes_finished as f64;
+    let mut sums = vec![n, stats.invalid_transitions as f64, level.unwrap_or(0.0)];
+    sums.extend(keys.iter().map(|k| {
+        let mean = stats.episode_extras.iter().find(|(e, _)| e == k);
+        mean.map_or(0.0, |(_, x)| x * n)
+    }));
+    comm.sum_f64(&mut sums);
+    let mut all = stats.clone();
+    all.episodes_finished = sums[0] as usize;
+    all.invalid_transitions = sums[1] as usize;
+    all.episode_extras = if sums[0] > 0.0 {
+        keys.iter()
+            .zip(&sums[3..])
+            .map(|(k, s)| (k.clone(), s / sums[0]))
+            .collect()
+    } else {
+        Vec::new()
+    };
+    (all, level.map(|_| sums[2] / comm.size() as f64))
 }
 
 /// A checkpoint of a run of several ranks, on every rank: the weights compared (a hash; a
