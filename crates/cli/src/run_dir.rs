@@ -313,14 +313,46 @@ impl Drop for RunLock {
 
 /// `"PID START"`: a process id and its start time (clock ticks after boot, from
 /// `/proc/PID/stat`), so that a pid the system reused after a killed run does not hold the
-/// lock; `"PID ?"` where there is no `/proc` entry for it (the process is gone).
+/// lock; `"PID ?"` where the process is gone: no `/proc` entry, or one that has exited and
+/// waits to be reaped (a zombie: in a container without an init that reaps orphans, a rank
+/// that `mpirun` killed stays one).
 fn holder_id(pid: u32) -> String {
     let start = std::fs::read_to_string(format!("/proc/{pid}/stat"))
         .ok()
         .and_then(|s| {
-            // The command name (field 2) may hold spaces; fields after its `)` are plain.
-            let rest = &s[s.rfind(')')? + 1..];
-            rest.split_whitespace().nth(19).map(str::to_string)
+            // The command name (field 2) may hold spaces; fields after its `)` are plain:
+            // the state (field 3), …, the start time (field 22).
+            let mut rest = s[s.rfind(')')? + 1..].split_whitespace();
+            let state = rest.next()?;
+            if state == "Z" || state == "X" {
+                return None;
+            }
+            rest.nth(18).map(str::to_string)
         });
     format!("{pid} {}", start.as_deref().unwrap_or("?"))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::holder_id;
+
+    #[test]
+    fn a_process_that_has_exited_holds_no_lock_even_unreaped() {
+        let me = holder_id(std::process::id());
+        assert!(!me.ends_with(" ?"), "{me}");
+        // A child that has exited and is not waited for: a zombie, with a /proc entry.
+        let mut child = std::process::Command::new("true").spawn().unwrap();
+        let pid = child.id();
+        let t0 = std::time::Instant::now();
+        while !std::fs::read_to_string(format!("/proc/{pid}/stat"))
+            .unwrap()
+            .contains(") Z ")
+        {
+            assert!(t0.elapsed().as_secs() < 10, "the child did not exit");
+            std::thread::sleep(std::time::Duration::from_millis(10));
+        }
+        assert_eq!(holder_id(pid), format!("{pid} ?"));
+        child.wait().unwrap();
+        assert_eq!(holder_id(pid), format!("{pid} ?"));
+    }
 }

@@ -274,6 +274,91 @@ fn two_hosts_over_tcp_train_what_one_host_trains() {
     }
 }
 
+/// A rank killed mid-run ends the run: `mpirun` stops the other ranks and names the rank and
+/// the signal in one line, the checkpoints written before it are intact, and `--resume` goes on
+/// from the newest.
+#[cfg(feature = "mpi")]
+#[test]
+fn a_rank_killed_mid_run_ends_the_run_and_its_checkpoints_resume() {
+    if Command::new("mpirun").arg("--version").output().is_err() {
+        eprintln!("skipped: no mpirun on this machine (scripts/setup installs OpenMPI)");
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("killed");
+    let mut child = Command::new("mpirun")
+        .args(["--allow-run-as-root", "--oversubscribe", "-np", "2"])
+        .arg(env!("CARGO_BIN_EXE_dppo"))
+        .args(tiny("16", "400"))
+        .arg("--out")
+        .arg(&out)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let t0 = std::time::Instant::now();
+    while !out.join("model_2.json").exists() {
+        assert!(t0.elapsed().as_secs() < 120, "no checkpoint within 120 s");
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    }
+    // The processes of this run (their command line names its folder; not mpirun itself).
+    let ranks = || -> Vec<(u32, Vec<u8>)> {
+        let has = |hay: &[u8], needle: &[u8]| hay.windows(needle.len()).any(|w| w == needle);
+        std::fs::read_dir("/proc")
+            .unwrap()
+            .filter_map(|e| e.ok()?.file_name().to_str()?.parse::<u32>().ok())
+            .filter_map(|pid| {
+                let cmd = std::fs::read(format!("/proc/{pid}/cmdline")).ok()?;
+                let ours = has(&cmd, out.as_os_str().as_encoded_bytes()) && !has(&cmd, b"mpirun");
+                let env = std::fs::read(format!("/proc/{pid}/environ")).ok()?;
+                ours.then_some((pid, env))
+            })
+            .collect()
+    };
+    let rank1 = ranks()
+        .into_iter()
+        .find(|(_, env)| env.windows(23).any(|w| w == b"OMPI_COMM_WORLD_RANK=1\0"))
+        .expect("rank 1's process")
+        .0;
+    assert!(
+        Command::new("kill")
+            .args(["-KILL", &rank1.to_string()])
+            .status()
+            .unwrap()
+            .success()
+    );
+    let o = child.wait_with_output().unwrap();
+    assert!(!o.status.success(), "the run went on without rank 1");
+    let err = String::from_utf8_lossy(&o.stderr);
+    let line = err
+        .lines()
+        .find(|l| l.contains("rank 1") && l.contains("signal 9"))
+        .unwrap_or_else(|| panic!("no line names rank 1 and its signal:\n{err}"));
+    eprintln!("mpirun said: {}", line.trim());
+    // mpirun may return while it still tears rank 0 down; the lock is free once it is gone.
+    let t0 = std::time::Instant::now();
+    while !ranks().is_empty() {
+        assert!(
+            t0.elapsed().as_secs() < 60,
+            "the ranks outlived mpirun by 60 s"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(100));
+    }
+    // Resumed, the run goes on from its newest intact checkpoint.
+    let newest = (1..)
+        .map(|k| 2 * k)
+        .take_while(|it| out.join(format!("model_{it}.json")).exists())
+        .last()
+        .unwrap();
+    let mut resume = tiny("16", &(newest + 2).to_string());
+    resume.push("--resume".into());
+    let log = ok(mpirun(2, &resume, &out).unwrap());
+    assert!(
+        log.contains(&format!("iterations {newest}→{}", newest + 2)),
+        "{log}"
+    );
+}
+
 /// Without the feature, a binary that an MPI launcher started as one of several ranks stops
 /// at once and says how to build one that trains with them (instead of N independent runs).
 #[cfg(not(feature = "mpi"))]
