@@ -286,7 +286,7 @@ fn a_rank_killed_mid_run_ends_the_run_and_its_checkpoints_resume() {
     }
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("killed");
-    let mut child = Command::new("mpirun")
+    let child = Command::new("mpirun")
         .args(["--allow-run-as-root", "--oversubscribe", "-np", "2"])
         .arg(env!("CARGO_BIN_EXE_dppo"))
         .args(tiny("16", "400"))
