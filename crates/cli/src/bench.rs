@@ -38,7 +38,7 @@ pub fn env(args: &EnvBenchArgs) -> Result<()> {
     let threads = runtime::init_threads(args.common.threads)?;
     let mut cfg = args.common.config()?;
     cfg.env.num_envs = args.envs;
-    let robot = runtime::robot(&args.common)?;
+    let robot = runtime::robot(&cfg)?;
     let mut env = runtime::env(&cfg, &robot)?;
     let spec = env.spec().clone();
     env.reset();
@@ -152,7 +152,7 @@ pub fn iteration(args: &IterationBenchArgs) -> Result<()> {
     if let Some(method) = args.student {
         crate::student::configure(&mut cfg, method.into(), args.teacher.as_deref())?;
     }
-    let robot = runtime::robot(&args.common)?;
+    let robot = runtime::robot(&cfg)?;
     let mut env = runtime::env(&cfg, &robot)?;
     let mut runner = OnPolicyRunner::new(env.spec(), cfg.train.clone())?;
     crate::student::attach_teacher(&mut runner, env.spec(), true)?;
@@ -471,7 +471,7 @@ pub fn ranks(args: &RanksBenchArgs) -> Result<()> {
     let threads = runtime::init_threads(args.common.threads)?;
     let stem = crate::policy::resolve_checkpoint(&args.checkpoint)?;
     let cfg = crate::policy::run_config(&args.common, &stem)?;
-    let robot = runtime::robot(&args.common)?;
+    let robot = runtime::robot(&cfg)?;
     let policy = crate::policy::load_policy(&cfg, &robot, &stem)?;
     let steps = cfg.train.num_steps_per_env;
     let mut rows = Vec::new();

@@ -48,6 +48,11 @@ pub struct Config {
     pub task: Task,
     /// Seed of every random stream of the run.
     pub seed: u64,
+    /// The robot's TOML (`--robot`; its `mjcf` path is relative to it), recorded in the run's
+    /// `config.toml` so that a resume, an evaluation and a student of the run build the same
+    /// robot; none: the built-in humanoid. A path relative to the working directory.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub robot: Option<std::path::PathBuf>,
     /// The locomotion env.
     pub env: EnvConfig,
     /// The terrain grid.

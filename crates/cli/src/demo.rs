@@ -18,7 +18,7 @@ pub fn run(common: &CommonArgs, envs: usize, seconds: f64, action_noise: f64) ->
     let threads = runtime::init_threads(common.threads)?;
     let mut cfg = common.config()?;
     cfg.env.num_envs = envs;
-    let robot = runtime::robot(common)?;
+    let robot = runtime::robot(&cfg)?;
     let t0 = Instant::now();
     let mut env = runtime::env(&cfg, &robot)?;
     let spec = env.spec().clone();

@@ -190,7 +190,7 @@ pub fn run(args: &EvalArgs) -> Result<()> {
         }
         None => {}
     }
-    let robot = runtime::robot(&args.common)?;
+    let robot = runtime::robot(&cfg)?;
     let (cases, perturbations) = suite_rows(args.suite, &args.terrains, &args.perturb, &cfg)?;
     let runner = load_policy(&cfg, &robot, &stem)?;
     let suite = SuiteConfig {

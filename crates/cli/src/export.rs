@@ -37,7 +37,7 @@ pub fn run(args: &ExportArgs) -> Result<()> {
     runtime::check_mujoco()?;
     let stem = resolve_checkpoint(&args.checkpoint)?;
     let cfg = run_config(&args.common, &stem)?;
-    let robot = runtime::robot(&args.common)?;
+    let robot = runtime::robot(&cfg)?;
     let runner = load_policy(&cfg, &robot, &stem)?;
     if let Some(dir) = &args.deploy {
         let bundle = crate::deploy::bundle(&cfg, &robot, &runner, &stem)?;

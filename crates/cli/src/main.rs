@@ -234,7 +234,8 @@ pub struct CommonArgs {
     /// Override one value, e.g. `--set env.num_envs=256` (repeatable; applied after --config).
     #[arg(long = "set", value_name = "KEY=VALUE")]
     pub sets: Vec<String>,
-    /// Robot TOML (its `mjcf` path is relative to the file); default: the built-in humanoid.
+    /// Robot TOML (its `mjcf` path is relative to the file); default: the one a run's
+    /// `config.toml` records (a resume, a checkpoint's run), else the built-in humanoid.
     #[arg(long)]
     pub robot: Option<PathBuf>,
     /// Seed of the run (overrides the config's `seed`).
@@ -252,7 +253,11 @@ impl CommonArgs {
         if let Some(seed) = self.seed {
             sets.push(format!("seed={seed}"));
         }
-        Config::load(self.config.as_deref(), &sets)
+        let mut cfg = Config::load(self.config.as_deref(), &sets)?;
+        if let Some(robot) = &self.robot {
+            cfg.robot = Some(std::path::absolute(robot).unwrap_or_else(|_| robot.clone()));
+        }
+        Ok(cfg)
     }
 }
 

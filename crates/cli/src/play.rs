@@ -123,7 +123,7 @@ pub fn run(args: &PlayArgs) -> Result<()> {
         }
         cfg.env.episode_length_s = s;
     }
-    let robot = runtime::robot(&args.common)?;
+    let robot = runtime::robot(&cfg)?;
     let (terrain, level) = parse_tile(&args.terrain)?;
     let command = parse_command(&args.command)?;
     let runner = load_policy(&cfg, &robot, &stem)?;

@@ -3,8 +3,6 @@
 use anyhow::{Context, Result, bail};
 use dppo_locomotion::{LocomotionEnv, RobotDescription};
 
-use crate::CommonArgs;
-
 /// Fails with a one-line hint unless the loaded libmujoco is the version dppo was built for, and
 /// routes MuJoCo's messages: warnings are dropped (the env detects instability from MuJoCo's
 /// warning counters and resets the env), an error is printed on one line before MuJoCo exits.
@@ -50,8 +48,13 @@ pub fn init_threads(threads: Option<usize>) -> Result<usize> {
 }
 
 /// The robot of `--robot`, or the built-in humanoid.
-pub fn robot(common: &CommonArgs) -> Result<RobotDescription> {
-    Ok(match &common.robot {
+pub fn robot(cfg: &crate::config::Config) -> Result<RobotDescription> {
+    robot_at(cfg.robot.as_deref())
+}
+
+/// The robot of the TOML at `path`, or the built-in humanoid.
+pub fn robot_at(path: Option<&std::path::Path>) -> Result<RobotDescription> {
+    Ok(match path {
         Some(path) => RobotDescription::from_file(path)?,
         None => RobotDescription::default_humanoid(),
     })

@@ -40,6 +40,7 @@ pub struct ScheduleEntry {
 const FROZEN: &[(&str, &str)] = &[
     ("task", "the task"),
     ("seed", "the run's seed"),
+    ("robot", "the robot"),
     ("env.num_envs", "the env count"),
     ("env.sim_dt", "the physics step"),
     ("env.decimation", "the policy step"),

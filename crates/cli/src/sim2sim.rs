@@ -63,7 +63,7 @@ pub fn run(args: &DeployArgs) -> Result<()> {
     runtime::init_threads(args.common.threads)?;
     let stem = resolve_checkpoint(&args.checkpoint)?;
     let cfg = run_config(&args.common, &stem)?;
-    let robot = runtime::robot(&args.common)?;
+    let robot = runtime::robot(&cfg)?;
     let runner = load_policy(&cfg, &robot, &stem)?;
     let bundle = crate::deploy::bundle(&cfg, &robot, &runner, &stem)?;
     let sim = sim_config(&cfg, bundle.deploy(), args.physics_dt)?;

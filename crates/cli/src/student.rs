@@ -116,6 +116,19 @@ fn adopt_teacher_gait(cfg: &mut crate::config::Config, stem: &Path) -> Result<()
         .with_context(|| format!("--teacher: {}", file.display()))?;
     check_same_observations(cfg, &teacher)
         .with_context(|| format!("--teacher {}", file.display()))?;
+    if cfg.robot != teacher.robot {
+        let name = |r: &Option<std::path::PathBuf>| {
+            r.as_ref().map_or("the built-in humanoid".to_string(), |p| {
+                p.display().to_string()
+            })
+        };
+        bail!(
+            "--teacher {}: the student's robot ({}) is not its teacher's ({}): pass the teacher's --robot",
+            file.display(),
+            name(&cfg.robot),
+            name(&teacher.robot)
+        );
+    }
     let (from, to) = (&teacher.env.gait, &mut cfg.env.gait);
     to.phase_rate_action = from.phase_rate_action;
     to.phase_rate_per_swing = from.phase_rate_per_swing;

@@ -190,6 +190,91 @@ fn a_student_that_observes_otherwise_than_its_teacher_is_refused_naming_the_key(
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
 }
 
+/// A run trained with `--robot` records it in its `config.toml`: a resume without `--robot`
+/// builds that robot, a resume with another is refused, and a student of the built-in robot
+/// is refused that teacher, naming both robots.
+#[test]
+fn a_run_remembers_its_robot() {
+    let dir = tempfile::tempdir().unwrap();
+    let robot = std::path::absolute(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../locomotion/assets/tienkung18/tienkung18.toml"
+    ))
+    .unwrap();
+    let run = dir.path().join("run");
+    let tiny = |extra: &[&str], out: &Path| {
+        dppo()
+            .args(["train", "--envs", "4", "--threads", "1"])
+            .args([
+                "--set",
+                "runner.save_interval=1",
+                "--set",
+                "runner.eval_interval=0",
+            ])
+            .args(["--set", "train.num_steps_per_env=8", "--out"])
+            .arg(out)
+            .args(extra)
+            .output()
+            .unwrap()
+    };
+    let ok = |o: std::process::Output| {
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    };
+    ok(tiny(
+        &["--iterations", "1", "--robot", robot.to_str().unwrap()],
+        &run,
+    ));
+    let saved = std::fs::read_to_string(run.join("config.toml")).unwrap();
+    assert!(
+        saved.contains(&format!("robot = \"{}\"", robot.display())),
+        "{saved}"
+    );
+    ok(tiny(&["--iterations", "2", "--resume"], &run));
+    let copy = dir.path().join("copy");
+    std::fs::create_dir(&copy).unwrap();
+    for f in std::fs::read_dir(robot.parent().unwrap()).unwrap() {
+        let f = f.unwrap().path();
+        if f.is_file() {
+            std::fs::copy(&f, copy.join(f.file_name().unwrap())).unwrap();
+        }
+    }
+    let other = copy.join("tienkung18.toml");
+    let o = tiny(
+        &[
+            "--iterations",
+            "3",
+            "--resume",
+            "--robot",
+            other.to_str().unwrap(),
+        ],
+        &run,
+    );
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && err.contains("robot = "), "{err}");
+    let o = dppo()
+        .args(["train", "--stage", "student", "--teacher"])
+        .arg(&run)
+        .args([
+            "--envs",
+            "4",
+            "--iterations",
+            "1",
+            "--threads",
+            "1",
+            "--out",
+        ])
+        .arg(dir.path().join("student"))
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success(), "a student of another robot trained");
+    assert_eq!(err.trim().lines().count(), 1, "{err}");
+    assert!(
+        err.contains("the built-in humanoid") && err.contains(&robot.display().to_string()),
+        "{err}"
+    );
+}
+
 #[test]
 fn config_show_prints_the_effective_config() {
     let out = dppo()

@@ -68,10 +68,7 @@ pub fn run(args: &CompareArgs) -> Result<()> {
     crate::runtime::init_threads(args.threads)?;
     let mut runs = Vec::new();
     // Read once: every evaluation of every run uses it.
-    let robot = crate::runtime::robot(&crate::CommonArgs {
-        robot: args.robot.clone(),
-        ..Default::default()
-    })?;
+    let robot = crate::runtime::robot_at(args.robot.as_deref())?;
     let robot_name = args.robot.as_ref().map(|p| p.display().to_string());
     let mut teacher: Option<(PathBuf, Config)> = None;
     for dir in &args.runs {

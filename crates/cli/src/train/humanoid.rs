@@ -21,11 +21,11 @@ pub(crate) struct Humanoid {
 }
 
 impl Humanoid {
-    /// The task of the robot `common` names (MuJoCo checked first).
-    pub(crate) fn new(common: &crate::CommonArgs) -> Result<Self> {
+    /// The task of the robot `cfg` names (MuJoCo checked first).
+    pub(crate) fn new(cfg: &Config) -> Result<Self> {
         runtime::check_mujoco()?;
         Ok(Self {
-            robot: runtime::robot(common)?,
+            robot: runtime::robot(cfg)?,
         })
     }
 }

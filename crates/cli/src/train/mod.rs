@@ -141,7 +141,7 @@ pub fn run(args: &TrainArgs) -> Result<()> {
         meter,
     };
     match cfg.task {
-        crate::config::Task::Humanoid => drive(humanoid::Humanoid::new(&args.common)?, run),
+        crate::config::Task::Humanoid => drive(humanoid::Humanoid::new(&cfg)?, run),
         crate::config::Task::PitJumper => drive(pit_jumper::PitJumperTask::new(&cfg)?, run),
     }
 }
