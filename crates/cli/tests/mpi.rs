@@ -36,6 +36,16 @@ fn tiny(envs: &str, iterations: &str) -> Vec<String> {
     .to_vec()
 }
 
+/// Every file of a two-rank run's checkpoint after 4 iterations.
+#[cfg(feature = "mpi")]
+const CHECKPOINT_4: [&str; 5] = [
+    "model_4.safetensors",
+    "model_4.optim.safetensors",
+    "model_4.json",
+    "model_4.curriculum.json",
+    "model_4.curriculum.rank1.json",
+];
+
 /// `mpirun -np n dppo ARGS --out out`, or `None` (with the reason printed) where there is no
 /// `mpirun`.
 #[cfg(feature = "mpi")]
@@ -84,13 +94,7 @@ fn two_ranks_train_one_policy_and_resume_bit_for_bit() {
     let mut resume = tiny("16", "4");
     resume.push("--resume".into());
     ok(mpirun(2, &resume, &b).unwrap());
-    for file in [
-        "model_4.safetensors",
-        "model_4.optim.safetensors",
-        "model_4.json",
-        "model_4.curriculum.json",
-        "model_4.curriculum.rank1.json",
-    ] {
+    for file in CHECKPOINT_4 {
         assert!(
             std::fs::read(a.join(file)).unwrap() == std::fs::read(b.join(file)).unwrap(),
             "{file} differs between the straight and the resumed run"
@@ -260,13 +264,7 @@ fn two_hosts_over_tcp_train_what_one_host_trains() {
     ok(o);
     let log = ok(hosts.mpirun(&tiny("16", "4"), &two));
     assert!(log.contains("on each of 2 ranks"), "{log}");
-    for file in [
-        "model_4.safetensors",
-        "model_4.optim.safetensors",
-        "model_4.json",
-        "model_4.curriculum.json",
-        "model_4.curriculum.rank1.json",
-    ] {
+    for file in CHECKPOINT_4 {
         assert!(
             std::fs::read(one.join(file)).unwrap() == std::fs::read(two.join(file)).unwrap(),
             "{file} differs between one host and two"
