@@ -144,7 +144,10 @@ enum Command {
     /// mean success of each perturbation family of the robustness suite, mean ± std over seeds) as
     /// `comparison.md` / `.json`, with `learning_curves.png` and `noise_robustness.png`; refuses
     /// teacher runs, unfinished runs and unequal budgets; humanoid runs trained with `--robot` are
-    /// evaluated with the same `--robot` (docs/STUDENT.md).
+    /// evaluated with the same `--robot`. With `--world`, students of one world their teacher
+    /// never saw against that teacher's two references, per row and rule, with training
+    /// difficulty against the teacher's own success (`world.md` / `.json`, `world_curves.png`,
+    /// `world_rows.png`; docs/STUDENT.md "The student's world").
     Compare(compare::CompareArgs),
     /// Run the teacher env for a while with a standing policy (optionally with open-loop action
     /// noise) and report what happens.

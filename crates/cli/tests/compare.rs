@@ -132,10 +132,8 @@ fn teacher_students_and_their_comparison() {
     // A student killed and resumed ends where one that ran straight through does.
     let split = d.join("split");
     student(&split, &teacher, "dppo", "20");
-    train(
-        &split,
-        &["--stage", "student", "--resume", "--iterations", "50"],
-    );
+    // The run's folder says it is a student's: `--resume` needs no `--stage`.
+    train(&split, &["--resume", "--iterations", "50"]);
     let a = std::fs::read(d.join("dppo/model_50.safetensors")).unwrap();
     let b = std::fs::read(split.join("model_50.safetensors")).unwrap();
     assert!(
@@ -158,6 +156,26 @@ fn teacher_students_and_their_comparison() {
     let o = compare(&[&runs[0], &short], &out);
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(!o.status.success() && err.contains("incomplete"), "{err}");
+    // Naming the other stage on resume is refused.
+    let o = dppo()
+        .args([
+            "train",
+            "--task",
+            "pit-jumper",
+            "--threads",
+            "1",
+            "--stage",
+            "teacher",
+        ])
+        .args(["--resume", "--out"])
+        .arg(&split)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !o.status.success() && err.contains("student's run"),
+        "{err}"
+    );
     let o = compare(&[&teacher], &out);
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(

@@ -9,8 +9,12 @@
 //! keyed by checkpoint and episodes). The teacher all runs name is evaluated once at nominal
 //! noise for the reference return. Out come `comparison.md` (the table), `comparison.json`,
 //! `learning_curves.png` and `noise_robustness.png`.
+//!
+//! With `--world`, the comparison of students trained in a world their teacher never saw
+//! instead ([`world`]).
 
 mod table;
+mod world;
 
 use std::path::{Path, PathBuf};
 
@@ -39,9 +43,28 @@ pub struct CompareArgs {
     #[arg(long)]
     pub threads: Option<usize>,
     /// Robot TOML the humanoid runs were trained with (as `dppo train --robot`); default: the
-    /// built-in humanoid.
+    /// built-in humanoid. (`--world` reads each run's robot from its `config.toml`.)
     #[arg(long)]
     pub robot: Option<PathBuf>,
+    /// Compare students of one world their teacher never saw: every run, the teacher on its
+    /// clean scan and the teacher's weights on the hard rows (`--terrain`) and the
+    /// robustness suite, through the runs' perception, own and strict rule (`world.md`).
+    #[arg(long, conflicts_with = "robot")]
+    pub world: bool,
+    /// `--world`: episodes a row.
+    #[arg(long, default_value_t = 30, requires = "world")]
+    pub episodes: usize,
+    /// `--world`: the evaluation seed, one for every policy.
+    #[arg(long, default_value_t = 7, requires = "world")]
+    pub seed: u64,
+    /// `--world`: a hard row, `TYPE:LEVEL` (repeatable; default stairs_up:9, platform:9,
+    /// gap:9, slope_up:9).
+    #[arg(long = "terrain", value_name = "TYPE:LEVEL", requires = "world")]
+    pub terrains: Vec<String>,
+    /// `--world`: a `KEY=VALUE` override of every run's config for the evaluation (e.g. the
+    /// robot's camera, `env.perception.camera.width=64`); repeatable.
+    #[arg(long = "set", value_name = "KEY=VALUE", requires = "world")]
+    pub sets: Vec<String>,
 }
 
 /// What `robustness.json` caches.
@@ -71,6 +94,7 @@ pub fn run(args: &CompareArgs) -> Result<()> {
     let robot = crate::runtime::robot_at(args.robot.as_deref())?;
     let robot_name = args.robot.as_ref().map(|p| p.display().to_string());
     let mut teacher: Option<(PathBuf, Config)> = None;
+    let mut found = Vec::new();
     for dir in &args.runs {
         let cfg = read_config(dir)?;
         let student = cfg.train.student.clone().with_context(|| {
@@ -96,6 +120,22 @@ pub fn run(args: &CompareArgs) -> Result<()> {
         let meta = checkpoint::read_meta(&stem)?;
         let budget =
             cfg.runner.iterations * (cfg.env.num_envs * cfg.train.num_steps_per_env) as u64;
+        if args.world {
+            if meta.total_env_steps < budget {
+                bail!(
+                    "compare: run {} is incomplete ({} of {budget} env steps)",
+                    dir.display(),
+                    meta.total_env_steps
+                );
+            }
+            found.push(world::Found {
+                dir: dir.clone(),
+                cfg,
+                stem,
+                method: student.method,
+            });
+            continue;
+        }
         let (rows, map_success, families) =
             robustness(dir, &cfg, &stem, &robot, robot_name.as_deref())?;
         runs.push((
@@ -123,11 +163,14 @@ pub fn run(args: &CompareArgs) -> Result<()> {
         );
     }
     let (teacher_stem, cfg) = teacher.expect("at least one run");
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("cannot create {}", args.out.display()))?;
+    if args.world {
+        return compare_world(args, &found, &teacher_stem);
+    }
     let teacher_runner = load(&cfg, &teacher_stem, &robot)?;
     let teacher_return = evaluate(&cfg, &teacher_runner, 1.0, &robot)?.1;
     let table = Comparison::new(&runs, teacher_return)?;
-    std::fs::create_dir_all(&args.out)
-        .with_context(|| format!("cannot create {}", args.out.display()))?;
     let md = format!(
         "# Comparison of the stage-2 methods\n\nTeacher {}; runs: {}.\n\n{}",
         teacher_stem.display(),
@@ -143,6 +186,56 @@ pub fn run(args: &CompareArgs) -> Result<()> {
         &serde_json::to_vec_pretty(&table)?,
     )?;
     plots(&args.out, &runs, &table)?;
+    print!("{md}");
+    println!("written to {}", args.out.display());
+    Ok(())
+}
+
+/// `dppo compare --world`: the runs' robot (recorded in their configs), the table, its files.
+fn compare_world(args: &CompareArgs, runs: &[world::Found], teacher: &Path) -> Result<()> {
+    crate::runtime::check_mujoco()?;
+    let first = &runs[0];
+    if let Some(r) = runs.iter().find(|r| r.cfg.robot != first.cfg.robot) {
+        bail!(
+            "{} trained another robot than {}: compare runs of one robot",
+            r.dir.display(),
+            first.dir.display()
+        );
+    }
+    let robot = crate::runtime::robot(&first.cfg)?;
+    let terrains: Vec<String> = if args.terrains.is_empty() {
+        world::HARD_ROWS.iter().map(|t| t.to_string()).collect()
+    } else {
+        args.terrains.clone()
+    };
+    let opts = world::WorldOptions {
+        episodes: args.episodes.max(1),
+        seed: args.seed,
+        sets: &args.sets,
+        terrains: &terrains,
+    };
+    let table = world::run(runs, teacher, &robot, &opts, &args.out)?;
+    let md = format!(
+        "# The students' world\n\nTeacher {}; evaluation seed {}, {} episodes a row{}; runs: {}.\n\n{}",
+        teacher.display(),
+        opts.seed,
+        opts.episodes,
+        if args.sets.is_empty() {
+            String::new()
+        } else {
+            format!(", with {}", args.sets.join(" "))
+        },
+        runs.iter()
+            .map(|r| r.dir.display().to_string())
+            .collect::<Vec<_>>()
+            .join(", "),
+        table.to_markdown()
+    );
+    run_dir::write_atomic(&args.out.join("world.md"), md.as_bytes())?;
+    run_dir::write_atomic(
+        &args.out.join("world.json"),
+        &serde_json::to_vec_pretty(&table)?,
+    )?;
     print!("{md}");
     println!("written to {}", args.out.display());
     Ok(())

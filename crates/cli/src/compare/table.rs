@@ -54,15 +54,7 @@ impl RunResult {
     /// the run (`None`: it ends below). A run that reaches the target and falls back has not
     /// been trained to it.
     pub fn steps_to_reach(&self, target: f64) -> Option<u64> {
-        // NaN counts as below.
-        let below = self
-            .curve
-            .iter()
-            .rposition(|(_, r)| r.partial_cmp(&target).is_none_or(|o| o.is_lt()));
-        match below {
-            None => self.curve.first().map(|c| c.0),
-            Some(k) => self.curve.get(k + 1).map(|c| c.0),
-        }
+        steps_from_which(&self.curve, target)
     }
 
     /// Success rate at `scale` × nominal noise.
@@ -88,7 +80,21 @@ impl RunResult {
     }
 }
 
-/// Mean and sample standard deviation (0 for one value) over seeds.
+/// The env steps of `curve` (`(env steps, value)` in step order) from which its value stays
+/// at or above `target` to its end (`None`: it ends below). A curve that reaches the target
+/// and falls back has not reached it.
+pub fn steps_from_which(curve: &[(u64, f64)], target: f64) -> Option<u64> {
+    // NaN counts as below.
+    let below = curve
+        .iter()
+        .rposition(|(_, r)| r.partial_cmp(&target).is_none_or(|o| o.is_lt()));
+    match below {
+        None => curve.first().map(|c| c.0),
+        Some(k) => curve.get(k + 1).map(|c| c.0),
+    }
+}
+
+/// Mean, sample standard deviation (0 for one value), least and greatest over seeds.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Spread {
     /// Mean.
@@ -97,6 +103,16 @@ pub struct Spread {
     pub std: f64,
     /// Values it summarises.
     pub n: usize,
+    /// Least value (NaN for none).
+    #[serde(default = "nan")]
+    pub min: f64,
+    /// Greatest value (NaN for none).
+    #[serde(default = "nan")]
+    pub max: f64,
+}
+
+fn nan() -> f64 {
+    f64::NAN
 }
 
 impl Spread {
@@ -109,7 +125,15 @@ impl Spread {
         } else {
             0.0
         };
-        Self { mean, std, n }
+        let min = values.iter().copied().fold(f64::NAN, f64::min);
+        let max = values.iter().copied().fold(f64::NAN, f64::max);
+        Self {
+            mean,
+            std,
+            n,
+            min,
+            max,
+        }
     }
 }
 

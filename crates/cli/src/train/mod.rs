@@ -50,9 +50,9 @@ pub enum Stage {
 pub struct TrainArgs {
     #[command(flatten)]
     pub common: CommonArgs,
-    /// Training stage.
-    #[arg(long, value_enum, default_value = "teacher")]
-    pub stage: Stage,
+    /// Training stage (default: teacher; a resumed run keeps its own).
+    #[arg(long, value_enum)]
+    pub stage: Option<Stage>,
     /// What to train on (sets the config's `task`, whose defaults then apply; a resumed run
     /// keeps its own).
     #[arg(long, value_enum)]
@@ -110,20 +110,20 @@ pub fn run(args: &TrainArgs) -> Result<()> {
     }
     let mut cfg = run_config(args, resume)?;
     match (args.stage, resume) {
-        (Stage::Student, false) => {
+        (Some(Stage::Student), false) => {
             if args.init_from.is_some() {
                 bail!("--init-from: a student starts from its --teacher");
             }
             crate::student::configure(&mut cfg, args.method.into(), args.teacher.as_deref())?
         }
-        (Stage::Student, true) if cfg.train.student.is_none() => {
+        (Some(Stage::Student), true) if cfg.train.student.is_none() => {
             bail!(
                 "--stage student --resume: {} holds a teacher's run",
                 out.display()
             )
         }
-        (Stage::Teacher, true) if cfg.train.student.is_some() => bail!(
-            "--resume: {} holds a student's run: pass --stage student",
+        (Some(Stage::Teacher), true) if cfg.train.student.is_some() => bail!(
+            "--stage teacher --resume: {} holds a student's run",
             out.display()
         ),
         _ => {}
