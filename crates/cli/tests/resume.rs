@@ -1,5 +1,6 @@
 //! Resuming a run as a user would: no options needed, changed options refused, a damaged newest
-//! checkpoint skipped by name, and a run whose every minibatch fails stopped with a clear error.
+//! checkpoint skipped by name, a run whose every minibatch fails stopped with a clear error, and
+//! a student reading the elevation map in training resumed bit for bit.
 
 use std::path::Path;
 use std::process::{Command, Output};
@@ -235,4 +236,47 @@ fn resuming_a_folder_without_a_checkpoint_says_so_for_either_stage() {
         assert!(err.contains("--resume: no checkpoint in"), "{stage}: {err}");
         assert_eq!(err.trim().lines().count(), 1, "{stage}: {err}");
     }
+}
+
+/// A student whose scan comes through the depth camera and the elevation map in training
+/// (`configs/student_world.toml`): the camera's noise draws come from a stream of their own,
+/// which the restart at a checkpoint boundary must re-seed with the env's stream, or a resumed
+/// run drifts from one that ran straight through.
+#[test]
+fn a_student_reading_the_elevation_map_resumes_bit_for_bit() {
+    let world = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../../configs/student_world.toml"
+    );
+    let dir = tempfile::tempdir().unwrap();
+    let run = |out: &Path, iterations: &str| {
+        let o = train(
+            out,
+            &[
+                "--stage",
+                "student",
+                "--config",
+                world,
+                "--envs",
+                "4",
+                "--iterations",
+                iterations,
+                "--set",
+                "runner.save_interval=2",
+                "--set",
+                "runner.eval_interval=0",
+                "--set",
+                "train.num_steps_per_env=8",
+            ],
+        );
+        assert!(o.status.success(), "{}", stderr(&o));
+    };
+    let (straight, split) = (dir.path().join("straight"), dir.path().join("split"));
+    run(&straight, "4");
+    run(&split, "2");
+    let o = train(&split, &["--resume", "--iterations", "4"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let a = std::fs::read(straight.join("model_4.safetensors")).unwrap();
+    let b = std::fs::read(split.join("model_4.safetensors")).unwrap();
+    assert!(a == b, "the resumed student differs from the straight one");
 }

@@ -96,6 +96,11 @@ impl DepthCamera {
         })
     }
 
+    /// Restarts the noise and dropout draws from `seed`, as [`Self::new`] starts them.
+    pub fn reseed(&mut self, seed: u64) {
+        self.rng = ChaCha8Rng::seed_from_u64(seed);
+    }
+
     /// The config.
     pub fn config(&self) -> &DepthCameraConfig {
         &self.cfg

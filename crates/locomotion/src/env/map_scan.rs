@@ -106,4 +106,8 @@ impl ScanSource for MapScan {
         self.sample(inputs.points, feet, inputs.heights);
         observations::write_scan(&world.cfg.observations, base.pos[2], inputs.heights, scan);
     }
+
+    fn reseed(&mut self, seed: u64) {
+        self.camera.reseed(seed);
+    }
 }

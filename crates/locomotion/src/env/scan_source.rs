@@ -37,6 +37,16 @@ pub(super) trait ScanSource: Send {
         rng: &mut ChaCha8Rng,
         scan: &mut [f32],
     );
+
+    /// The env's random stream was re-seeded with `seed` (a restart): a source with a stream
+    /// of its own re-seeds it from `seed` too, so that a restarted batch continues as one
+    /// built afresh with that seed (an exact resume).
+    fn reseed(&mut self, _seed: u64) {}
+}
+
+/// Seed of env `env_id`'s own perception stream in a batch seeded with `seed`.
+pub(super) fn stream_seed(seed: u64, env_id: usize) -> u64 {
+    seed ^ (env_id as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15)
 }
 
 /// The source `world`'s config asks for, for env `env_id` of a batch seeded with `seed`.
@@ -44,11 +54,8 @@ pub(super) fn for_env(world: &World, env_id: usize, seed: u64) -> Box<dyn ScanSo
     match world.cfg.perception.source {
         SourceKind::NoiseModel => Box::new(NoiseModel(ScanNoise::default())),
         SourceKind::ElevationMap => Box::new(
-            MapScan::new(
-                world,
-                seed ^ (env_id as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15),
-            )
-            .expect("LocomotionEnv::new checked the camera"),
+            MapScan::new(world, stream_seed(seed, env_id))
+                .expect("LocomotionEnv::new checked the camera"),
         ),
     }
 }

@@ -44,6 +44,12 @@ impl Sensors {
         }
     }
 
+    /// The env's random stream was re-seeded with `seed` (a restart): the scan source's own
+    /// stream follows.
+    pub(super) fn reseed(&mut self, env_id: usize, seed: u64) {
+        self.scan.reseed(scan_source::stream_seed(seed, env_id));
+    }
+
     /// A new episode with the robot at `spawn`: draws the encoder offsets and the scan
     /// source's episode state.
     pub(super) fn reset(&mut self, world: &World, spawn: [f64; 2], rng: &mut ChaCha8Rng) {

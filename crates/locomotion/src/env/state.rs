@@ -121,10 +121,12 @@ impl EnvState {
         }
     }
 
-    /// Re-seeds this env's random stream (stream = env index, as at construction).
+    /// Re-seeds this env's random streams (stream = env index, as at construction), the
+    /// perception's own one (the depth camera's noise) included.
     pub fn reseed(&mut self, seed: u64) {
         self.rng = ChaCha8Rng::seed_from_u64(seed);
         self.rng.set_stream(self.env_id as u64 + 1);
+        self.sensors.reseed(self.env_id, seed);
     }
 
     /// The env's `MjData` (for viewers, tests and benchmarks).
