@@ -86,6 +86,10 @@ pub struct RunnerConfig {
     pub eval_interval: u64,
     /// Episodes per row of those evaluations.
     pub eval_episodes: usize,
+    /// The perturbation those evaluations run under (a name of `dppo eval --perturb`):
+    /// `nominal` (randomisation off), or `randomised`, the run's own `[env.domain_rand]` drawn
+    /// per episode — for a world whose dynamics are the point, as a student's world's are.
+    pub eval_perturb: String,
 }
 
 impl Default for RunnerConfig {
@@ -96,6 +100,7 @@ impl Default for RunnerConfig {
             max_skipped_iterations: 3,
             eval_interval: 50,
             eval_episodes: 6,
+            eval_perturb: "nominal".into(),
         }
     }
 }
@@ -204,6 +209,8 @@ impl Config {
                 "invalid config: runner.save_interval and runner.max_skipped_iterations must be ≥ 1"
             );
         }
+        dppo_locomotion::perturbation::Perturbation::parse(&self.runner.eval_perturb)
+            .map_err(|e| anyhow::anyhow!("invalid config: runner.eval_perturb: {e}"))?;
         self.terrain
             .validate()
             .map_err(|e| anyhow::anyhow!("invalid config: terrain: {e}"))?;

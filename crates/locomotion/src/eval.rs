@@ -283,6 +283,9 @@ where
     }
     let n = tiles.len();
     let mut cfg = eval_env_config(env_cfg, n, suite.noise_scale);
+    if perturbation.keeps_randomisation() {
+        cfg.domain_rand.enabled = env_cfg.domain_rand.enabled;
+    }
     perturbation
         .apply(&mut cfg)
         .map_err(|e| Error::Config(format!("--perturb {}: {e}", perturbation.label())))?;

@@ -21,12 +21,18 @@ pub const PAYLOAD_COM_FORWARD_M: f64 = 0.05;
 
 /// The kinds of perturbation: name, family (a column of `dppo compare`), the values allowed
 /// and what the value means.
-pub const KINDS: [Kind; 10] = [
+pub const KINDS: [Kind; 11] = [
     Kind::new(
         "nominal",
         "nominal",
         [0.0, 0.0],
         "no value: the evaluation's own world",
+    ),
+    Kind::new(
+        "randomised",
+        "randomised",
+        [0.0, 0.0],
+        "no value: the config's whole [env.domain_rand] as it trains, drawn per episode",
     ),
     Kind::new(
         "friction",
@@ -143,10 +149,10 @@ impl Perturbation {
             .iter()
             .find(|k| k.name == name)
             .ok_or_else(|| format!("unknown perturbation `{name}` (one of: {})", names()))?;
-        if kind.name == "nominal" {
+        if kind.range == [0.0, 0.0] {
             return match value {
-                None => Ok(Self::nominal()),
-                Some(v) => Err(format!("perturbation `nominal` takes no value (got `{v}`)")),
+                None => Ok(Self { kind, value: None }),
+                Some(v) => Err(format!("perturbation `{name}` takes no value (got `{v}`)")),
             };
         }
         let Some(text) = value else {
@@ -206,6 +212,13 @@ impl Perturbation {
             Some(v) => format!("{}={v}", self.kind.name),
             None => self.kind.name.to_string(),
         }
+    }
+
+    /// The row keeps the config's own randomisation (`randomised`): dynamics, pushes and
+    /// latency drawn per episode from the evaluation's seed as training draws them, where
+    /// every other row fixes them.
+    pub fn keeps_randomisation(&self) -> bool {
+        self.kind.name == "randomised"
     }
 
     /// When the episode is pushed (s), for a push row.

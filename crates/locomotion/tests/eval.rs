@@ -121,3 +121,34 @@ fn a_missing_terrain_type_or_level_is_named() {
     let err = eval::evaluate(&short_episodes(), &flat_only, &robot, &s, zero).unwrap_err();
     assert!(err.to_string().contains("level 10"), "{err}");
 }
+
+/// The `randomised` row keeps the config's own `[env.domain_rand]` (here strong pushes every
+/// half second), where the nominal row turns it off; with randomisation off in the config the
+/// two rows are the same episodes.
+#[test]
+fn a_randomised_row_keeps_the_configs_randomisation() {
+    use dppo_locomotion::perturbation::Perturbation;
+    let robot = RobotDescription::default_humanoid();
+    let mut cfg = short_episodes();
+    cfg.domain_rand.enabled = true;
+    cfg.domain_rand.push_interval_s = [0.5, 0.5];
+    cfg.domain_rand.push_vel_xy = 2.0;
+    let mut s = suite();
+    s.cases.truncate(1);
+    s.perturbations = vec![Perturbation::nominal(), Perturbation::parse("randomised").unwrap()];
+    let stand = |_: &_, actions: &mut [f32]| {
+        actions.fill(0.0);
+        Ok(())
+    };
+    let rows = eval::evaluate(&cfg, &TerrainConfig::default(), &robot, &s, stand).unwrap();
+    assert_eq!(rows[1].perturbation, "randomised");
+    assert_eq!(rows[0].fall_rate, 0.0, "{:?}", rows[0]);
+    assert!(rows[1].fall_rate > 0.0, "pushed robots stood: {:?}", rows[1]);
+
+    cfg.domain_rand.enabled = false;
+    let rows = eval::evaluate(&cfg, &TerrainConfig::default(), &robot, &s, stand).unwrap();
+    let mut same = rows[1].clone();
+    same.perturbation = rows[0].perturbation.clone();
+    assert_eq!(same, rows[0]);
+    assert!(Perturbation::parse("randomised=1").unwrap_err().contains("takes no value"));
+}

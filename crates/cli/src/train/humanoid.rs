@@ -167,8 +167,8 @@ impl EvalReport {
 }
 
 /// The suite of `dppo eval`, small: every terrain type at level 0 and at two thirds of the
-/// way up, `runner.eval_episodes` episodes each, on the learner's deterministic policy, with
-/// `noise_scale` × the config's observation and scan noise. It builds its own env and draws
+/// way up, `runner.eval_episodes` episodes each, under `runner.eval_perturb`, on the learner's
+/// deterministic policy, with `noise_scale` × the config's observation and scan noise. It builds its own env and draws
 /// nothing from the run's random streams, so resuming stays exact.
 pub(crate) fn evaluate(
     cfg: &Config,
@@ -197,7 +197,10 @@ pub(crate) fn evaluate(
         commands: eval::DEFAULT_COMMANDS.to_vec(),
         noise_scale,
         seed: cfg.seed,
-        perturbations: vec![dppo_locomotion::perturbation::Perturbation::nominal()],
+        perturbations: vec![
+            dppo_locomotion::perturbation::Perturbation::parse(&cfg.runner.eval_perturb)
+                .map_err(|e| anyhow::anyhow!("runner.eval_perturb: {e}"))?,
+        ],
     };
     let rows = eval::evaluate(&cfg.env, &cfg.terrain, robot, &suite, |obs, actions| {
         runner
