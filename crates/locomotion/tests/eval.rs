@@ -135,7 +135,10 @@ fn a_randomised_row_keeps_the_configs_randomisation() {
     cfg.domain_rand.push_vel_xy = 2.0;
     let mut s = suite();
     s.cases.truncate(1);
-    s.perturbations = vec![Perturbation::nominal(), Perturbation::parse("randomised").unwrap()];
+    s.perturbations = vec![
+        Perturbation::nominal(),
+        Perturbation::parse("randomised").unwrap(),
+    ];
     let stand = |_: &_, actions: &mut [f32]| {
         actions.fill(0.0);
         Ok(())
@@ -143,12 +146,20 @@ fn a_randomised_row_keeps_the_configs_randomisation() {
     let rows = eval::evaluate(&cfg, &TerrainConfig::default(), &robot, &s, stand).unwrap();
     assert_eq!(rows[1].perturbation, "randomised");
     assert_eq!(rows[0].fall_rate, 0.0, "{:?}", rows[0]);
-    assert!(rows[1].fall_rate > 0.0, "pushed robots stood: {:?}", rows[1]);
+    assert!(
+        rows[1].fall_rate > 0.0,
+        "pushed robots stood: {:?}",
+        rows[1]
+    );
 
     cfg.domain_rand.enabled = false;
     let rows = eval::evaluate(&cfg, &TerrainConfig::default(), &robot, &s, stand).unwrap();
     let mut same = rows[1].clone();
     same.perturbation = rows[0].perturbation.clone();
     assert_eq!(same, rows[0]);
-    assert!(Perturbation::parse("randomised=1").unwrap_err().contains("takes no value"));
+    assert!(
+        Perturbation::parse("randomised=1")
+            .unwrap_err()
+            .contains("takes no value")
+    );
 }

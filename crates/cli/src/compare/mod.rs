@@ -133,6 +133,7 @@ pub fn run(args: &CompareArgs) -> Result<()> {
                 cfg,
                 stem,
                 method: student.method,
+                label: world::label(student.method, student.distill_weight, student.ppo_weight),
             });
             continue;
         }

@@ -160,6 +160,8 @@ pub struct WorldRun {
     pub name: String,
     /// Method.
     pub method: StudentMethod,
+    /// The method as the table names it ([`label`]: α and β where they are not 0.5).
+    pub label: String,
     /// Seed.
     pub seed: u64,
     /// Its final policy's rows.
@@ -191,11 +193,23 @@ impl WorldRun {
     }
 }
 
+/// The table's name of a method with weights α (distillation) and β (PPO): `dppo` at the
+/// paper's 0.5 / 0.5, `dppo α=A β=B` at others.
+pub fn label(method: StudentMethod, alpha: f64, beta: f64) -> String {
+    if method == StudentMethod::Dppo && (alpha, beta) != (0.5, 0.5) {
+        format!("dppo α={alpha} β={beta}")
+    } else {
+        method.name().to_string()
+    }
+}
+
 /// One method's measurements, over its seeds.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct WorldMethod {
     /// Method.
     pub method: StudentMethod,
+    /// Its name in the table ([`label`]).
+    pub label: String,
     /// Seeds.
     pub seeds: Vec<u64>,
     /// Success per row (the table's row order), own rule.
@@ -244,12 +258,18 @@ impl WorldTable {
         if let Some(r) = runs.iter().find(|r| !same(&r.rows)) {
             bail!("compare: run {} was measured on other rows", r.name);
         }
-        let mut methods = Vec::new();
+        // One entry per method and weights, methods in their order, weights as first seen.
+        let mut labels: Vec<(StudentMethod, &str)> = Vec::new();
         for method in StudentMethod::ALL {
-            let mine: Vec<&WorldRun> = runs.iter().filter(|r| r.method == method).collect();
-            if mine.is_empty() {
-                continue;
+            for r in runs.iter().filter(|r| r.method == method) {
+                if !labels.iter().any(|l| l.1 == r.label) {
+                    labels.push((method, &r.label));
+                }
             }
+        }
+        let mut methods = Vec::new();
+        for (method, name) in labels {
+            let mine: Vec<&WorldRun> = runs.iter().filter(|r| r.label == name).collect();
             let per_row = |rule: Rule| -> Vec<Spread> {
                 (0..rows.len())
                     .map(|k| {
@@ -277,6 +297,7 @@ impl WorldTable {
                 .collect();
             methods.push(WorldMethod {
                 method,
+                label: name.to_string(),
                 seeds: mine.iter().map(|r| r.seed).collect(),
                 success: per_row(Rule::Own),
                 strict_success: per_row(Rule::Strict),
@@ -332,7 +353,7 @@ impl WorldTable {
             let _ = writeln!(
                 s,
                 "| {} | {} | {} | {} | {} | {} | {reach} | {} |",
-                m.method.name(),
+                m.label,
                 m.seeds.len(),
                 spread(&m.perturbed[0]),
                 spread(&m.perturbed[1]),
@@ -348,7 +369,7 @@ impl WorldTable {
                  references: the rate [Wilson 95 %]):\n\n| row | teacher (clean scan) | teacher's weights |"
             );
             for m in &self.methods {
-                let _ = write!(s, " {} |", m.method.name());
+                let _ = write!(s, " {} |", m.label);
             }
             s.push_str("\n|---|---|---|");
             s.push_str(&"---|".repeat(self.methods.len()));
@@ -391,6 +412,8 @@ pub struct Found {
     pub stem: PathBuf,
     /// Its method.
     pub method: StudentMethod,
+    /// Its name in the table ([`label`]).
+    pub label: String,
 }
 
 /// What a run folder's `world.json` caches.
@@ -498,6 +521,7 @@ pub fn run(
         measured.push(WorldRun {
             name: r.dir.display().to_string(),
             method: r.method,
+            label: r.label.clone(),
             seed: r.cfg.seed,
             rows: c.rows,
             curve: success_curve(&r.dir)?,
@@ -610,7 +634,7 @@ fn band(curves: &[&[(u64, f64)]]) -> Vec<(f64, f64, f64, f64)> {
 }
 
 fn plots(out: &Path, t: &WorldTable) -> Result<()> {
-    let names: Vec<&str> = t.methods.iter().map(|m| m.method.name()).collect();
+    let names: Vec<&str> = t.methods.iter().map(|m| m.label.as_str()).collect();
     let bands: Vec<Vec<(f64, f64, f64, f64)>> = t
         .methods
         .iter()
@@ -618,7 +642,7 @@ fn plots(out: &Path, t: &WorldTable) -> Result<()> {
             let curves: Vec<&[(u64, f64)]> = t
                 .runs
                 .iter()
-                .filter(|r| r.method == m.method)
+                .filter(|r| r.label == m.label)
                 .map(|r| r.curve.as_slice())
                 .collect();
             band(&curves)
@@ -734,6 +758,7 @@ mod tests {
         WorldRun {
             name: format!("{}-{seed}", method.name()),
             method,
+            label: method.name().to_string(),
             seed,
             rows: rows(k),
             curve: curve.to_vec(),
@@ -779,6 +804,26 @@ mod tests {
         );
         assert!(md.contains("| flat:0 friction=0.3 | 0.50 ["), "{md}");
         assert!(md.contains("not reached (0 of 1)"), "{md}");
+    }
+
+    #[test]
+    fn other_weights_of_dppo_are_rows_of_their_own() {
+        let mut other = run(StudentMethod::Dppo, 1, 2, &[]);
+        other.label = label(StudentMethod::Dppo, 0.25, 0.75);
+        let t = WorldTable::new(
+            rows(5),
+            rows(4),
+            vec![
+                other,
+                run(StudentMethod::Distill, 1, 3, &[]),
+                run(StudentMethod::Dppo, 1, 8, &[]),
+            ],
+        )
+        .unwrap();
+        let names: Vec<&str> = t.methods.iter().map(|m| m.label.as_str()).collect();
+        assert_eq!(names, ["dppo α=0.25 β=0.75", "dppo", "distill"]);
+        assert_eq!(t.methods[1].success[0].mean, 0.8);
+        assert_eq!(label(StudentMethod::Distill, 0.25, 0.75), "distill");
     }
 
     #[test]
