@@ -343,8 +343,11 @@ fn write_csv(
         "t,x,y,z,roll,pitch,yaw,vx,vy,wz,cmd_vx,cmd_vy,cmd_wz,phase,phase_rate,distance",
     );
     for f in feet {
-        text.push_str(&format!(",{f}_force_bw,{f}_contact,{f}_expected_stance"));
+        text.push_str(&format!(
+            ",{f}_force_bw,{f}_contact,{f}_expected_stance,{f}_x,{f}_y,{f}_z,{f}_clearance"
+        ));
     }
+    text.push_str(",excused_touch");
     for j in joints {
         text.push_str(&format!(",q_{j},target_{j}"));
     }
@@ -356,9 +359,12 @@ fn write_csv(
         row.extend(p.velocity);
         row.extend(p.command);
         row.extend([p.phase, p.phase_rate, p.distance]);
-        for (force, stance) in p.foot_force.iter().zip(&p.expected_stance) {
+        for (f, (force, stance)) in p.foot_force.iter().zip(&p.expected_stance).enumerate() {
             row.extend([*force, f64::from(u8::from(*force > threshold)), *stance]);
+            row.extend(p.foot_pos[f]);
+            row.push(p.foot_clearance[f]);
         }
+        row.push(f64::from(u8::from(p.excused_touch)));
         for (q, t) in p.q.iter().zip(&p.target) {
             row.extend([*q, *t]);
         }

@@ -65,6 +65,30 @@ fn play_writes_a_trajectory_charts_and_a_video_of_the_robot() {
     assert!(!rows.is_empty() && rows.len() <= 51, "{} rows", rows.len());
     let wz = header.iter().position(|h| *h == "cmd_wz").unwrap();
     assert!(rows.iter().all(|r| r.len() == header.len() && r[wz] == 0.1));
+    // Where each foot is: beside the base, on or just above the ground of the flat tile; the
+    // strict rule's flag is 0 or 1.
+    let col = |name: &str| header.iter().position(|h| *h == name).unwrap();
+    let (x, y) = (col("x"), col("y"));
+    for foot in ["ankle_roll_l_link", "ankle_roll_r_link"] {
+        let (fx, fy, fz) = (
+            col(&format!("{foot}_x")),
+            col(&format!("{foot}_y")),
+            col(&format!("{foot}_z")),
+        );
+        let clearance = col(&format!("{foot}_clearance"));
+        for r in &rows {
+            let reach = ((r[fx] - r[x]).powi(2) + (r[fy] - r[y]).powi(2)).sqrt();
+            assert!(reach < 0.6, "{foot} {reach} m from the base");
+            assert!(
+                (-0.05..0.5).contains(&r[clearance]),
+                "{foot} clearance {}",
+                r[clearance]
+            );
+            assert!(r[fz] < r[col("z")], "{foot} above the base");
+        }
+    }
+    let touch = col("excused_touch");
+    assert!(rows.iter().all(|r| r[touch] == 0.0 || r[touch] == 1.0));
 
     for chart in ["velocity.png", "contacts.png"] {
         let bytes = std::fs::read(out.join(chart)).unwrap();

@@ -65,6 +65,14 @@ pub struct Probe {
     pub command: [f64; 3],
     /// Contact force of each foot, in body weights.
     pub foot_force: Vec<f64>,
+    /// World position of each foot's body (m).
+    pub foot_pos: Vec<[f64; 3]>,
+    /// Height of each foot's lowest point above the terrain under it (m; over a riser, the
+    /// step it is about to hit).
+    pub foot_clearance: Vec<f64>,
+    /// A body that `env.termination.penalise_only` excuses (a shank) touches the terrain: the
+    /// strict rule would have ended the episode here.
+    pub excused_touch: bool,
     /// The gait's expected stance indicator of each foot, `E[I_stance]` in `[0, 1]`.
     pub expected_stance: Vec<f64>,
     /// Gait phase φ ∈ [0, 1).
@@ -196,6 +204,19 @@ impl EnvState {
             velocity: base.yaw_frame_vel,
             command: self.task.command,
             foot_force: self.sim.foot_force_bw.clone(),
+            foot_pos: world
+                .index
+                .feet
+                .iter()
+                .map(|f| self.sim.data.xpos()[f.body])
+                .collect(),
+            foot_clearance: world
+                .index
+                .feet
+                .iter()
+                .map(|f| readout::foot_clearance(&self.sim.data, &f.geoms, world.terrain.field()))
+                .collect(),
+            excused_touch: self.sim.contacts.excused_touch,
             expected_stance,
             phase: gait.phase,
             phase_rate: gait.rate,
