@@ -105,10 +105,10 @@ enum Command {
     /// and foot contacts (PNG) and a video (GIF).
     ///
     /// One episode (under one perturbation of the robustness suite with `--perturb`, e.g.
-    /// `push_sideways=1.0`, a push at 5 s): `trajectory.csv` (a row per policy step: the base, the
-    /// command, the gait clock, each foot's force, contact, position and clearance over the terrain, a
-    /// flag for a touch the strict rule would end on, every joint's position and target), `velocity.png` (base velocity against
-    /// the command), `contacts.png` (foot contacts against the gait's expected stance), `video.gif`
+    /// `push_sideways=1.0`, a push at 5 s): `trajectory.csv` (a row per policy step: the base,
+    /// the command, the gait clock, each foot's force, contact, position and clearance over the
+    /// terrain, a flag for a touch the strict rule would end on, every joint's position and
+    /// target), `velocity.png` (base velocity against the command), `contacts.png` (foot contacts against the gait's expected stance), `video.gif`
     /// (640 × 360, MuJoCo's renderer, camera following the robot; an orange robot on a checker of
     /// 0.5 m squares, with its shadow; `--format mp4` writes `video.mp4` through `ffmpeg` where it
     /// is installed — no Rust crate encodes H.264 without building a C codec), `still.png` (its
