@@ -138,6 +138,12 @@ impl EnvConfig {
         if self.num_envs == 0 {
             return Err("env.num_envs must be ≥ 1".into());
         }
+        let gain = self.commands.heading_gain;
+        if !(gain >= 0.0 && gain.is_finite()) {
+            return Err(format!(
+                "env.commands.heading_gain must be ≥ 0 (got {gain})"
+            ));
+        }
         if self.decimation == 0 {
             return Err("env.decimation must be ≥ 1".into());
         }
@@ -295,6 +301,15 @@ pub struct CommandConfig {
     pub standing_fraction: f64,
     /// Commands with a planar speed below this are zeroed (legged_gym: 0.2 m/s).
     pub deadband: f64,
+    /// Commands hold a heading instead of a yaw rate (legged_gym's `heading_command`, its
+    /// rough-terrain default): each draw picks a heading in [−π, π) (a standing command holds
+    /// the current one), and every step the yaw-rate command is `heading_gain` × the heading
+    /// error, clipped to `ang_vel_yaw`; the policy reads the yaw rate as without. A pinned
+    /// command (evaluation, play) with no yaw rate holds the spawn heading: the robot is
+    /// steered straight, as an operator steers it.
+    pub heading: bool,
+    /// Yaw rate (rad/s) commanded per radian of heading error (legged_gym: 0.5).
+    pub heading_gain: f64,
 }
 
 impl Default for CommandConfig {
@@ -306,6 +321,8 @@ impl Default for CommandConfig {
             ang_vel_yaw: [-1.0, 1.0],
             standing_fraction: 0.1,
             deadband: 0.2,
+            heading: false,
+            heading_gain: 0.5,
         }
     }
 }

@@ -238,7 +238,7 @@ impl EnvState {
         self.sim.draw_episode(world, rng);
         let yaw = self.task.spawn(world, tile, rng);
         self.sim.place(world, self.task.spawn, yaw, rng);
-        self.task.start(world, rng);
+        self.task.start(world, yaw, rng);
         self.sensors.reset(world, self.task.spawn, rng);
         self.sim.sense(world);
         self.sensors

@@ -50,6 +50,11 @@ pub(super) struct Task {
     pub(super) pinned_command: Option<[f64; 3]>,
     /// A spawn heading (rad) that replaces every draw (play).
     pub(super) pinned_heading: Option<f64>,
+    /// The heading the yaw-rate command steers to (`env.commands.heading`).
+    heading_target: f64,
+    /// The yaw-rate command follows [`Self::heading_target`] (heading commands, and neither a
+    /// standing command nor a pinned yaw rate).
+    steered: bool,
     steps_to_resample: usize,
     pub(super) gait: GaitClock,
     /// Base velocity over the last gait cycle.
@@ -68,6 +73,8 @@ impl Task {
             command: [0.0; 3],
             pinned_command: None,
             pinned_heading: None,
+            heading_target: 0.0,
+            steered: false,
             steps_to_resample: 0,
             gait: GaitClock::new(GaitParams {
                 cycle_time: 1.0,
@@ -97,8 +104,8 @@ impl Task {
     }
 
     /// Draws the episode's gait (cycle time, swing ratio, starting phase) and first command,
-    /// and clears the running sums; after [`Self::spawn`] and the robot's placement.
-    pub(super) fn start(&mut self, world: &World, rng: &mut ChaCha8Rng) {
+    /// and clears the running sums; after [`Self::spawn`] and the robot's placement at `yaw`.
+    pub(super) fn start(&mut self, world: &World, yaw: f64, rng: &mut ChaCha8Rng) {
         let cfg = &world.cfg;
         let g = &cfg.gait;
         self.gait = GaitClock::new(GaitParams {
@@ -108,8 +115,7 @@ impl Task {
         self.gait.phase = rng.random::<f64>();
         self.velocity_window
             .reset((self.gait.params.cycle_time / world.dt).round() as usize);
-        let drawn = commands::sample(&cfg.commands, rng);
-        self.command = self.pinned_command.unwrap_or(drawn);
+        self.draw_command(world, yaw, rng);
         self.steps_to_resample = resample_steps(world);
         self.last_qd.iter_mut().for_each(|a| *a = 0.0);
         self.tally = EpisodeTally::new(world.max_steps);
@@ -128,6 +134,9 @@ impl Task {
         let base = &sim.base;
         let cfg = &world.cfg;
         let idx = &world.index;
+        if cfg.commands.heading && self.steered {
+            self.steer(&cfg.commands, base.rpy[2]);
+        }
         self.gait.advance(world.dt, &cfg.gait.leg_offsets);
         self.tally.step += 1;
         self.velocity_window.push(base.yaw_frame_vel);
@@ -224,8 +233,7 @@ impl Task {
 
         self.steps_to_resample -= 1;
         if self.steps_to_resample == 0 {
-            let drawn = commands::sample(&cfg.commands, rng);
-            self.command = self.pinned_command.unwrap_or(drawn);
+            self.draw_command(world, base.rpy[2], rng);
             self.steps_to_resample = resample_steps(world);
         }
         self.last_qd.copy_from_slice(&sim.qd);
@@ -234,6 +242,37 @@ impl Task {
             terminated,
             truncated,
         }
+    }
+
+    /// Draws the next command (the pinned one where set) and, under heading commands, its
+    /// heading (`yaw`, the robot's, for a standing or pinned command); the yaw rate follows.
+    fn draw_command(&mut self, world: &World, yaw: f64, rng: &mut ChaCha8Rng) {
+        let cfg = &world.cfg.commands;
+        let drawn = commands::sample(cfg, rng);
+        self.command = self.pinned_command.unwrap_or(drawn);
+        if cfg.heading {
+            // Drawn only under heading commands: without them the random stream is unchanged.
+            let heading = uniform(rng, [-std::f64::consts::PI, std::f64::consts::PI]);
+            let steered = self
+                .pinned_command
+                .map_or(drawn != [0.0; 3], |c| c[2] == 0.0);
+            self.heading_target = if self.pinned_command.is_none() && steered {
+                heading
+            } else {
+                yaw
+            };
+            self.steered = steered;
+            if steered {
+                self.steer(cfg, yaw);
+            }
+        }
+    }
+
+    /// Sets the yaw-rate command from the heading error at `yaw` (heading commands).
+    fn steer(&mut self, cfg: &crate::config::CommandConfig, yaw: f64) {
+        let error = wrap_angle(self.heading_target - yaw);
+        let [lo, hi] = cfg.ang_vel_yaw;
+        self.command[2] = (cfg.heading_gain * error).clamp(lo.min(hi), hi.max(lo));
     }
 
     /// The record of the episode that ended with `end`.
