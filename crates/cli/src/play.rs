@@ -253,6 +253,7 @@ pub fn run(args: &PlayArgs) -> Result<()> {
         &args.out.join("trajectory.csv"),
         &probes,
         &feet,
+        &cfg.env.termination.penalise_only,
         &joints,
         threshold,
         step_dt,
@@ -335,6 +336,7 @@ fn write_csv(
     path: &std::path::Path,
     probes: &[Probe],
     feet: &[String],
+    excused: &[String],
     joints: &[String],
     threshold: f64,
     dt: f64,
@@ -348,6 +350,9 @@ fn write_csv(
         ));
     }
     text.push_str(",excused_touch");
+    for b in excused {
+        text.push_str(&format!(",{b}_touch"));
+    }
     for j in joints {
         text.push_str(&format!(",q_{j},target_{j}"));
     }
@@ -365,6 +370,7 @@ fn write_csv(
             row.push(p.foot_clearance[f]);
         }
         row.push(f64::from(u8::from(p.excused_touch)));
+        row.extend(p.excused_touching.iter().map(|&t| f64::from(u8::from(t))));
         for (q, t) in p.q.iter().zip(&p.target) {
             row.extend([*q, *t]);
         }

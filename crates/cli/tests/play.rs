@@ -231,3 +231,41 @@ fn play_writes_an_mp4_where_ffmpeg_is_installed() {
         assert_eq!(err.trim().lines().count(), 1, "{err}");
     }
 }
+
+/// The built-in teacher on stairs, its heading held: its shanks touch step nosings (the
+/// teacher's own rule excuses them, `env.termination.penalise_only`), and `trajectory.csv` says
+/// which shank touched at each step; the strict rule's flag is their union.
+#[test]
+fn the_trajectory_names_the_shank_that_touched() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("stairs");
+    let o = dppo()
+        .args([
+            "play",
+            "--checkpoint",
+            "teacher",
+            "--terrain",
+            "stairs_up:6",
+        ])
+        .args(["--no-video", "--threads", "1", "--seed", "11"])
+        .args(["--set", "env.commands.heading=true", "--out"])
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let csv = std::fs::read_to_string(out.join("trajectory.csv")).unwrap();
+    let mut lines = csv.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let col = |name: &str| header.iter().position(|h| *h == name).unwrap();
+    let (any, l, r) = (
+        col("excused_touch"),
+        col("knee_pitch_l_link_touch"),
+        col("knee_pitch_r_link_touch"),
+    );
+    let rows: Vec<Vec<f64>> = lines
+        .map(|l| l.split(',').map(|v| v.parse().unwrap()).collect())
+        .collect();
+    let touches = rows.iter().filter(|v| v[any] == 1.0).count();
+    assert!(touches > 0, "no touch on the stairs");
+    assert!(rows.iter().all(|v| v[any] == v[l].max(v[r])));
+}

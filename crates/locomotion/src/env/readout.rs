@@ -209,6 +209,38 @@ pub fn contacts(
     }
 }
 
+/// Ids of the excused bodies ([`BodyRole::excused`]) that touch the terrain with more than
+/// `threshold` (N) now: which of them [`ContactSummary::excused_touch`] saw, for a trajectory
+/// log (not on the stepping path).
+pub fn excused_touching(
+    data: &Data,
+    index: &RobotIndex,
+    roles: &[BodyRole],
+    threshold: f64,
+) -> Vec<usize> {
+    let geom_body = data.model().geom_bodyid();
+    let mut out = Vec::new();
+    for (i, c) in data.contact().iter().enumerate() {
+        let other = if c.geom[0] as usize == index.terrain_geom {
+            c.geom[1]
+        } else if c.geom[1] as usize == index.terrain_geom {
+            c.geom[0]
+        } else {
+            continue;
+        };
+        if other < 0 {
+            continue;
+        }
+        let body = geom_body[other as usize] as usize;
+        let f = data.contact_force(i);
+        let mag = (f[0] * f[0] + f[1] * f[1] + f[2] * f[2]).sqrt();
+        if roles[body].excused && mag > threshold && !out.contains(&body) {
+            out.push(body);
+        }
+    }
+    out
+}
+
 /// Height of geom `g`'s lowest point (world z, m) in the current kinematics: exact for spheres,
 /// capsules and boxes; other shapes use the corners of their bounding box (an underestimate).
 pub fn geom_lowest_z(data: &Data, g: usize) -> f64 {

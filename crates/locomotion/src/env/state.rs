@@ -73,6 +73,8 @@ pub struct Probe {
     /// A body that `env.termination.penalise_only` excuses (a shank) touches the terrain: the
     /// strict rule would have ended the episode here.
     pub excused_touch: bool,
+    /// Which of them, in the order of `env.termination.penalise_only`.
+    pub excused_touching: Vec<bool>,
     /// The gait's expected stance indicator of each foot, `E[I_stance]` in `[0, 1]`.
     pub expected_stance: Vec<f64>,
     /// Gait phase φ ∈ [0, 1).
@@ -217,6 +219,21 @@ impl EnvState {
                 .map(|f| readout::foot_clearance(&self.sim.data, &f.geoms, world.terrain.field()))
                 .collect(),
             excused_touch: self.sim.contacts.excused_touch,
+            excused_touching: {
+                let touching = readout::excused_touching(
+                    &self.sim.data,
+                    &world.index,
+                    &world.roles,
+                    world.cfg.termination.contact_force,
+                );
+                world
+                    .cfg
+                    .termination
+                    .penalise_only
+                    .iter()
+                    .map(|name| touching.iter().any(|&b| world.body_names[b] == *name))
+                    .collect()
+            },
             expected_stance,
             phase: gait.phase,
             phase_rate: gait.rate,
