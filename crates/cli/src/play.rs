@@ -346,7 +346,7 @@ fn write_csv(
     );
     for f in feet {
         text.push_str(&format!(
-            ",{f}_force_bw,{f}_contact,{f}_expected_stance,{f}_x,{f}_y,{f}_z,{f}_clearance"
+            ",{f}_force_bw,{f}_contact,{f}_expected_stance,{f}_x,{f}_y,{f}_z,{f}_clearance,{f}_riser_ahead"
         ));
     }
     text.push_str(",excused_touch");
@@ -367,7 +367,7 @@ fn write_csv(
         for (f, (force, stance)) in p.foot_force.iter().zip(&p.expected_stance).enumerate() {
             row.extend([*force, f64::from(u8::from(*force > threshold)), *stance]);
             row.extend(p.foot_pos[f]);
-            row.push(p.foot_clearance[f]);
+            row.extend([p.foot_clearance[f], p.foot_riser_ahead[f]]);
         }
         row.push(f64::from(u8::from(p.excused_touch)));
         row.extend(p.excused_touching.iter().map(|&t| f64::from(u8::from(t))));

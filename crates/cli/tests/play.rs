@@ -268,4 +268,10 @@ fn the_trajectory_names_the_shank_that_touched() {
     let touches = rows.iter().filter(|v| v[any] == 1.0).count();
     assert!(touches > 0, "no touch on the stairs");
     assert!(rows.iter().all(|v| v[any] == v[l].max(v[r])));
+    // Going up stairs, a riser is always within reach ahead of some foot, never farther
+    // than the half metre read.
+    let riser = col("ankle_roll_l_link_riser_ahead");
+    let seen: Vec<f64> = rows.iter().map(|v| v[riser]).filter(|d| d.is_finite()).collect();
+    assert!(seen.len() > rows.len() / 4, "{} of {}", seen.len(), rows.len());
+    assert!(seen.iter().all(|d| (0.0..=0.5).contains(d)));
 }

@@ -209,6 +209,20 @@ pub fn contacts(
     }
 }
 
+/// Horizontal distance (m) from `xy` along the heading `yaw` to the first point where the
+/// terrain stands more than `rise` above the terrain at `xy` (the riser of the next step up),
+/// read every centimetre out to `reach`; `NaN` when there is none that near. For a trajectory
+/// log: where a foot stands relative to the step ahead of it.
+pub fn riser_ahead(field: &Heightfield, xy: [f64; 2], yaw: f64, rise: f64, reach: f64) -> f64 {
+    let base = field.height_at(xy[0], xy[1]);
+    let (s, c) = yaw.sin_cos();
+    let steps = (reach / 0.01).round() as usize;
+    (0..=steps)
+        .map(|k| k as f64 * 0.01)
+        .find(|d| field.height_at(xy[0] + d * c, xy[1] + d * s) > base + rise)
+        .unwrap_or(f64::NAN)
+}
+
 /// Ids of the excused bodies ([`BodyRole::excused`]) that touch the terrain with more than
 /// `threshold` (N) now: which of them [`ContactSummary::excused_touch`] saw, for a trajectory
 /// log (not on the stepping path).

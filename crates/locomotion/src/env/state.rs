@@ -70,6 +70,9 @@ pub struct Probe {
     /// Height of each foot's lowest point above the terrain under it (m; over a riser, the
     /// step it is about to hit).
     pub foot_clearance: Vec<f64>,
+    /// Distance (m) from each foot along the base's heading to the riser of the next step up
+    /// (terrain 3 cm above the foot's), `NaN` beyond 0.5 m.
+    pub foot_riser_ahead: Vec<f64>,
     /// A body that `env.termination.penalise_only` excuses (a shank) touches the terrain: the
     /// strict rule would have ended the episode here.
     pub excused_touch: bool,
@@ -217,6 +220,21 @@ impl EnvState {
                 .feet
                 .iter()
                 .map(|f| readout::foot_clearance(&self.sim.data, &f.geoms, world.terrain.field()))
+                .collect(),
+            foot_riser_ahead: world
+                .index
+                .feet
+                .iter()
+                .map(|f| {
+                    let p = self.sim.data.xpos()[f.body];
+                    readout::riser_ahead(
+                        world.terrain.field(),
+                        [p[0], p[1]],
+                        base.rpy[2],
+                        0.03,
+                        0.5,
+                    )
+                })
                 .collect(),
             excused_touch: self.sim.contacts.excused_touch,
             excused_touching: {
