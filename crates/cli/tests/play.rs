@@ -271,7 +271,16 @@ fn the_trajectory_names_the_shank_that_touched() {
     // Going up stairs, a riser is always within reach ahead of some foot, never farther
     // than the half metre read.
     let riser = col("ankle_roll_l_link_riser_ahead");
-    let seen: Vec<f64> = rows.iter().map(|v| v[riser]).filter(|d| d.is_finite()).collect();
-    assert!(seen.len() > rows.len() / 4, "{} of {}", seen.len(), rows.len());
+    let seen: Vec<f64> = rows
+        .iter()
+        .map(|v| v[riser])
+        .filter(|d| d.is_finite())
+        .collect();
+    assert!(
+        seen.len() > rows.len() / 4,
+        "{} of {}",
+        seen.len(),
+        rows.len()
+    );
     assert!(seen.iter().all(|d| (0.0..=0.5).contains(d)));
 }
