@@ -164,6 +164,31 @@ pub struct ContactSummary {
     pub excused_touch: bool,
 }
 
+/// `(contact index, robot body id)` of every contact between the robot and the terrain.
+fn terrain_contacts<'d>(
+    data: &'d Data,
+    index: &RobotIndex,
+) -> impl Iterator<Item = (usize, usize)> + 'd {
+    let terrain = index.terrain_geom;
+    let geom_body = data.model().geom_bodyid();
+    data.contact().iter().enumerate().filter_map(move |(i, c)| {
+        let other = if c.geom[0] as usize == terrain {
+            c.geom[1]
+        } else if c.geom[1] as usize == terrain {
+            c.geom[0]
+        } else {
+            return None;
+        };
+        (other >= 0).then(|| (i, geom_body[other as usize] as usize))
+    })
+}
+
+/// Magnitude (N) of contact `i`'s force.
+fn force_magnitude(data: &Data, i: usize) -> f64 {
+    let f = data.contact_force(i);
+    (f[0] * f[0] + f[1] * f[1] + f[2] * f[2]).sqrt()
+}
+
 /// Sums terrain contact forces per foot and checks forbidden contacts.
 pub fn contacts(
     data: &Data,
@@ -176,29 +201,17 @@ pub fn contacts(
     out.terminating = None;
     out.penalised = 0;
     out.excused_touch = false;
-    let geom_body = data.model().geom_bodyid();
-    for (i, c) in data.contact().iter().enumerate() {
-        let other = if c.geom[0] as usize == index.terrain_geom {
-            c.geom[1]
-        } else if c.geom[1] as usize == index.terrain_geom {
-            c.geom[0]
-        } else {
-            continue;
-        };
-        if other < 0 {
-            continue;
-        }
-        let role = roles[geom_body[other as usize] as usize];
+    for (i, body) in terrain_contacts(data, index) {
+        let role = roles[body];
         if role == BodyRole::default() {
             continue;
         }
-        let f = data.contact_force(i);
-        let mag = (f[0] * f[0] + f[1] * f[1] + f[2] * f[2]).sqrt();
+        let mag = force_magnitude(data, i);
         if let Some(foot) = role.foot {
             out.foot_force[foot] += mag;
         }
         if role.terminates && mag > threshold && out.terminating.is_none() {
-            out.terminating = Some(geom_body[other as usize] as usize);
+            out.terminating = Some(body);
         }
         if role.penalised && mag > threshold {
             out.penalised += 1;
@@ -232,23 +245,9 @@ pub fn excused_touching(
     roles: &[BodyRole],
     threshold: f64,
 ) -> Vec<usize> {
-    let geom_body = data.model().geom_bodyid();
     let mut out = Vec::new();
-    for (i, c) in data.contact().iter().enumerate() {
-        let other = if c.geom[0] as usize == index.terrain_geom {
-            c.geom[1]
-        } else if c.geom[1] as usize == index.terrain_geom {
-            c.geom[0]
-        } else {
-            continue;
-        };
-        if other < 0 {
-            continue;
-        }
-        let body = geom_body[other as usize] as usize;
-        let f = data.contact_force(i);
-        let mag = (f[0] * f[0] + f[1] * f[1] + f[2] * f[2]).sqrt();
-        if roles[body].excused && mag > threshold && !out.contains(&body) {
+    for (i, body) in terrain_contacts(data, index) {
+        if roles[body].excused && force_magnitude(data, i) > threshold && !out.contains(&body) {
             out.push(body);
         }
     }
