@@ -373,7 +373,7 @@ mod tests {
             let path = root.join("recipes").join(format!("{name}.toml"));
             Config::load(Some(&path), &[]).unwrap_or_else(|e| panic!("{e:#}"));
         }
-        for name in ["teacher", "student"] {
+        for name in ["teacher", "student", "teacher-robust"] {
             let path = root.join("checkpoints").join(name).join("config.toml");
             let text = std::fs::read_to_string(&path).unwrap();
             Config::from_toml_str(&text).unwrap_or_else(|e| panic!("{}: {e:#}", path.display()));
