@@ -84,7 +84,7 @@ pub fn line_chart(
     register();
     let finite = |&&(x, y): &&(f64, f64)| x.is_finite() && y.is_finite();
     let ((x0, x1), (y0, y1)) = fitted(series.iter().flat_map(|s| s.points.iter().copied()));
-    let draw = || -> std::result::Result<(), Box<dyn std::error::Error>> {
+    let draw = || -> DrawResult<()> {
         let root = BitMapBackend::new(path, CHART_SIZE).into_drawing_area();
         root.fill(&WHITE)?;
         let mut chart = axes(&root, title, x_label, y_label, (x0, x1), (y0, y1))?;
@@ -164,7 +164,7 @@ pub fn band_chart(
             .flat_map(|p| [(p.0, p.1), (p.0, p.3)])
             .chain(lines.iter().flat_map(|s| s.points.iter().copied())),
     );
-    let draw = || -> std::result::Result<(), Box<dyn std::error::Error>> {
+    let draw = || -> DrawResult<()> {
         let root = BitMapBackend::new(path, CHART_SIZE).into_drawing_area();
         root.fill(&WHITE)?;
         let mut chart = axes(&root, title, x_label, y_label, (x0, x1), (y0, y1))?;
@@ -246,7 +246,7 @@ pub fn bar_grid(
     let columns = columns.max(1);
     let rows = panels.len().div_ceil(columns).max(1);
     let (w, h) = (300 * columns as u32, 110 + 220 * rows as u32);
-    let draw = || -> std::result::Result<(), Box<dyn std::error::Error>> {
+    let draw = || -> DrawResult<()> {
         let root = BitMapBackend::new(path, (w, h)).into_drawing_area();
         root.fill(&WHITE)?;
         let (head, grid) = root.split_vertically(110);
