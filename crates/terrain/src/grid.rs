@@ -23,7 +23,15 @@ pub struct Heightfield {
     inv_scale: f64,
     min_height: f64,
     max_height: f64,
+    /// Highest corner of each block of [`BLOCK`] × [`BLOCK`] cells, x fastest: a ray cast skips
+    /// the surface tests of every cell of a block it passes above.
+    block_max: Vec<f64>,
+    /// Blocks along x.
+    blocks_x: usize,
 }
+
+/// Cells per side of the blocks whose highest corner [`Heightfield::block_max`] holds.
+pub(crate) const BLOCK: usize = 8;
 
 impl std::fmt::Debug for Heightfield {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
@@ -70,6 +78,7 @@ impl Heightfield {
             .fold((f32::INFINITY, f32::NEG_INFINITY), |(lo, hi), &h| {
                 (lo.min(h), hi.max(h))
             });
+        let (block_max, blocks_x) = block_maxima(&heights, nx, ny);
         Ok(Self {
             heights,
             nx,
@@ -78,7 +87,16 @@ impl Heightfield {
             inv_scale: 1.0 / horizontal_scale,
             min_height: f64::from(min),
             max_height: f64::from(max),
+            block_max,
+            blocks_x,
         })
+    }
+
+    /// Highest corner of any cell in block `[bx, by]` (cells `BLOCK · bx ..` along x, likewise
+    /// y): no point of those cells' surface is higher.
+    #[inline(always)]
+    pub(crate) fn block_max(&self, bx: usize, by: usize) -> f64 {
+        self.block_max[by * self.blocks_x + bx]
     }
 
     /// Heights (m), `heights[iy * nx + ix]`.
@@ -179,6 +197,27 @@ impl Heightfield {
             h11: h(row + self.nx + 1),
         }
     }
+}
+
+/// The highest vertex of each block of `BLOCK × BLOCK` cells (the vertices on its edges
+/// included, as its cells' corners), and the number of blocks along x.
+fn block_maxima(heights: &[f32], nx: usize, ny: usize) -> (Vec<f64>, usize) {
+    let blocks = |n: usize| (n - 1).div_ceil(BLOCK);
+    let (bx_n, by_n) = (blocks(nx), blocks(ny));
+    let mut out = vec![f64::NEG_INFINITY; bx_n * by_n];
+    for by in 0..by_n {
+        for bx in 0..bx_n {
+            let mut hi = f32::NEG_INFINITY;
+            for iy in by * BLOCK..=((by + 1) * BLOCK).min(ny - 1) {
+                let row = &heights[iy * nx..(iy + 1) * nx];
+                for &h in &row[bx * BLOCK..=((bx + 1) * BLOCK).min(nx - 1)] {
+                    hi = hi.max(h);
+                }
+            }
+            out[by * bx_n + bx] = f64::from(hi);
+        }
+    }
+    (out, bx_n)
 }
 
 /// One grid cell's corner heights, `hUV` at cell coordinates `(u, v) ∈ {0, 1}²`.
