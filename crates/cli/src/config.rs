@@ -220,6 +220,48 @@ impl Config {
         Ok(())
     }
 
+    /// Every checkpoint restarts every env from a seed (that is what makes `--resume` exact:
+    /// a checkpoint holds no env state), so checkpoints closer together than an episode would
+    /// cut every episode there: no robot would live long enough to be pushed, to climb the far
+    /// end of its tile or to be promoted by the curriculum. Refused before a training starts or
+    /// goes on (every stage of the schedule), naming the interval needed, unless the run ends
+    /// by its first checkpoint; a config that only evaluates or plays a policy is not held to it.
+    pub(crate) fn check_restart_period(&self) -> Result<()> {
+        self.stage_restart_period()?;
+        for e in &self.schedule {
+            self.stage_at(e.at)?.stage_restart_period()?;
+        }
+        Ok(())
+    }
+
+    /// [`Self::check_restart_period`] for this stage's keys alone.
+    fn stage_restart_period(&self) -> Result<()> {
+        let (episode, what) = match self.task {
+            Task::Humanoid => (
+                self.env.max_episode_steps(),
+                format!("env.episode_length_s = {} s", self.env.episode_length_s),
+            ),
+            Task::PitJumper => (
+                dppo_rl::tasks::pit_jumper::EPISODE_STEPS,
+                "the pit-jumper's".to_string(),
+            ),
+        };
+        let steps = self.train.num_steps_per_env.max(1);
+        let between = self.runner.save_interval as usize * steps;
+        // A run that ends by its first checkpoint restarts nothing on the way.
+        let restarts = self.runner.iterations > self.runner.save_interval;
+        if restarts && between < episode {
+            bail!(
+                "invalid config: runner.save_interval = {} checkpoints every {between} env steps, \
+                 fewer than an episode ({what}: {episode} steps), and every checkpoint restarts \
+                 the envs, so every episode would be cut there; set runner.save_interval ≥ {}",
+                self.runner.save_interval,
+                episode.div_ceil(steps)
+            );
+        }
+        Ok(())
+    }
+
     /// Parses a whole config (a run folder's `config.toml`); unknown keys are errors.
     pub fn from_toml_str(text: &str) -> Result<Self> {
         toml::from_str(text).map_err(|e| anyhow::anyhow!("{}", one_line(&e.to_string())))
@@ -412,6 +454,52 @@ mod tests {
             recipe.stage_at(4349).unwrap().env.rewards.tracking_weights,
             [1.0, 0.5, 0.5]
         );
+    }
+
+    #[test]
+    fn checkpoints_closer_than_an_episode_are_refused_for_training() {
+        let load = |sets: &[&str]| {
+            let sets: Vec<String> = sets.iter().map(|s| s.to_string()).collect();
+            Config::load(None, &sets).unwrap()
+        };
+        // It loads (to evaluate or play with), but does not train: 10 × 24 steps < 1000.
+        let c = load(&["runner.save_interval=10"]);
+        let err = c.check_restart_period().unwrap_err().to_string();
+        assert!(
+            err.contains("runner.save_interval = 10 checkpoints every 240 env steps")
+                && err.contains("20 s: 1000 steps")
+                && err.ends_with("set runner.save_interval ≥ 42"),
+            "{err}"
+        );
+        load(&["runner.save_interval=42"])
+            .check_restart_period()
+            .unwrap();
+        // Episodes as long as the period between checkpoints, or a run that ends by the first.
+        load(&["runner.save_interval=10", "env.episode_length_s=4.8"])
+            .check_restart_period()
+            .unwrap();
+        load(&["runner.save_interval=10", "runner.iterations=10"])
+            .check_restart_period()
+            .unwrap();
+        // Fewer steps per iteration count too.
+        let c = load(&["train.num_steps_per_env=8"]);
+        assert!(c.check_restart_period().is_err());
+        // So does a later stage that lengthens the episodes.
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("c.toml");
+        std::fs::write(
+            &p,
+            "[env]\nepisode_length_s = 4.8\n[runner]\nsave_interval = 10\n\
+             [[schedule]]\nat = 20\nset.env.episode_length_s = 20.0\n",
+        )
+        .unwrap();
+        let c = Config::load(Some(&p), &[]).unwrap();
+        let err = c.check_restart_period().unwrap_err().to_string();
+        assert!(err.contains("20 s"), "{err}");
+        // The pit-jumper's 160-step episodes against its 10 × 32 steps.
+        Config::defaults(Task::PitJumper)
+            .check_restart_period()
+            .unwrap();
     }
 
     #[test]

@@ -13,7 +13,8 @@ use std::process::{Command, Output};
 
 use common::dppo;
 
-/// A tiny run's options: `envs` envs in all, 8 steps, a checkpoint every 2 iterations.
+/// A tiny run's options: `envs` envs in all, 8 steps, a checkpoint every 2 iterations (which
+/// restarts the envs, so episodes last no longer: 16 steps).
 fn tiny(envs: &str, iterations: &str) -> Vec<String> {
     [
         "train",
@@ -31,6 +32,8 @@ fn tiny(envs: &str, iterations: &str) -> Vec<String> {
         "runner.eval_interval=0",
         "--set",
         "train.num_steps_per_env=8",
+        "--set",
+        "env.episode_length_s=0.32",
     ]
     .map(String::from)
     .to_vec()

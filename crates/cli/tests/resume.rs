@@ -18,7 +18,9 @@ fn train(out: &Path, args: &[&str]) -> Output {
         .unwrap()
 }
 
-const START: [&str; 8] = [
+/// Episodes of 8 steps: every checkpoint (here every 8 steps) restarts the envs, and a config
+/// whose episodes outlast that is refused.
+const START: [&str; 10] = [
     "--envs",
     "4",
     "--iterations",
@@ -27,6 +29,8 @@ const START: [&str; 8] = [
     "runner.save_interval=1",
     "--set",
     "train.num_steps_per_env=8",
+    "--set",
+    "env.episode_length_s=0.16",
 ];
 
 fn stderr(o: &Output) -> String {
@@ -175,6 +179,7 @@ fn init_from_starts_a_new_run_from_a_checkpoint_with_its_own_config() {
         .arg("--out")
         .arg(&next)
         .args(["--envs", "4", "--set", "train.num_steps_per_env=8"])
+        .args(["--set", "env.episode_length_s=0.16"])
         .args(["--set", "train.ppo.entropy_coef=0.002"])
         .output()
         .unwrap();
@@ -203,6 +208,8 @@ fn init_from_starts_a_new_run_from_a_checkpoint_with_its_own_config() {
             "4",
             "--set",
             "train.num_steps_per_env=8",
+            "--set",
+            "env.episode_length_s=0.16",
         ],
     );
     assert!(!o.status.success());
@@ -267,6 +274,8 @@ fn a_student_reading_the_elevation_map_resumes_bit_for_bit() {
                 "runner.eval_interval=0",
                 "--set",
                 "train.num_steps_per_env=8",
+                "--set",
+                "env.episode_length_s=0.32",
             ],
         );
         assert!(o.status.success(), "{}", stderr(&o));

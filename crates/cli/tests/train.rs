@@ -10,8 +10,9 @@ fn dppo() -> Command {
 }
 
 // With mirror augmentation on, so that the resume check covers the symmetric normaliser and
-// the augmented update too.
-const SMALL: [&str; 12] = [
+// the augmented update too. Episodes of 16 steps: no longer than the 16 steps between two
+// checkpoints, each of which restarts the envs.
+const SMALL: [&str; 14] = [
     "--envs",
     "4",
     "--iterations",
@@ -24,6 +25,8 @@ const SMALL: [&str; 12] = [
     "train.num_steps_per_env=8",
     "--set",
     "train.ppo.mirror_augmentation=true",
+    "--set",
+    "env.episode_length_s=0.32",
 ];
 
 fn train(out: &Path, extra: &[&str]) -> std::process::Output {
@@ -143,6 +146,28 @@ fn bad_input_is_a_one_line_error() {
     }
 }
 
+/// Every checkpoint restarts the envs, so a training whose checkpoints come closer together
+/// than an episode would cut every episode: refused before it starts, leaving no folder.
+#[test]
+fn checkpoints_closer_than_an_episode_are_refused_before_training() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = dir.path().join("run");
+    let o = dppo()
+        .args(["train", "--envs", "4", "--iterations", "20", "--out"])
+        .arg(&run)
+        .args(["--set", "runner.save_interval=10"])
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(err.trim().lines().count(), 1, "{err}");
+    assert!(
+        err.contains("runner.save_interval = 10") && err.contains("≥ 42"),
+        "{err}"
+    );
+    assert!(!run.exists(), "a refused run leaves no folder");
+}
+
 /// A student whose observations mean something else than its teacher's — the scan grid's
 /// spacing, an observation scale; the group widths alone would pass — is refused before it
 /// trains, naming the key; a noisier world than the teacher's is a student's to have.
@@ -211,7 +236,8 @@ fn a_run_remembers_its_robot() {
                 "--set",
                 "runner.eval_interval=0",
             ])
-            .args(["--set", "train.num_steps_per_env=8", "--out"])
+            .args(["--set", "train.num_steps_per_env=8"])
+            .args(["--set", "env.episode_length_s=0.16", "--out"])
             .arg(out)
             .args(extra)
             .output()
@@ -311,6 +337,8 @@ fn a_run_folder_is_locked_while_a_training_writes_it() {
             "runner.save_interval=1",
             "--set",
             "runner.eval_interval=0",
+            "--set",
+            "env.episode_length_s=0.48",
         ])
         .arg("--out")
         .arg(&run)

@@ -96,14 +96,6 @@ pub fn run(args: &TrainArgs) -> Result<()> {
     let root = comm.rank() == 0;
     let out = &args.out;
     let has_run = !checkpoints(out)?.is_empty();
-    std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
-    // Held by rank 0 until the training returns: no second run interleaves its files with
-    // this one's.
-    let _lock = if root {
-        Some(RunLock::acquire(out)?)
-    } else {
-        None
-    };
     let resume = args.resume || (args.resume_or_start && has_run);
     if resume && !has_run {
         bail!("--resume: no checkpoint in {}", out.display());
@@ -128,6 +120,16 @@ pub fn run(args: &TrainArgs) -> Result<()> {
         ),
         _ => {}
     }
+    cfg.check_restart_period()?;
+    // A refused config leaves no folder behind.
+    std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
+    // Held by rank 0 until the training returns: no second run interleaves its files with
+    // this one's.
+    let _lock = if root {
+        Some(RunLock::acquire(out)?)
+    } else {
+        None
+    };
     if comm.size() > 1 {
         check_ranks(&*comm, &cfg)?;
     }
