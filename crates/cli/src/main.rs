@@ -66,7 +66,10 @@ enum Command {
     /// tracking error; a checkpoint every `runner.save_interval` iterations and at the end
     /// (`model_N.safetensors` weights that PyTorch's `safetensors` loads,
     /// `model_N.optim.safetensors`, `model_N.json` sidecar, `model_N.curriculum.json`), each
-    /// written to a temporary file and renamed. `--resume` continues from the newest checkpoint;
+    /// written to a temporary file and renamed. Each checkpoint restarts every env from a seed
+    /// (which is what makes a resume exact), so `runner.save_interval × train.num_steps_per_env`
+    /// must cover an episode (`env.episode_length_s`): a training where it does not is refused
+    /// before it starts, unless it ends by its first checkpoint. `--resume` continues from the newest checkpoint;
     /// `--iterations` is the run's total, so the same command with `--resume` finishes the same
     /// run, bit-identical to a run that never stopped (the products sum in a fixed order
     /// whatever the CPU's caches and vector width; docs/ARCHITECTURE.md). A `[[schedule]]` in the
