@@ -84,9 +84,10 @@ pub fn run(args: &PipelineArgs) -> Result<()> {
         bail!("--play-seconds must be > 0 (got {})", args.play_seconds);
     }
     let out = &args.out;
-    std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
     let stem = resolve_checkpoint(&args.checkpoint)?;
     let stem = std::path::absolute(&stem).unwrap_or(stem);
+    check_continuation(&stem, args.iterations)?;
+    std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
     check_same_settings(args, &stem)?;
     let mut steps = Steps::new(out, args.threads)?;
     println!(
@@ -287,6 +288,29 @@ fn shell_word(w: &str) -> String {
 
 /// Copies the checkpoint `stem` (its files and its run's `config.toml`) into `dir` unless `dir`
 /// already holds a run; returns the checkpoint's iteration, where the continuation starts.
+/// Refuses, before anything runs, a checkpoint whose run cannot go on `iterations` more as
+/// the training step would (its config's checkpoints closer together than an episode).
+fn check_continuation(stem: &Path, iterations: u64) -> Result<()> {
+    let config = stem
+        .parent()
+        .unwrap_or(Path::new("."))
+        .join(crate::run_dir::CONFIG_FILE);
+    let Ok(text) = std::fs::read_to_string(&config) else {
+        return Ok(()); // `seed_run` names the missing file.
+    };
+    let mut cfg = crate::config::Config::from_toml_str(&text)
+        .with_context(|| format!("{}", config.display()))?;
+    let meta = dppo_rl::checkpoint::read_meta(stem)
+        .with_context(|| format!("cannot read {}", stem.display()))?;
+    cfg.runner.iterations = meta.iteration + iterations;
+    cfg.check_restart_period().with_context(|| {
+        format!(
+            "{}: its run cannot be continued by the pipeline's training step",
+            stem.display()
+        )
+    })
+}
+
 fn seed_run(stem: &Path, dir: &Path) -> Result<u64> {
     let meta = dppo_rl::checkpoint::read_meta(stem)
         .with_context(|| format!("cannot read {}", stem.display()))?;

@@ -248,3 +248,49 @@ fn a_name_that_is_not_a_built_in_stays_a_path() {
         "{err}"
     );
 }
+
+/// A checkpoint whose run checkpointed closer together than an episode (each checkpoint
+/// restarts the envs) cannot be trained on: refused before the pipeline evaluates anything.
+#[test]
+fn a_run_that_cannot_go_on_is_refused_before_the_pipeline_starts() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = dir.path().join("run");
+    // One iteration with a checkpoint every iteration: it ends by its first checkpoint.
+    let o = dppo()
+        .args([
+            "train",
+            "--envs",
+            "4",
+            "--iterations",
+            "1",
+            "--threads",
+            "1",
+        ])
+        .args([
+            "--set",
+            "runner.save_interval=1",
+            "--set",
+            "runner.eval_interval=0",
+        ])
+        .args(["--set", "train.num_steps_per_env=8", "--out"])
+        .arg(&run)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let out = dir.path().join("pipeline");
+    let o = dppo_in(&dir.path().join("cache"))
+        .args(["pipeline", "--iterations", "3", "--checkpoint"])
+        .arg(run.join("model_1"))
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(err.trim().lines().count(), 1, "{err}");
+    assert!(
+        err.contains("cannot be continued") && err.contains("runner.save_interval = 1"),
+        "{err}"
+    );
+    assert!(!out.exists(), "nothing was run");
+}
