@@ -256,27 +256,7 @@ fn a_run_that_cannot_go_on_is_refused_before_the_pipeline_starts() {
     let dir = tempfile::tempdir().unwrap();
     let run = dir.path().join("run");
     // One iteration with a checkpoint every iteration: it ends by its first checkpoint.
-    let o = dppo()
-        .args([
-            "train",
-            "--envs",
-            "4",
-            "--iterations",
-            "1",
-            "--threads",
-            "1",
-        ])
-        .args([
-            "--set",
-            "runner.save_interval=1",
-            "--set",
-            "runner.eval_interval=0",
-        ])
-        .args(["--set", "train.num_steps_per_env=8", "--out"])
-        .arg(&run)
-        .output()
-        .unwrap();
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    common::tiny_run_with(&run, &["runner.save_interval=1"]);
     let out = dir.path().join("pipeline");
     let o = dppo_in(&dir.path().join("cache"))
         .args(["pipeline", "--iterations", "3", "--checkpoint"])

@@ -278,38 +278,17 @@ mod tests {
             origin: [origin[0] * inv, origin[1] * inv, origin[2]],
             dir: [dir[0] * inv, dir[1] * inv, dir[2]],
         };
-        let (mut t, t_end) = field.clip(&ray, max_dist)?;
-        let start = ray.at(t);
-        let last = [field.nx() - 2, field.ny() - 2];
-        let mut cell: [usize; 2] =
-            std::array::from_fn(|k| (start[k].max(0.0) as usize).min(last[k]));
-        let mut next = [f64::INFINITY; 2];
-        let mut delta = [f64::INFINITY; 2];
-        for k in 0..2 {
-            let d = ray.dir[k];
-            if d != 0.0 {
-                let boundary = cell[k] as f64 + if d > 0.0 { 1.0 } else { 0.0 };
-                next[k] = t + (boundary - start[k]) / d;
-                delta[k] = 1.0 / d.abs();
-            }
-        }
+        let (t, t_end) = field.clip(&ray, max_dist)?;
+        let mut walk = Walk::new(field, &ray, t);
         loop {
-            let t_out = next[0].min(next[1]).min(t_end);
-            if let Some(hit) = field.hit_in_cell(&ray, cell, t, t_out) {
+            let t_out = walk.next[0].min(walk.next[1]).min(t_end);
+            if let Some(hit) = field.hit_in_cell(&ray, walk.cell, walk.t, t_out) {
                 return Some(hit);
             }
             if t_out >= t_end {
                 return None;
             }
-            let k = if next[0] < next[1] { 0 } else { 1 };
-            let step = if ray.dir[k] > 0.0 {
-                cell[k].checked_add(1)
-            } else {
-                cell[k].checked_sub(1)
-            };
-            cell[k] = step.filter(|&c| c <= last[k])?;
-            next[k] += delta[k];
-            t = t_out;
+            walk.step(t_out)?;
         }
     }
 

@@ -11,16 +11,25 @@ pub fn dppo() -> Command {
 
 /// A one-iteration training run of 4 envs × 8 steps into `out`: a fresh checkpoint to run.
 pub fn tiny_run(out: &Path) {
-    let o = dppo()
-        .args([
-            "train",
-            "--envs",
-            "4",
-            "--iterations",
-            "1",
-            "--threads",
-            "2",
-        ])
+    tiny_run_with(out, &[]);
+}
+
+/// [`tiny_run`] with config keys set (`KEY=VALUE`, as `--set` takes them).
+pub fn tiny_run_with(out: &Path, sets: &[&str]) {
+    let mut cmd = dppo();
+    cmd.args([
+        "train",
+        "--envs",
+        "4",
+        "--iterations",
+        "1",
+        "--threads",
+        "2",
+    ]);
+    for s in sets {
+        cmd.args(["--set", s]);
+    }
+    let o = cmd
         .args(["--set", "train.num_steps_per_env=8", "--out"])
         .arg(out)
         .output()
