@@ -137,10 +137,10 @@ impl Heightfield {
     /// reaches (the same additions in the same order per axis: only the interleaving of the two
     /// axes is worked out at once, and it follows from comparing their boundary times).
     fn skip_block(&self, ray: &Ray, walk: &mut Walk, [bx, by]: [usize; 2], t_end: f64) -> Skip {
-        // Per axis: the boundary times from now on (`times[k][j]`: the j-th boundary the walk
-        // would cross), and how many crossings it takes to leave the block (the last leaves).
-        let mut times = [[f64::INFINITY; BLOCK + 1]; 2];
+        // Per axis: how many boundary crossings it takes to leave the block, and the t of the
+        // last of them (infinite for an axis the ray does not move along).
         let mut steps = [0; 2];
+        let mut edge = [f64::INFINITY; 2];
         for (k, b) in [bx, by].into_iter().enumerate() {
             if walk.delta[k].is_finite() {
                 steps[k] = if walk.up[k] {
@@ -148,23 +148,15 @@ impl Heightfield {
                 } else {
                     walk.cell[k] + 1 - b * BLOCK
                 };
-                let mut t = walk.next[k];
-                for slot in &mut times[k][..=steps[k]] {
-                    *slot = t;
-                    t += walk.delta[k];
+                edge[k] = walk.next[k];
+                for _ in 1..steps[k] {
+                    edge[k] += walk.delta[k];
                 }
             }
         }
-        let edge = |k: usize| {
-            if steps[k] == 0 {
-                f64::INFINITY
-            } else {
-                times[k][steps[k] - 1]
-            }
-        };
         // The walk steps along x while x's boundary comes strictly first.
-        let out = if edge(0) < edge(1) { 0 } else { 1 };
-        let exit = edge(out);
+        let out = if edge[0] < edge[1] { 0 } else { 1 };
+        let exit = edge[out];
         // The ray's height is monotonic in t (in floating point too), so its lowest point over
         // these cells is where the walk enters them (rising) or where it stops (falling).
         let (oz, dz) = (ray.origin[2], ray.dir[2]);
@@ -177,12 +169,15 @@ impl Heightfield {
         }
         // Crossings of the other axis before the exit: ties go to y, as in `Walk::step`.
         let other = 1 - out;
-        let crossed = times[other][..steps[other]]
-            .iter()
-            .take_while(|&&t| if other == 1 { t <= exit } else { t < exit })
-            .count();
+        let first = |t: f64| if other == 1 { t <= exit } else { t < exit };
+        let (mut crossed, mut next) = (0, walk.next[other]);
+        while crossed < steps[other] && first(next) {
+            next += walk.delta[other];
+            crossed += 1;
+        }
+        walk.next[other] = next;
+        walk.next[out] = exit + walk.delta[out];
         for (k, n) in [(other, crossed), (out, steps[out])] {
-            walk.next[k] = times[k][n];
             let cell = if walk.up[k] {
                 walk.cell[k].checked_add(n)
             } else {
