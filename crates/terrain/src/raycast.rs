@@ -8,10 +8,10 @@
 //!
 //! Most of a camera ray's cells lie well below it: where the ray passes above the highest corner
 //! of a whole block of cells ([`BLOCK`] × [`BLOCK`]), the walk leaves the block in one go, with
-//! no test and no per-cell branch (a depth frame's rays cost about a quarter less). It makes the
-//! same additions per axis as stepping cell by cell, so the walk after the block and the hits
-//! are the same to the bit (a test below holds that): training through the camera gives the
-//! same weights as before.
+//! no test and no per-cell branch (camera rays over the default terrain take about a third of
+//! the cell-by-cell time; docs/BENCHMARKS.md). It makes the same additions per axis as stepping
+//! cell by cell, so the walk after the block and the hits are the same to the bit (a test below
+//! holds that): training through the camera gives the same weights as before.
 
 use crate::grid::{BLOCK, Cell, Heightfield};
 
