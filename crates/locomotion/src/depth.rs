@@ -4,8 +4,9 @@
 //! robot's pose — optionally with a per-frame localisation error (`pose_position_std`,
 //! `pose_yaw_std`), as a robot places it with its estimated pose.
 //!
-//! **Rays.** The robot's own links are hit with MuJoCo's `mj_multiRay` (static geoms left out);
-//! the terrain with the heightfield's grid traversal ([`dppo_terrain::Heightfield::raycast`], the
+//! **Rays.** The robot's own links are hit with MuJoCo's `mj_multiRay` (static geoms left out)
+//! when the self-occlusion filter is off (with it on, every pixel they could hit is masked); the
+//! terrain with the heightfield's grid traversal ([`dppo_terrain::Heightfield::raycast`], the
 //! same triangulated surface MuJoCo collides with). Measured on the default terrain (`dppo bench
 //! perception`): MuJoCo's own heightfield ray test took 340 ms for a 64 × 48 frame, about 0.1 ms
 //! per ray, because it does not walk the grid; the traversal costs microseconds per ray.
@@ -149,15 +150,21 @@ impl DepthCamera {
         if filter {
             occluded = self.mark_links(data, origin, axes);
         }
-        let (geoms, dist) = data.multi_ray(
-            &origin,
-            &self.rays,
-            None,
-            false,
-            Some(self.body),
-            self.cfg.max_range,
-            None,
-        );
+        // A ray that hits a link ends inside the link's bounding box, so its pixel lies inside
+        // the box's projection and is masked: with the filter on, the robot's own rays could
+        // only find pixels already dropped (`tests/depth.rs`), and casting them took about a sixth
+        // of an evaluation through the robot's camera.
+        let robot_hits = (!filter).then(|| {
+            data.multi_ray(
+                &origin,
+                &self.rays,
+                None,
+                false,
+                Some(self.body),
+                self.cfg.max_range,
+                None,
+            )
+        });
         let model = data.model();
         // The pose the robot believes it has: the true one with the localisation error.
         let (dp, dyaw) = self.pose_error();
@@ -175,11 +182,15 @@ impl DepthCamera {
             occluded,
             ..Default::default()
         };
-        for (i, (g, &d)) in geoms.iter().zip(&dist).enumerate() {
+        for i in 0..self.rays.len() {
             if self.mask[i] {
                 continue;
             }
-            let robot = g.filter(|&g| model.geom_bodyid()[g] != 0).map(|_| d);
+            let robot = robot_hits.as_ref().and_then(|(geoms, dist)| {
+                geoms[i]
+                    .filter(|&g| model.geom_bodyid()[g] != 0)
+                    .map(|_| dist[i])
+            });
             let ground = terrain.raycast(origin, self.rays[i], robot.unwrap_or(self.cfg.max_range));
             let (d, from_robot) = match (robot, ground) {
                 (_, Some(t)) => (t, false),

@@ -98,6 +98,55 @@ fn the_filter_drops_the_legs_and_keeps_the_ground() {
     );
 }
 
+/// What lets the filtered capture skip the robot's own rays: over random joint angles, every
+/// pixel whose ray hits a link lies inside the filter's mask, and the filtered frame keeps
+/// exactly the unmasked ground pixels of the unfiltered one (whose robot rays are cast).
+#[test]
+fn every_pixel_that_sees_the_robot_is_masked_whatever_the_pose() {
+    use rand::{Rng, SeedableRng};
+    let mut env = common::env(common::quiet_config(1), &common::flat_terrain(), 3);
+    env.reset();
+    let index = env.world().index.clone();
+    let cfg = DepthCameraConfig {
+        alpha_d: 0.0,
+        dropout: 0.0,
+        ..Default::default()
+    };
+    let model = env.envs()[0].data().model().clone();
+    let mut cam = DepthCamera::new(cfg, &model, &index, 0).unwrap();
+    let field = env.world().terrain.field().clone();
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+    let (mut seen, mut kept) = (0, 0);
+    for _ in 0..60 {
+        let data = env.envs_mut()[0].data_mut();
+        for j in &index.joints {
+            let [lo, hi] = j.range;
+            data.qpos_mut()[j.qpos] = rng.random_range(lo.max(-2.5)..hi.min(2.5));
+        }
+        data.forward();
+        let filtered = cam.capture(data, &field, true);
+        let mask = cam.occlusion_mask().to_vec();
+        let raw = cam.capture(data, &field, false);
+        for (&p, &r) in raw.pixels.iter().zip(&raw.from_robot) {
+            if r {
+                assert!(mask[p], "pixel {p} sees the robot outside the mask");
+                seen += 1;
+            }
+        }
+        let want: Vec<usize> = raw
+            .pixels
+            .iter()
+            .zip(&raw.from_robot)
+            .filter(|&(&p, &r)| !r && !mask[p])
+            .map(|(&p, _)| p)
+            .collect();
+        assert_eq!(filtered.pixels, want);
+        kept += want.len();
+    }
+    assert!(seen > 1000, "the links come into view ({seen} pixels)");
+    assert!(kept > 10_000, "{kept} ground pixels kept");
+}
+
 /// With `env.perception.source = "elevation-map"`, the student's `scan` is read from the map
 /// each robot fuses from its camera: after half a second standing on stairs, the dots the
 /// camera has seen (ahead of the robot) agree with `scan_clean` to a few centimetres.
