@@ -152,8 +152,8 @@ impl DepthCamera {
         }
         // A ray that hits a link ends inside the link's bounding box, so its pixel lies inside
         // the box's projection and is masked: with the filter on, the robot's own rays could
-        // only find pixels already dropped (`tests/depth.rs`), and casting them took about a sixth
-        // of an evaluation through the robot's camera.
+        // only find pixels already dropped (`tests/depth.rs`), and casting them took about a seventh
+        // of an evaluation through the robot's camera (docs/BENCHMARKS.md, "Perception").
         let robot_hits = (!filter).then(|| {
             data.multi_ray(
                 &origin,

@@ -4,22 +4,40 @@
 
 mod common;
 
-use dppo_locomotion::depth::DepthCamera;
+use dppo_locomotion::depth::{DepthCamera, DepthFrame};
+use dppo_locomotion::robot::RobotIndex;
 use dppo_perception::{DepthCameraConfig, ElevationMap, ElevationMapConfig};
 use dppo_vecenv::VecEnv;
+use mujoco_rs::prelude::MjModel;
+
+/// The default camera without range noise or dropout, so that two captures can be compared.
+fn noiseless_camera(model: &MjModel, index: &RobotIndex) -> DepthCamera {
+    let cfg = DepthCameraConfig {
+        alpha_d: 0.0,
+        dropout: 0.0,
+        ..Default::default()
+    };
+    DepthCamera::new(cfg, model, index, 0).unwrap()
+}
+
+/// The pixels of `raw` (an unfiltered frame) that hit the ground outside `mask`: what the
+/// filtered frame must keep.
+fn ground_outside(raw: &DepthFrame, mask: &[bool]) -> Vec<usize> {
+    raw.pixels
+        .iter()
+        .zip(&raw.from_robot)
+        .filter(|&(&p, &r)| !r && !mask[p])
+        .map(|(&p, _)| p)
+        .collect()
+}
 
 #[test]
 fn the_filter_drops_the_legs_and_keeps_the_ground() {
     let mut env = common::env(common::quiet_config(1), &common::flat_terrain(), 2);
     env.reset();
     let index = env.world().index.clone();
-    let cfg = DepthCameraConfig {
-        alpha_d: 0.0,
-        dropout: 0.0,
-        ..Default::default()
-    };
     let model = env.envs()[0].data().model().clone();
-    let mut cam = DepthCamera::new(cfg, &model, &index, 0).unwrap();
+    let mut cam = noiseless_camera(&model, &index);
     // Left leg swung forward and folded, as in a high step: thigh and shank in front of the
     // torso, in the camera's view.
     let data = env.envs_mut()[0].data_mut();
@@ -49,13 +67,7 @@ fn the_filter_drops_the_legs_and_keeps_the_ground() {
     assert!(filtered.occluded > 0);
     // Every terrain pixel outside the boxes is kept, and only those.
     let mask = cam.occlusion_mask().to_vec();
-    let want: Vec<usize> = raw
-        .pixels
-        .iter()
-        .zip(&raw.from_robot)
-        .filter(|&(&p, &r)| !r && !mask[p])
-        .map(|(&p, _)| p)
-        .collect();
+    let want = ground_outside(&raw, &mask);
     assert_eq!(filtered.pixels, want);
     assert!(
         filtered.points.len() > raw.points.len() / 3,
@@ -107,13 +119,8 @@ fn every_pixel_that_sees_the_robot_is_masked_whatever_the_pose() {
     let mut env = common::env(common::quiet_config(1), &common::flat_terrain(), 3);
     env.reset();
     let index = env.world().index.clone();
-    let cfg = DepthCameraConfig {
-        alpha_d: 0.0,
-        dropout: 0.0,
-        ..Default::default()
-    };
     let model = env.envs()[0].data().model().clone();
-    let mut cam = DepthCamera::new(cfg, &model, &index, 0).unwrap();
+    let mut cam = noiseless_camera(&model, &index);
     let field = env.world().terrain.field().clone();
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
     let (mut seen, mut kept) = (0, 0);
@@ -133,13 +140,7 @@ fn every_pixel_that_sees_the_robot_is_masked_whatever_the_pose() {
                 seen += 1;
             }
         }
-        let want: Vec<usize> = raw
-            .pixels
-            .iter()
-            .zip(&raw.from_robot)
-            .filter(|&(&p, &r)| !r && !mask[p])
-            .map(|(&p, _)| p)
-            .collect();
+        let want = ground_outside(&raw, &mask);
         assert_eq!(filtered.pixels, want);
         kept += want.len();
     }
