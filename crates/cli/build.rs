@@ -1,6 +1,7 @@
 //! Build script of the `dppo` binary: MuJoCo's link path and rpath (shared with the env crate),
-//! and the built-in checkpoints (`checkpoints/teacher`, `checkpoints/student`) embedded in the
-//! binary, so `--checkpoint teacher` works wherever the binary is copied.
+//! and the built-in checkpoints (`checkpoints/teacher`, `checkpoints/teacher-robust`,
+//! `checkpoints/student`) embedded in the binary, so `--checkpoint teacher` works wherever the
+//! binary is copied.
 
 #[path = "../../build/mujoco_rpath.rs"]
 mod mujoco_rpath;
@@ -9,7 +10,7 @@ use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
 /// Names a checkpoint folder of the repository may be embedded under.
-const BUILTIN_NAMES: [&str; 2] = ["teacher", "student"];
+const BUILTIN_NAMES: [&str; 3] = ["teacher", "teacher-robust", "student"];
 
 fn main() {
     mujoco_rpath::main();

@@ -331,8 +331,8 @@ pub fn perception(args: &PerceptionBenchArgs) -> Result<()> {
 /// Options of `dppo bench deploy`.
 #[derive(Args)]
 pub struct DeployBenchArgs {
-    /// A checkpoint to run (a path, or `teacher` / `student`: the built-in ones; default: the
-    /// paper's networks, freshly initialised).
+    /// A checkpoint to run (a path, or `teacher` / `teacher-robust` / `student`: the built-in
+    /// ones; default: the paper's networks, freshly initialised).
     #[arg(long)]
     checkpoint: Option<std::path::PathBuf>,
     /// Timed controller steps.

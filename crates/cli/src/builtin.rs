@@ -1,4 +1,5 @@
-//! The built-in checkpoints: `checkpoints/teacher` (and `checkpoints/student` once shipped),
+//! The built-in checkpoints: `checkpoints/teacher`, `checkpoints/teacher-robust` and
+//! `checkpoints/student` (each where the repository holds it),
 //! embedded in the binary by the build script and unpacked on first use into a cache folder
 //! named by their content hash, so every command that takes a checkpoint path also takes the
 //! name.
@@ -10,7 +11,8 @@ use anyhow::{Context, Result, bail};
 /// One embedded checkpoint folder: its files (config, weights, optimiser, sidecar, curriculum,
 /// README) by name.
 pub struct Builtin {
-    /// The name that stands for it where a checkpoint is taken (`teacher`, `student`).
+    /// The name that stands for it where a checkpoint is taken (`teacher`, `teacher-robust`,
+    /// `student`).
     pub name: &'static str,
     /// Hash of its files' names and contents, all but the README (hex): the cache folder's
     /// suffix.
@@ -24,7 +26,7 @@ pub const BUILTINS: &[Builtin] = include!(concat!(env!("OUT_DIR"), "/builtins.rs
 
 /// Names a built-in may have, shipped or not (`--checkpoint student` before a student is
 /// shipped says so instead of "no such file").
-const KNOWN_NAMES: [&str; 2] = ["teacher", "student"];
+const KNOWN_NAMES: [&str; 3] = ["teacher", "teacher-robust", "student"];
 
 /// The built-in `arg` stands for, unpacked (its folder), or `None` when `arg` is a path: an
 /// existing path always wins, so a run folder called `teacher` is still reachable.
@@ -174,6 +176,27 @@ mod tests {
             cache_root().join(dir.file_name().unwrap()).join("model_1")
         );
         assert!(found.with_file_name("config.toml").is_file());
+    }
+
+    /// Each shipped checkpoint unpacks into a folder of its own name, and the teacher and the
+    /// robust teacher (two checkpoints of one lineage, 5400 and 7500) are not confused.
+    #[test]
+    fn every_built_in_unpacks_under_its_own_name() {
+        let root = tempfile::tempdir().unwrap();
+        for (name, newest) in [("teacher", "model_5400"), ("teacher-robust", "model_7500")] {
+            let b = BUILTINS.iter().find(|b| b.name == name).expect("shipped");
+            let dir = unpack(b, root.path()).unwrap();
+            assert_eq!(
+                dir.file_name().unwrap().to_str().unwrap(),
+                format!("{name}-{}", b.hash)
+            );
+            assert!(
+                dir.join(format!("{newest}.safetensors")).is_file(),
+                "{name}"
+            );
+        }
+        let hashes: std::collections::HashSet<_> = BUILTINS.iter().map(|b| b.hash).collect();
+        assert_eq!(hashes.len(), BUILTINS.len(), "{}", shipped_names());
     }
 
     #[test]

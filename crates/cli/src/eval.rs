@@ -19,7 +19,7 @@ pub struct EvalArgs {
     #[command(flatten)]
     pub common: CommonArgs,
     /// A checkpoint (`model_N`, or any of its files), a run folder (its newest checkpoint), or
-    /// `teacher` / `student`: the built-in ones.
+    /// `teacher` / `teacher-robust` / `student`: the built-in ones.
     #[arg(long)]
     pub checkpoint: PathBuf,
     /// Terrain rows to run, `TYPE` (the default levels) or `TYPE:LEVEL`; repeatable. Default:

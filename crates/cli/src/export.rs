@@ -18,7 +18,7 @@ pub struct ExportArgs {
     #[command(flatten)]
     pub common: CommonArgs,
     /// A checkpoint (`model_N`, or any of its files), a run folder (its newest checkpoint), or
-    /// `teacher` / `student`: the built-in ones.
+    /// `teacher` / `teacher-robust` / `student`: the built-in ones.
     #[arg(long)]
     pub checkpoint: PathBuf,
     /// The ONNX file to write; the golden vectors go beside it as `OUT.vectors.json`.

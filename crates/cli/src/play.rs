@@ -28,7 +28,7 @@ pub struct PlayArgs {
     #[command(flatten)]
     pub common: CommonArgs,
     /// A checkpoint (`model_N`, or any of its files), a run folder (its newest checkpoint), or
-    /// `teacher` / `student`: the built-in ones.
+    /// `teacher` / `teacher-robust` / `student`: the built-in ones.
     #[arg(long)]
     pub checkpoint: PathBuf,
     /// The tile, `TYPE:LEVEL` (e.g. `stairs_up:6`).

@@ -12,7 +12,8 @@ use crate::run_dir;
 use crate::{CommonArgs, runtime};
 
 /// A checkpoint stem from a path: a run folder gives its newest complete checkpoint; the bare
-/// names `teacher` and `student` give the built-in ones (unless a path of that name exists).
+/// names `teacher`, `teacher-robust` and `student` give the built-in ones (unless a path of
+/// that name exists).
 pub fn resolve_checkpoint(path: &Path) -> Result<PathBuf> {
     let builtin = crate::builtin::resolve(path)?;
     let path = builtin.as_deref().unwrap_or(path);

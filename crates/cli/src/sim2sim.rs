@@ -34,7 +34,7 @@ pub struct DeployArgs {
     #[arg(long, required = true)]
     pub sim2sim: bool,
     /// A checkpoint (`model_N`, or any of its files), a run folder (its newest checkpoint), or
-    /// `teacher` / `student`: the built-in ones.
+    /// `teacher` / `teacher-robust` / `student`: the built-in ones.
     #[arg(long)]
     pub checkpoint: PathBuf,
     /// Terrain rows, `TYPE` or `TYPE:LEVEL` (repeatable); default: the evaluation suite.
@@ -288,7 +288,9 @@ mod tests {
     fn every_shipped_policy_is_decoded_by_the_controller_as_by_training() {
         let names: Vec<&str> = crate::builtin::BUILTINS.iter().map(|b| b.name).collect();
         assert!(
-            names.contains(&"teacher") && names.contains(&"student"),
+            ["teacher", "teacher-robust", "student"]
+                .iter()
+                .all(|n| names.contains(n)),
             "{names:?}"
         );
         for name in names {

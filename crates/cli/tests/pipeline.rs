@@ -244,7 +244,7 @@ fn a_name_that_is_not_a_built_in_stays_a_path() {
     assert_eq!(err.trim().lines().count(), 1, "{err}");
     assert!(err.contains("no checkpoint at teachers"), "{err}");
     assert!(
-        err.contains("built-in checkpoints: teacher, student"),
+        err.contains("built-in checkpoints: teacher, teacher-robust, student"),
         "{err}"
     );
 }
