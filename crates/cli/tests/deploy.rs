@@ -215,13 +215,13 @@ fn sim2sim_runs_the_controller_and_refuses_a_bad_physics_step() {
 }
 
 /// The shipped policies survive the robot-side controller: `dppo deploy --sim2sim` of the
-/// built-in teacher and student (1 kHz physics, each robot's scan from its own depth camera
+/// built-in teachers and student (1 kHz physics, each robot's scan from its own depth camera
 /// and elevation map) crosses every flat tile at every evaluation command. Before the
 /// controller's whole action (the phase-rate action included) reached the env row by row,
 /// every robot but the first fell.
 #[test]
 fn sim2sim_of_the_built_in_policies_crosses_flat_ground() {
-    for checkpoint in ["teacher", "student"] {
+    for checkpoint in ["teacher", "teacher-robust", "student"] {
         let o = dppo()
             .args(["deploy", "--sim2sim", "--checkpoint", checkpoint])
             .args(["--terrain", "flat:0", "--episodes", "6", "--seed", "13"])

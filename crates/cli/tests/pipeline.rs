@@ -199,9 +199,9 @@ fn the_pipeline_evaluates_plays_and_continues_the_built_in_teacher() {
 }
 
 #[test]
-fn the_built_in_teacher_and_student_export_by_name() {
+fn the_built_in_teachers_and_student_export_by_name() {
     let dir = tempfile::tempdir().unwrap();
-    for name in ["teacher", "student"] {
+    for name in ["teacher", "teacher-robust", "student"] {
         let onnx = dir.path().join(format!("{name}.onnx"));
         let o = dppo_in(&dir.path().join("cache"))
             .args(["export", "--checkpoint", name, "--onnx"])
@@ -217,8 +217,8 @@ fn the_built_in_teacher_and_student_export_by_name() {
             &std::fs::read(dir.path().join(format!("{name}.vectors.json"))).unwrap(),
         )
         .unwrap();
-        // The teacher reads the clean scan, the student the perceived one.
-        let scan = if name == "teacher" {
+        // The teachers read the clean scan, the student the perceived one.
+        let scan = if name != "student" {
             "scan_clean"
         } else {
             "scan"
