@@ -56,10 +56,31 @@ fn axes<'a, 'b>(
         .configure_mesh()
         .x_desc(x_label)
         .y_desc(y_label)
+        .x_label_formatter(&|v| tick(*v))
+        .y_label_formatter(&|v| tick(*v))
         .label_style(("sans-serif", 16))
         .axis_desc_style(("sans-serif", 18))
         .draw()?;
     Ok(chart)
+}
+
+/// A tick label: env-step counts as `2.5M` or `500k` rather than `2500000.0`, other values
+/// with at most three decimals and no trailing zeros (`0.62`, `5400`).
+fn tick(v: f64) -> String {
+    let short = |x: f64| {
+        let t = format!("{x:.3}");
+        let t = t.trim_end_matches('0').trim_end_matches('.');
+        if t == "-0" {
+            "0".to_string()
+        } else {
+            t.to_string()
+        }
+    };
+    match v.abs() {
+        a if a >= 1e6 => format!("{}M", short(v / 1e6)),
+        a if a >= 1e5 => format!("{}k", short(v / 1e3)),
+        _ => short(v),
+    }
 }
 
 /// The legend of the series drawn on `chart`.
@@ -304,6 +325,19 @@ pub fn bar_grid(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn ticks_read_as_numbers_a_person_writes() {
+        assert_eq!(tick(0.0), "0");
+        assert_eq!(tick(0.62), "0.62");
+        assert_eq!(tick(0.30000000000000004), "0.3");
+        assert_eq!(tick(-0.0001), "0");
+        assert_eq!(tick(5400.0), "5400");
+        assert_eq!(tick(500_000.0), "500k");
+        assert_eq!(tick(1_000_000.0), "1M");
+        assert_eq!(tick(2_500_000.0), "2.5M");
+        assert_eq!(tick(-3_000_000.0), "-3M");
+    }
 
     #[test]
     fn a_chart_is_a_png_with_ink_on_it() {
