@@ -7,6 +7,7 @@ use anyhow::{Context, Result, bail};
 use clap::Args;
 use dppo_locomotion::eval::{self, EvalCase, EvalRow, SuiteConfig};
 use dppo_locomotion::perturbation::Perturbation;
+use dppo_perception::ScanGridConfig;
 use serde::Serialize;
 
 use crate::config::Config;
@@ -96,7 +97,7 @@ struct Report<'a> {
 
 /// How the student's `scan` differed from `scan_clean` over every step of the evaluation
 /// (perceived minus true terrain height at the dots, m).
-#[derive(Clone, Copy, Debug, Default, Serialize)]
+#[derive(Clone, Debug, Default, Serialize)]
 pub struct ScanError {
     /// Dots compared.
     pub dots: u64,
@@ -110,12 +111,23 @@ pub struct ScanError {
     pub over_5cm: f64,
     /// Fraction of dots more than 10 cm off.
     pub over_10cm: f64,
+    /// Root mean square error of each column of dots across the heading, from the back of the
+    /// scan grid to its front (`x_m`): where around the robot the scan errs.
+    pub rms_by_x_m: Vec<f64>,
+    /// Where each column of `rms_by_x_m` lies along the heading (m, base's yaw frame).
+    pub x_m: Vec<f64>,
 }
 
 /// Bins of 1 mm of the absolute-error histogram; the last holds everything from 2 m up.
 const ERROR_BINS: usize = 2001;
 
 struct ErrorSums {
+    /// Dots per row of a scan (x fastest, so dot `i` of a batch of scans is in column
+    /// `i % num_x`) and where each column lies along the heading.
+    num_x: usize,
+    x_m: Vec<f64>,
+    /// `(dots, Σ e²)` per column along the heading.
+    columns: Vec<(u64, f64)>,
     n: u64,
     sum: f64,
     sum2: f64,
@@ -124,9 +136,16 @@ struct ErrorSums {
     histogram: Vec<u64>,
 }
 
-impl Default for ErrorSums {
-    fn default() -> Self {
+impl ErrorSums {
+    /// Empty sums for scans laid out on `grid`.
+    fn new(grid: &ScanGridConfig) -> Self {
+        let nx = grid.num_x.max(1);
         Self {
+            num_x: nx,
+            x_m: (0..nx)
+                .map(|ix| (ix as f64 - (nx - 1) as f64 / 2.0) * grid.spacing + grid.forward_offset)
+                .collect(),
+            columns: vec![(0, 0.0); nx],
             n: 0,
             sum: 0.0,
             sum2: 0.0,
@@ -135,14 +154,15 @@ impl Default for ErrorSums {
             histogram: vec![0; ERROR_BINS],
         }
     }
-}
 
-impl ErrorSums {
     /// Adds one step: readings are `(base z − h) · scale`, so `perceived − true` is
     /// `(clean − seen) / scale`.
     fn add(&mut self, clean: &[f32], seen: &[f32], scale: f64) {
-        for (c, s) in clean.iter().zip(seen) {
+        for (i, (c, s)) in clean.iter().zip(seen).enumerate() {
             let e = (*c as f64 - *s as f64) / scale;
+            let column = &mut self.columns[i % self.num_x];
+            column.0 += 1;
+            column.1 += e * e;
             self.n += 1;
             self.sum += e;
             self.sum2 += e * e;
@@ -171,6 +191,12 @@ impl ErrorSums {
             p95_abs_m: p95,
             over_5cm: self.over5 as f64 / n,
             over_10cm: self.over10 as f64 / n,
+            rms_by_x_m: self
+                .columns
+                .iter()
+                .map(|&(k, s2)| (s2 / k.max(1) as f64).sqrt())
+                .collect(),
+            x_m: self.x_m.clone(),
         }
     }
 }
@@ -208,7 +234,7 @@ pub fn run(args: &EvalArgs) -> Result<()> {
         seed: cfg.seed,
         perturbations,
     };
-    let mut errors = ErrorSums::default();
+    let mut errors = ErrorSums::new(&cfg.env.scan);
     let height_scale = cfg.env.observations.height_scale;
     let rows = eval::evaluate(&cfg.env, &cfg.terrain, &robot, &suite, |obs, actions| {
         if let (Some(c), Some(s)) = (obs.group("scan_clean"), obs.group("scan")) {
@@ -345,6 +371,16 @@ fn markdown(r: &Report<'_>) -> String {
         100.0 * e.over_5cm,
         100.0 * e.over_10cm
     );
+    if let (Some(back), Some(front)) = (e.x_m.first(), e.x_m.last())
+        && e.dots > 0
+    {
+        let by_x: Vec<String> = e.rms_by_x_m.iter().map(|v| format!("{v:.3}")).collect();
+        s += &format!(
+            "scan error (rms, m) by column along the heading, back ({back:+.2} m) to front \
+             ({front:+.2} m): {}\n\n",
+            by_x.join(" ")
+        );
+    }
     if r.gap_count > 1 && r.rows.iter().any(|row| row.terrain == "gap") {
         s += &format!(
             "gap tiles have {} ditches (terrain.gap_count); `--set terrain.gap_count=1` reads \
@@ -422,7 +458,14 @@ mod tests {
 
     #[test]
     fn scan_errors_are_perceived_minus_true_heights() {
-        let mut e = ErrorSums::default();
+        // Two scans of 5 × 10 dots (x fastest), 0.5 m apart, centred 0.25 m ahead.
+        let grid = ScanGridConfig {
+            num_x: 5,
+            num_y: 10,
+            spacing: 0.5,
+            forward_offset: 0.25,
+        };
+        let mut e = ErrorSums::new(&grid);
         // Readings are base z − h: a reading 0.1 lower means ground seen 0.1 higher.
         let clean: Vec<f32> = vec![0.9; 100];
         let mut seen = clean.clone();
@@ -437,5 +480,13 @@ mod tests {
         assert!((s.over_5cm - 0.09).abs() < 1e-12 && (s.over_10cm - 0.07).abs() < 1e-12);
         // The 95th of 100 errors is the 5th of the ten, 0.15 m.
         assert!((s.p95_abs_m - 0.15).abs() < 1.5e-3, "{}", s.p95_abs_m);
+        // The ten errors are dots 0–9 of the first scan, two rows of five: column ix holds
+        // dots ix and 5 + ix of it, errors 0.03 (ix + 1) and 0.03 (ix + 6), among 20 dots.
+        assert_eq!(s.x_m, vec![-0.75, -0.25, 0.25, 0.75, 1.25]);
+        for (ix, rms) in s.rms_by_x_m.iter().enumerate() {
+            let (a, b) = (0.03 * (ix + 1) as f64, 0.03 * (ix + 6) as f64);
+            let want = ((a * a + b * b) / 20.0).sqrt();
+            assert!((rms - want).abs() < 1e-6, "column {ix}: {rms} vs {want}");
+        }
     }
 }
