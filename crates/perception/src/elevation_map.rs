@@ -31,9 +31,12 @@
 //! to 1.4 × the optical-axis depth).
 //!
 //! **Scan dots** ([`ElevationMap::sample`]) read the cell under each dot. For an unknown cell the
-//! rule is: the lowest known height among its eight neighbours, else the caller's fallback (the
-//! height of the robot's feet, say) — the lowest, because a hole the camera cannot see into is
-//! more likely below than above its rim.
+//! rule is: the lowest known height among its eight neighbours (or, with
+//! [`ElevationMapConfig::unknown_fill_cells`] = r, of the nearest square ring of cells within r
+//! that holds a known one), else the caller's fallback (the height of the robot's feet, say) —
+//! the lowest, because a hole the camera cannot see into is more likely below than above its
+//! rim. On stairs the strip of tread behind each nosing is never seen; wider than a cell, its
+//! middle has no known neighbour and reads the fallback (docs/STUDENT.md).
 
 use serde::{Deserialize, Serialize};
 
@@ -55,6 +58,10 @@ pub struct ElevationMapConfig {
     pub max_variance: f64,
     /// Growth of every known cell's variance per second (m²/s).
     pub variance_growth_per_s: f64,
+    /// How far (cells) a scan dot over an unknown cell looks for known ones before it reads the
+    /// fallback: the lowest known cell of the nearest ring within this distance (1: the eight
+    /// neighbours; 0: none).
+    pub unknown_fill_cells: usize,
 }
 
 impl Default for ElevationMapConfig {
@@ -69,6 +76,7 @@ impl Default for ElevationMapConfig {
             min_variance: 9e-6,
             max_variance: 9e-3,
             variance_growth_per_s: 1e-4,
+            unknown_fill_cells: 1,
         }
     }
 }
@@ -287,37 +295,44 @@ impl ElevationMap {
     }
 
     /// Heights at the world points `xy` into `out`, by the module's rule for unknown cells: the
-    /// lowest known of the eight neighbours, else `fallback`.
+    /// lowest known cell of the nearest ring (within
+    /// [`unknown_fill_cells`](ElevationMapConfig::unknown_fill_cells)) that holds one, else
+    /// `fallback`.
     pub fn sample(&self, xy: &[[f64; 2]], fallback: f32, out: &mut [f32]) {
         debug_assert_eq!(xy.len(), out.len());
         for (p, o) in xy.iter().zip(out.iter_mut()) {
             let (i, j) = (self.cell(p[0]), self.cell(p[1]));
             let h = self.slot(i, j).map_or(f32::NAN, |k| self.height[k]);
             *o = if h.is_nan() {
-                let mut low = f32::INFINITY;
-                for (a, b) in NEIGHBOURS {
-                    if let Some(k) = self.slot(i + a, j + b) {
-                        low = low.min(self.height[k]); // f32::min ignores NaN
-                    }
-                }
-                if low.is_finite() { low } else { fallback }
+                self.lowest_known_around(i, j).unwrap_or(fallback)
             } else {
                 h
             };
         }
     }
-}
 
-const NEIGHBOURS: [(i64, i64); 8] = [
-    (-1, -1),
-    (-1, 0),
-    (-1, 1),
-    (0, -1),
-    (0, 1),
-    (1, -1),
-    (1, 0),
-    (1, 1),
-];
+    /// The lowest known height on the nearest square ring around cell `(i, j)`, at Chebyshev
+    /// distance 1 to `unknown_fill_cells`, that holds a known cell.
+    fn lowest_known_around(&self, i: i64, j: i64) -> Option<f32> {
+        for r in 1..=self.cfg.unknown_fill_cells as i64 {
+            let mut low = f32::INFINITY;
+            for a in -r..=r {
+                // The ring's cells: every column at the top and bottom rows, the two side
+                // columns in between.
+                let step = if a == -r || a == r { 1 } else { 2 * r as usize };
+                for b in (-r..=r).step_by(step) {
+                    if let Some(k) = self.slot(i + a, j + b) {
+                        low = low.min(self.height[k]); // f32::min ignores NaN
+                    }
+                }
+            }
+            if low.is_finite() {
+                return Some(low);
+            }
+        }
+        None
+    }
+}
 
 #[cfg(test)]
 mod tests {
@@ -442,6 +457,35 @@ mod tests {
         let mut out = [0.0; 3];
         m.sample(&[[0.02, 0.07], [0.07, 0.07], [1.5, 1.5]], -0.5, &mut out);
         assert_eq!(out, [0.3, 0.1, -0.5]);
+    }
+
+    /// Farther out, the nearest ring with a known cell gives its lowest; beyond
+    /// `unknown_fill_cells`, the fallback. The default (1) is the eight neighbours.
+    #[test]
+    fn wider_fills_take_the_lowest_known_cell_of_the_nearest_ring() {
+        let cfg = |cells| ElevationMapConfig {
+            unknown_fill_cells: cells,
+            ..Default::default()
+        };
+        // Known: (0, 0) at 0.3, (3, 0) at 0.1, (0, -3) at 0.05 (cells of 5 cm).
+        let points = [[0.02, 0.02, 0.3], [0.17, 0.02, 0.1], [0.02, -0.13, 0.05]];
+        let dots = [[0.12, 0.02], [0.07, 0.12], [0.32, 0.32], [-0.08, 0.02]];
+        let read = |cells| {
+            let mut m = ElevationMap::new(cfg(cells), 0.0, 0.0).unwrap();
+            m.integrate(&points, &[1e-4; 3]);
+            let mut out = [0.0; 4];
+            m.sample(&dots, -0.5, &mut out);
+            out
+        };
+        // Dot cells: (2, 0) has (3, 0) on ring 1; (1, 2) has (0, 0) and (3, 0) both on ring 2,
+        // the lower 0.1; (6, 6) has its nearest known cells, (0, 0) and (3, 0), on ring 6;
+        // (−2, 0) has (0, 0) on ring 2, before (0, −3) on ring 3.
+        assert_eq!(read(0), [-0.5, -0.5, -0.5, -0.5]);
+        assert_eq!(read(1), [0.1, -0.5, -0.5, -0.5]);
+        assert_eq!(read(2), [0.1, 0.1, -0.5, 0.3]);
+        assert_eq!(read(3), [0.1, 0.1, -0.5, 0.3]);
+        assert_eq!(read(6), [0.1, 0.1, 0.1, 0.3]);
+        assert_eq!(cfg(1), ElevationMapConfig::default());
     }
 
     #[test]

@@ -3,7 +3,8 @@
 //! each camera frame's points (self-occluded pixels removed by forward kinematics) are fused
 //! into the map, and the scan dots are read from the map. What the map does not know yet —
 //! behind and under the robot at the start of an episode, the far side of a step — is filled
-//! by the map's rule (the lowest known neighbour), else with the height of the robot's feet.
+//! by the map's rule (the lowest known cell nearby, `env.perception.map.unknown_fill_cells`),
+//! else with the height of the robot's feet.
 
 use dppo_perception::{ElevationMap, ScanNoise};
 use dppo_terrain::Heightfield;
