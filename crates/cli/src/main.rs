@@ -74,8 +74,9 @@ enum Command {
     /// run, bit-identical to a run that never stopped (the products sum in a fixed order
     /// whatever the CPU's caches and vector width; docs/ARCHITECTURE.md). A `[[schedule]]` in the
     /// config changes keys from given iterations on (`recipes/teacher.toml`; docs/TRAINING.md).
-    /// `--resume-or-start` resumes when `DIR` holds a run and starts
-    /// one otherwise. A training holds its folder (`dppo.lock`, its pid): a second one into it is
+    /// `--resume-or-start` resumes when `DIR` holds a run (from its saved `config.toml`, whatever
+    /// `--config` says) and starts one otherwise, so one command line starts and finishes a run.
+    /// A training holds its folder (`dppo.lock`, its pid): a second one into it is
     /// refused naming the holder, and the lock of a killed run is taken over.
     ///
     /// `dppo train --stage student --teacher CHECKPOINT [--method dppo|distill|rl|rl-init] [--out

@@ -248,7 +248,9 @@ fn resuming_a_folder_without_a_checkpoint_says_so_for_either_stage() {
 /// A student whose scan comes through the depth camera and the elevation map in training
 /// (`configs/student_world.toml`): the camera's noise draws come from a stream of their own,
 /// which the restart at a checkpoint boundary must re-seed with the env's stream, or a resumed
-/// run drifts from one that ran straight through.
+/// run drifts from one that ran straight through. The split run is started and resumed by one
+/// command line, `--config` included (`--resume-or-start`): on the resume the run's own
+/// `config.toml` (which names the teacher) is the config, not the file the run started from.
 #[test]
 fn a_student_reading_the_elevation_map_resumes_bit_for_bit() {
     let world = concat!(
@@ -256,35 +258,33 @@ fn a_student_reading_the_elevation_map_resumes_bit_for_bit() {
         "/../../configs/student_world.toml"
     );
     let dir = tempfile::tempdir().unwrap();
-    let run = |out: &Path, iterations: &str| {
-        let o = train(
-            out,
-            &[
-                "--stage",
-                "student",
-                "--config",
-                world,
-                "--envs",
-                "4",
-                "--iterations",
-                iterations,
-                "--set",
-                "runner.save_interval=2",
-                "--set",
-                "runner.eval_interval=0",
-                "--set",
-                "train.num_steps_per_env=8",
-                "--set",
-                "env.episode_length_s=0.32",
-            ],
-        );
+    let run = |out: &Path, iterations: &str, how: &[&str]| {
+        let args = [
+            "--stage",
+            "student",
+            "--config",
+            world,
+            "--envs",
+            "4",
+            "--iterations",
+            iterations,
+            "--set",
+            "runner.save_interval=2",
+            "--set",
+            "runner.eval_interval=0",
+            "--set",
+            "train.num_steps_per_env=8",
+            "--set",
+            "env.episode_length_s=0.32",
+        ];
+        let o = train(out, &[how, &args[..]].concat());
         assert!(o.status.success(), "{}", stderr(&o));
     };
     let (straight, split) = (dir.path().join("straight"), dir.path().join("split"));
-    run(&straight, "4");
-    run(&split, "2");
-    let o = train(&split, &["--resume", "--iterations", "4"]);
-    assert!(o.status.success(), "{}", stderr(&o));
+    run(&straight, "4", &[]);
+    run(&split, "2", &["--resume-or-start"]);
+    assert!(split.join("model_2.safetensors").is_file());
+    run(&split, "4", &["--resume-or-start"]);
     let a = std::fs::read(straight.join("model_4.safetensors")).unwrap();
     let b = std::fs::read(split.join("model_4.safetensors")).unwrap();
     assert!(a == b, "the resumed student differs from the straight one");

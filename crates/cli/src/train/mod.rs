@@ -629,12 +629,14 @@ pub(crate) fn boundary_seed(seed: u64, it: u64) -> u64 {
 }
 
 /// The config of this invocation. A resumed run starts from its folder's saved `config.toml`
-/// (unless `--config` names a file), so resuming needs no options; the command's own options
-/// apply on top, and [`check_same_run`] refuses any that change the run.
+/// (unless `--resume` is given a `--config`), so resuming needs no options; the command's own
+/// options apply on top, and [`check_same_run`] refuses any that change the run. Under
+/// `--resume-or-start` a `--config` is the file the run started from: a resume reads the saved
+/// one, which holds what the start added to it (a student's teacher and method).
 pub(crate) fn run_config(args: &TrainArgs, resume: bool) -> Result<Config> {
     let mut common = args.common.clone();
     let saved = args.out.join(CONFIG_FILE);
-    if resume && common.config.is_none() && saved.is_file() {
+    if resume && saved.is_file() && (common.config.is_none() || args.resume_or_start) {
         common.config = Some(saved);
     }
     if let Some(task) = args.task {
